@@ -1,0 +1,97 @@
+"""The bundled robots: real arms from the ``example-robot-data`` package."""
+
+from __future__ import annotations
+
+import importlib.metadata
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+from .errors import ModelError, UnknownRobot
+from .loader import load_urdf
+from .robot import Robot
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Where a bundled robot's URDF is and which chain of it qpik uses."""
+
+    urdf: str
+    tip_frame: str
+    base_frame: str
+    locked_joints: dict[str, float] = field(default_factory=dict)
+
+
+#: Bundled robots. URDF paths are relative to example-robot-data's ``robots`` folder.
+CATALOG: dict[str, RobotSpec] = {
+    "panda": RobotSpec(
+        "panda_description/urdf/panda.urdf",
+        "panda_hand_tcp",
+        "panda_link0",
+        {"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04},
+    ),
+    "ur3": RobotSpec("ur_description/urdf/ur3_robot.urdf", "tool0", "base_link"),
+    "ur5": RobotSpec("ur_description/urdf/ur5_robot.urdf", "tool0", "base_link"),
+    "ur10": RobotSpec("ur_description/urdf/ur10_robot.urdf", "tool0", "base_link"),
+    "kinova": RobotSpec(
+        "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", "j2s6s200_link_base"
+    ),
+    "xarm7": RobotSpec("xarm_description/urdf/xarm7.urdf", "link_eef", "link_base"),
+    "z1": RobotSpec(
+        "z1_description/urdf/z1.urdf", "gripperStator", "link00", {"jointGripper": 0.0}
+    ),
+    "so101": RobotSpec(
+        "so_arm_description/urdf/so101.urdf", "gripper_frame_link", "base_link", {"gripper": 0.0}
+    ),
+    "talos_left_arm": RobotSpec(
+        "talos_data/robots/talos_left_arm.urdf",
+        "wrist_left_ft_tool_link",
+        "arm_left_1_link",
+        {"gripper_left_joint": 0.0},
+    ),
+}
+
+
+def robots_folder() -> Path:
+    """Return the ``robots`` folder that the installed example-robot-data ships."""
+    try:
+        distribution = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise ModelError("example-robot-data is not installed") from exc
+    for file in distribution.files or ():
+        parts = Path(str(file)).parts
+        if "example-robot-data" in parts and "robots" in parts:
+            cut = parts.index("robots", parts.index("example-robot-data"))
+            return Path(str(distribution.locate_file(Path(*parts[: cut + 1]))))
+    raise ModelError("example-robot-data ships no robots folder")
+
+
+def available() -> list[str]:
+    """Return the names of the bundled robots, sorted."""
+    return sorted(CATALOG)
+
+
+@cache
+def _load_cached(name: str) -> Robot:
+    spec = CATALOG[name]
+    return load_urdf(
+        robots_folder() / spec.urdf,
+        spec.tip_frame,
+        base_frame=spec.base_frame,
+        locked_joints=spec.locked_joints,
+        name=name,
+    )
+
+
+def load(name: str) -> Robot:
+    """Return a bundled robot by name, with its own workspace.
+
+    The model is parsed once per process; each call returns a fresh
+    :class:`Robot` (its own Pinocchio data) on that model.
+
+    Raises:
+        UnknownRobot: ``name`` is not in :func:`available`.
+    """
+    if not isinstance(name, str) or name not in CATALOG:
+        raise UnknownRobot(str(name), available())
+    return _load_cached(name).copy()

@@ -1,0 +1,153 @@
+"""Build a :class:`Robot` from a URDF: continuous joints, locked joints, chain reduction.
+
+How URDF details are handled (also in ``docs/robots.md``):
+
+* Meshes are never loaded: only the kinematic tree is parsed, so a URDF whose
+  mesh files are missing loads fine.
+* A ``continuous`` joint becomes a ``revolute`` joint with range [-pi, pi]
+  (every orientation of it stays reachable, and ``q`` keeps one number per joint).
+* A joint whose URDF velocity limit is missing or zero gets ``inf``: no
+  velocity limit is applied to it.
+* Joints that are not on the chain from ``base_frame`` to ``tip_frame`` are
+  locked (``pinocchio.buildReducedModel``) at the value given in
+  ``locked_joints``, else at 0 clipped into the joint's range.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import InvalidInput, ModelError, UnknownFrame
+from .robot import Robot
+
+#: Range given to continuous joints [rad].
+CONTINUOUS_RANGE = (-math.pi, math.pi)
+
+
+def _read_source(source: str | os.PathLike[str]) -> str:
+    text = str(source)
+    if text.lstrip().startswith("<"):
+        return text
+    try:
+        with open(text, encoding="utf-8") as handle:
+            return handle.read()
+    except OSError as exc:
+        raise ModelError(f"source: cannot read URDF file {text!r}: {exc}", field="source") from exc
+
+
+def _bounded_continuous_joints(urdf: str) -> str:
+    try:
+        root = ET.fromstring(urdf)
+    except ET.ParseError as exc:
+        raise ModelError(f"source: not valid URDF XML: {exc}", field="source") from exc
+    for joint in root.iter("joint"):
+        if joint.get("type") != "continuous":
+            continue
+        joint.set("type", "revolute")
+        limit = joint.find("limit")
+        if limit is None:
+            limit = ET.SubElement(joint, "limit", {"effort": "0", "velocity": "0"})
+        limit.set("lower", repr(CONTINUOUS_RANGE[0]))
+        limit.set("upper", repr(CONTINUOUS_RANGE[1]))
+    return ET.tostring(root, encoding="unicode")
+
+
+def _frame_index(model: pin.Model, name: str, field: str, robot: str) -> int:
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not ids:
+        raise UnknownFrame(name, robot, field=field)
+    bodies = [i for i in ids if model.frames[i].type == pin.FrameType.BODY]
+    return (bodies or ids)[0]
+
+
+def _chain_joints(model: pin.Model, base_id: int, tip_id: int) -> list[int]:
+    """Return the joint ids between the base frame's body and the tip frame's body."""
+    tip_support = list(model.supports[model.frames[tip_id].parentJoint])
+    base_support = set(model.supports[model.frames[base_id].parentJoint])
+    return [j for j in tip_support if j != 0 and j not in base_support]
+
+
+def _build_model(
+    urdf: str,
+    tip_frame: str,
+    base_frame: str | None,
+    locked_joints: Mapping[str, float] | None,
+    name: str,
+) -> tuple[pin.Model, str]:
+    try:
+        full = pin.buildModelFromXML(_bounded_continuous_joints(urdf))
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(f"source: Pinocchio cannot build the URDF: {exc}", field="source") from exc
+    if full.nq != full.nv:
+        raise ModelError(
+            "source: only revolute, continuous and prismatic joints are supported", field="source"
+        )
+    base_name = base_frame if base_frame is not None else full.frames[1].name
+    tip_id = _frame_index(full, tip_frame, "tip_frame", name)
+    base_id = _frame_index(full, base_name, "base_frame", name)
+    chain = set(_chain_joints(full, base_id, tip_id))
+    if not chain:
+        raise ModelError(
+            f"tip_frame: no joint moves {tip_frame!r} relative to {base_name!r}", field="tip_frame"
+        )
+    locked = dict(locked_joints or {})
+    unknown = sorted(set(locked) - set(full.names[1:]))
+    if unknown:
+        raise InvalidInput("locked_joints", f"joint names of the model, got {unknown}")
+    q_lock = np.clip(np.zeros(full.nq), full.lowerPositionLimit, full.upperPositionLimit)
+    to_lock = []
+    for joint_id in range(1, full.njoints):
+        joint_name = full.names[joint_id]
+        index = full.joints[joint_id].idx_q
+        if joint_name in locked:
+            if joint_id in chain:
+                raise InvalidInput(
+                    "locked_joints", f"joints off the chain, {joint_name!r} is on it"
+                )
+            q_lock[index] = float(locked[joint_name])
+        if joint_id not in chain:
+            to_lock.append(joint_id)
+    model = pin.buildReducedModel(full, to_lock, q_lock) if to_lock else full
+    model.name = name
+    return model, base_name
+
+
+def load_urdf(
+    source: str | os.PathLike[str],
+    tip_frame: str,
+    base_frame: str | None = None,
+    locked_joints: Mapping[str, float] | None = None,
+    name: str | None = None,
+) -> Robot:
+    """Load a serial chain from a URDF path or URDF XML text.
+
+    Args:
+        source: Path to a ``.urdf`` file, or the XML itself.
+        tip_frame: Frame (link or fixed joint) at the end of the chain.
+        base_frame: Frame in which poses and Jacobians are expressed
+            (default: the URDF's root link).
+        locked_joints: Values [rad or m] for joints off the chain (default 0,
+            clipped into range).
+        name: Robot name (default: the URDF's robot name).
+
+    Raises:
+        ModelError: The URDF cannot be read or built, or the chain is empty.
+        UnknownFrame: ``tip_frame`` or ``base_frame`` does not exist.
+    """
+    urdf = _read_source(source)
+    robot_name = name or _urdf_name(urdf)
+    model, base_name = _build_model(urdf, tip_frame, base_frame, locked_joints, robot_name)
+    return Robot(model, name=robot_name, tip_frame=tip_frame, base_frame=base_name)
+
+
+def _urdf_name(urdf: str) -> str:
+    try:
+        return ET.fromstring(urdf).get("name") or "robot"
+    except ET.ParseError as exc:
+        raise ModelError(f"source: not valid URDF XML: {exc}", field="source") from exc
