@@ -12,7 +12,9 @@ class UnknownSolver(QpikError, LookupError):
 
     code = "unknown_solver"
 
-    def __init__(self, name: str, known: list[str] | tuple[str, ...], field: str = "solver") -> None:
+    def __init__(
+        self, name: str, known: list[str] | tuple[str, ...], field: str = "solver"
+    ) -> None:
         super().__init__(
             f"{field}: unknown or unavailable solver {name!r}; expected one of {sorted(known)}",
             field=field,
