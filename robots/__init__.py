@@ -11,6 +11,7 @@ from .errors import (
 )
 from .jacobian import JointAxes, geometric_jacobian
 from .loader import load_urdf
+from .mujoco_model import mujoco_model
 from .robot import Robot
 from .singularity import SingularityAnalysis, analyze
 
@@ -29,4 +30,5 @@ __all__ = [
     "geometric_jacobian",
     "load",
     "load_urdf",
+    "mujoco_model",
 ]

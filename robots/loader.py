@@ -79,9 +79,10 @@ def _build_model(
     base_frame: str | None,
     locked_joints: Mapping[str, float] | None,
     name: str,
-) -> tuple[pin.Model, str]:
+) -> tuple[pin.Model, str, str, dict[str, float]]:
+    urdf = _bounded_continuous_joints(urdf)
     try:
-        full = pin.buildModelFromXML(_bounded_continuous_joints(urdf))
+        full = pin.buildModelFromXML(urdf)
     except (RuntimeError, ValueError) as exc:
         raise ModelError(f"source: Pinocchio cannot build the URDF: {exc}", field="source") from exc
     if full.nq != full.nv:
@@ -115,7 +116,8 @@ def _build_model(
             to_lock.append(joint_id)
     model = pin.buildReducedModel(full, to_lock, q_lock) if to_lock else full
     model.name = name
-    return model, base_name
+    locked_values = {full.names[j]: float(q_lock[full.joints[j].idx_q]) for j in to_lock}
+    return model, base_name, urdf, locked_values
 
 
 def load_urdf(
@@ -142,8 +144,17 @@ def load_urdf(
     """
     urdf = _read_source(source)
     robot_name = name or _urdf_name(urdf)
-    model, base_name = _build_model(urdf, tip_frame, base_frame, locked_joints, robot_name)
-    return Robot(model, name=robot_name, tip_frame=tip_frame, base_frame=base_name)
+    model, base_name, chain_urdf, locked = _build_model(
+        urdf, tip_frame, base_frame, locked_joints, robot_name
+    )
+    return Robot(
+        model,
+        name=robot_name,
+        tip_frame=tip_frame,
+        base_frame=base_name,
+        urdf=chain_urdf,
+        locked_joints=locked,
+    )
 
 
 def _urdf_name(urdf: str) -> str:

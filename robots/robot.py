@@ -50,6 +50,9 @@ class Robot:
         tip_frame, base_frame: Default tip frame and the frame of expression.
         frames: Names of all frames of the model.
         prismatic: ``(dof,)`` True where the joint is prismatic.
+        urdf: The URDF text the model was built from (continuous joints
+            already bounded), or None.
+        locked_joints: Values [rad or m] of the joints locked off the chain.
     """
 
     def __init__(
@@ -60,8 +63,12 @@ class Robot:
         tip_frame: str,
         base_frame: str,
         backend: str = "pinocchio",
+        urdf: str | None = None,
+        locked_joints: dict[str, float] | None = None,
     ) -> None:
         self.name = name
+        self.urdf = urdf
+        self.locked_joints = dict(locked_joints or {})
         self.model = model
         self.backend = backend
         self.data = model.createData()
@@ -126,6 +133,8 @@ class Robot:
             tip_frame=self.tip_frame,
             base_frame=self.base_frame,
             backend=self.backend,
+            urdf=self.urdf,
+            locked_joints=self.locked_joints,
         )
 
     def check_configuration(self, q: object, field: str = "q") -> np.ndarray:
