@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from qpik.robots import Robot, available, load
 
 ROBOT_NAMES = available()
