@@ -7,7 +7,8 @@ How URDF details are handled (also in ``docs/robots.md``):
 * A ``continuous`` joint becomes a ``revolute`` joint with range [-pi, pi]
   (every orientation of it stays reachable, and ``q`` keeps one number per joint).
 * A joint whose URDF velocity limit is missing or zero gets ``inf``: no
-  velocity limit is applied to it.
+  velocity limit is applied to it. (urdfdom rejects a ``<limit>`` without a
+  ``velocity`` attribute; qpik fills in 0, meaning none, before parsing.)
 * Joints that are not on the chain from ``base_frame`` to ``tip_frame`` are
   locked (``pinocchio.buildReducedModel``) at the value given in
   ``locked_joints``, else at 0 clipped into the joint's range.
@@ -41,20 +42,25 @@ def _read_source(source: str | os.PathLike[str]) -> str:
         raise ModelError(f"source: cannot read URDF file {text!r}: {exc}", field="source") from exc
 
 
-def _bounded_continuous_joints(urdf: str) -> str:
+def _normalise_joints(urdf: str) -> str:
+    """Bound continuous joints and give every ``<limit>`` the attributes urdfdom insists on."""
     try:
         root = ET.fromstring(urdf)
     except ET.ParseError as exc:
         raise ModelError(f"source: not valid URDF XML: {exc}", field="source") from exc
+    for limit in root.iter("limit"):
+        for attribute in ("velocity", "effort"):
+            if limit.get(attribute) is None:
+                limit.set(attribute, "0")
     for joint in root.iter("joint"):
         if joint.get("type") != "continuous":
             continue
         joint.set("type", "revolute")
-        limit = joint.find("limit")
-        if limit is None:
-            limit = ET.SubElement(joint, "limit", {"effort": "0", "velocity": "0"})
-        limit.set("lower", repr(CONTINUOUS_RANGE[0]))
-        limit.set("upper", repr(CONTINUOUS_RANGE[1]))
+        bounds = joint.find("limit")
+        if bounds is None:
+            bounds = ET.SubElement(joint, "limit", {"effort": "0", "velocity": "0"})
+        bounds.set("lower", repr(CONTINUOUS_RANGE[0]))
+        bounds.set("upper", repr(CONTINUOUS_RANGE[1]))
     return ET.tostring(root, encoding="unicode")
 
 
@@ -80,7 +86,7 @@ def _build_model(
     locked_joints: Mapping[str, float] | None,
     name: str,
 ) -> tuple[pin.Model, str, str, dict[str, float]]:
-    urdf = _bounded_continuous_joints(urdf)
+    urdf = _normalise_joints(urdf)
     try:
         full = pin.buildModelFromXML(urdf)
     except (RuntimeError, ValueError) as exc:

@@ -276,6 +276,9 @@ class Robot:
         joints = self.joint_axes(q)
         pose = self.fk(q, frame)
         J = geometric_jacobian(joints, pose[:3, 3])
+        # Joints downstream of the frame's body do not move it: zero columns.
+        carriers = set(self.model.supports[self.model.frames[self.frame_id(frame)].parentJoint])
+        J[:, [i for i in range(self.dof) if i + 1 not in carriers]] = 0.0
         if reference == "world":
             return shift_reference_point(-pose[:3, 3]) @ J
         if reference == "local":

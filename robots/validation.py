@@ -16,11 +16,14 @@ from .errors import InvalidInput
 ROTATION_TOLERANCE = 1e-6
 
 
-def _describe(value: Any) -> str:
+def _describe(value: Any, array: np.ndarray | None = None) -> str:
+    """Say what a bad input was: a flat list by its length, anything else by its shape."""
+    if isinstance(value, (list, tuple)) and (array is None or array.ndim == 1):
+        return f"{type(value).__name__} of length {len(value)}"
+    if array is not None:
+        return f"array of shape {array.shape}"
     if isinstance(value, np.ndarray):
         return f"array of shape {value.shape}"
-    if isinstance(value, (list, tuple)):
-        return f"{type(value).__name__} of length {len(value)}"
     return type(value).__name__
 
 
@@ -41,7 +44,7 @@ def as_vector(value: Any, size: int | None, field: str) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise InvalidInput(field, expected, _describe(value)) from exc
     if array.ndim != 1 or (size is not None and array.shape[0] != size):
-        raise InvalidInput(field, expected, _describe(array))
+        raise InvalidInput(field, expected, _describe(value, array))
     if not np.all(np.isfinite(array)):
         raise InvalidInput(field, expected, "a NaN or Inf entry")
     return array
@@ -58,7 +61,7 @@ def as_matrix(value: Any, shape: tuple[int | None, int | None], field: str) -> n
     if array.ndim != 2 or any(
         s is not None and a != s for a, s in zip(array.shape, shape, strict=True)
     ):
-        raise InvalidInput(field, expected, _describe(array))
+        raise InvalidInput(field, expected, _describe(value, array))
     if not np.all(np.isfinite(array)):
         raise InvalidInput(field, expected, "a NaN or Inf entry")
     return array
