@@ -90,8 +90,10 @@ class SingularValueFilter:
     review and two enhancements", IROS 2012). ``h(s) = s + 2 sigma_0 / (s^2 + nu s + 2)``
     so ``h(s) > s`` and ``h(0) = sigma_0``; for ``nu sigma_0 <= 2`` the minimum of
     ``h`` is ``sigma_0``, hence ``||J_f^+|| <= 1 / sigma_0``. Large ``nu`` keeps
-    ``h(s)`` close to ``s`` above ``sigma_0``. Every singular value is filtered
-    (none truncated), as in the paper.
+    ``h(s)`` close to ``s`` above ``sigma_0``. Singular values at or below the rank
+    tolerance are dropped rather than filtered: their singular vectors are not
+    unique (any basis of the null space will do), so ``1 / h(0)`` would pick an
+    arbitrary motion.
 
     Attributes:
         sigma_0: Smallest filtered singular value.
@@ -474,9 +476,9 @@ def _gains(
     s: np.ndarray, rank: int, lam: float, filtering: SingularValueFilter | None
 ) -> np.ndarray:
     """Return ``g(s_i)``, the inverse gain of each kept singular direction."""
-    if filtering is not None:
-        return 1.0 / filtering.filter(s)
     kept = s[:rank]
+    if filtering is not None:
+        return 1.0 / filtering.filter(kept)
     if lam > 0.0:
         return kept / (kept * kept + lam * lam)
     return 1.0 / kept
