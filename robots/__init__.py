@@ -1,6 +1,6 @@
 """Robot models and the kinematics of velocity: Jacobians, spatial algebra, statics."""
 
-from .catalog import available, load
+from .catalog import BACKENDS, available, load
 from .errors import (
     InvalidInput,
     ModelError,
@@ -12,13 +12,18 @@ from .errors import (
 from .jacobian import JointAxes, geometric_jacobian
 from .loader import load_urdf
 from .mujoco_model import mujoco_model
+from .mujoco_robot import MujocoRobot, load_mjcf
+from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
 from .singularity import SingularityAnalysis, analyze
 
 __all__ = [
+    "BACKENDS",
     "InvalidInput",
     "JointAxes",
     "ModelError",
+    "MujocoRobot",
+    "PinocchioRobot",
     "QpikError",
     "RepresentationSingularity",
     "Robot",
@@ -29,6 +34,7 @@ __all__ = [
     "available",
     "geometric_jacobian",
     "load",
+    "load_mjcf",
     "load_urdf",
     "mujoco_model",
 ]

@@ -7,9 +7,15 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 
-from .errors import ModelError, UnknownRobot
+from .errors import InvalidInput, ModelError, UnknownRobot
 from .loader import load_urdf
+from .mujoco_model import mujoco_model
+from .mujoco_robot import MujocoRobot
+from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
+
+#: The kinematics backends a bundled robot can be loaded with.
+BACKENDS = ("pinocchio", "mujoco")
 
 
 @dataclass(frozen=True)
@@ -72,7 +78,7 @@ def available() -> list[str]:
 
 
 @cache
-def _load_cached(name: str) -> Robot:
+def _load_cached(name: str) -> PinocchioRobot:
     spec = CATALOG[name]
     return load_urdf(
         robots_folder() / spec.urdf,
@@ -83,15 +89,37 @@ def _load_cached(name: str) -> Robot:
     )
 
 
-def load(name: str) -> Robot:
+@cache
+def _mujoco_cached(name: str) -> MujocoRobot:
+    urdf_robot = _load_cached(name)
+    return MujocoRobot(
+        mujoco_model(urdf_robot),
+        name=name,
+        tip_frame=urdf_robot.tip_frame,
+        base_frame=urdf_robot.base_frame,
+        velocity_limits=dict(zip(urdf_robot.joint_names, urdf_robot.velocity_limit, strict=True)),
+    )
+
+
+def load(name: str, backend: str = "pinocchio") -> Robot:
     """Return a bundled robot by name, with its own workspace.
 
-    The model is parsed once per process; each call returns a fresh
-    :class:`Robot` (its own Pinocchio data) on that model.
+    The model is parsed once per process; each call returns a fresh robot
+    (its own workspace) on that model.
+
+    Args:
+        name: One of :func:`available`.
+        backend: ``"pinocchio"`` (the URDF through Pinocchio) or ``"mujoco"``
+            (the same URDF compiled by MuJoCo, computed through mink).
 
     Raises:
         UnknownRobot: ``name`` is not in :func:`available`.
+        InvalidInput: ``backend`` is not one of :data:`BACKENDS`.
     """
     if not isinstance(name, str) or name not in CATALOG:
         raise UnknownRobot(str(name), available())
-    return _load_cached(name).copy()
+    if backend == "pinocchio":
+        return _load_cached(name).copy()
+    if backend == "mujoco":
+        return _mujoco_cached(name).copy()
+    raise InvalidInput("backend", f"one of {list(BACKENDS)}", repr(backend))

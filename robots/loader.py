@@ -25,7 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import InvalidInput, ModelError, UnknownFrame
-from .robot import Robot
+from .pinocchio_robot import PinocchioRobot
 
 #: Range given to continuous joints [rad].
 CONTINUOUS_RANGE = (-math.pi, math.pi)
@@ -132,7 +132,7 @@ def load_urdf(
     base_frame: str | None = None,
     locked_joints: Mapping[str, float] | None = None,
     name: str | None = None,
-) -> Robot:
+) -> PinocchioRobot:
     """Load a serial chain from a URDF path or URDF XML text.
 
     Args:
@@ -153,7 +153,7 @@ def load_urdf(
     model, base_name, chain_urdf, locked = _build_model(
         urdf, tip_frame, base_frame, locked_joints, robot_name
     )
-    return Robot(
+    return PinocchioRobot(
         model,
         name=robot_name,
         tip_frame=tip_frame,

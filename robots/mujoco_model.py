@@ -18,7 +18,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import ModelError
-from .robot import Robot
+from .pinocchio_robot import PinocchioRobot
 
 #: Mass [kg] and principal inertia [kg m^2] given to links without an inertial.
 PLACEHOLDER_MASS = 1e-3
@@ -51,7 +51,7 @@ def _fix_joint(joint: ET.Element, value: float) -> None:
             joint.remove(child)
 
 
-def chain_urdf_for_mujoco(robot: Robot) -> str:
+def chain_urdf_for_mujoco(robot: PinocchioRobot) -> str:
     """Return the robot's URDF with locked joints fixed, meshes stripped, fixed bodies kept."""
     if robot.urdf is None:
         raise ModelError(f"robot {robot.name!r} was not loaded from a URDF", field="robot")
@@ -82,7 +82,7 @@ def chain_urdf_for_mujoco(robot: Robot) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def mujoco_model(robot: Robot) -> mujoco.MjModel:
+def mujoco_model(robot: PinocchioRobot) -> mujoco.MjModel:
     """Return the robot's chain compiled by MuJoCo, a site on every link.
 
     Joint names and order equal ``robot.joint_names``.

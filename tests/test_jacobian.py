@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from qpik.robots import Robot, load_urdf
+from qpik.robots import PinocchioRobot, Robot, load_urdf
 from qpik.robots.spatial import (
     inverse_transform,
     jacobian_at_point,
@@ -24,14 +24,14 @@ PIN_REFERENCES = {
 
 
 def finite_difference_jacobian(robot: Robot, q: np.ndarray, reference: str, h: float = 1e-6):
-    """Central differences of fk on SE(3), through pin.integrate and the log maps."""
+    """Central differences of fk on SE(3), through the log maps."""
     J = np.zeros((6, robot.dof))
     T = robot.fk(q)
     for j in range(robot.dof):
         step = np.zeros(robot.dof)
         step[j] = h
-        T_plus = robot.fk(pin.integrate(robot.model, q, step))
-        T_minus = robot.fk(pin.integrate(robot.model, q, -step))
+        T_plus = robot.fk(robot.integrate(q, step))
+        T_minus = robot.fk(robot.integrate(q, -step))
         if reference == "local":
             # body twist: log of T^-1 T(q +- h), in the frame's own axes
             twist = pin.log6(inverse_transform(T) @ T_plus).vector / (2 * h) - pin.log6(
@@ -51,7 +51,7 @@ def finite_difference_jacobian(robot: Robot, q: np.ndarray, reference: str, h: f
     return J
 
 
-def pinocchio_jacobian_in_base(robot: Robot, q: np.ndarray, reference: str, frame_id: int):
+def pinocchio_jacobian_in_base(robot: PinocchioRobot, q: np.ndarray, reference: str, frame_id: int):
     """Pinocchio's frame Jacobian, its "world" re-expressed in the robot's base frame."""
     J = pin.computeFrameJacobian(robot.model, robot.data, q, frame_id, PIN_REFERENCES[reference])
     transform_base_world = inverse_transform(robot.transform_world_base)
@@ -67,7 +67,8 @@ def configurations(robot: Robot, rng: np.random.Generator, n: int = N_CONFIGURAT
 
 
 @pytest.mark.parametrize("reference", REFERENCES)
-def test_first_principles_jacobian_equals_pinocchio(robot, rng, reference):
+def test_first_principles_jacobian_equals_pinocchio(pin_robot, rng, reference):
+    robot = pin_robot
     worst = 0.0
     for q in configurations(robot, rng):
         ours = robot.geometric_jacobian(q, reference=reference)
@@ -86,8 +87,9 @@ def test_jacobian_equals_finite_differences(robot, rng, reference):
         )
 
 
-def test_jacobian_of_other_frames_matches_finite_differences(robot, rng):
+def test_jacobian_of_other_frames_matches_finite_differences(pin_robot, rng):
     """Any frame of the chain, not only the tip: take the middle joint's body."""
+    robot = pin_robot
     frame = robot.model.frames[
         [i for i, f in enumerate(robot.model.frames) if f.parentJoint == robot.dof // 2 + 1][-1]
     ].name
@@ -162,15 +164,18 @@ def test_world_jacobian_is_the_adjoint_of_the_local_one(robot, rng):
         )
 
 
-def test_moving_the_reference_point_matches_a_rigidly_attached_frame(robot, rng):
+def test_moving_the_reference_point_matches_a_rigidly_attached_frame(pin_robot, rng):
     """A frame attached to the tip at an offset: its Jacobian is the shifted tip Jacobian."""
+    robot = pin_robot
     model = pin.Model(robot.model)
     tip = model.frames[robot.frame_id(None)]
     offset = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.2)
     model.addFrame(
         pin.Frame("attached", tip.parentJoint, tip.placement * offset, pin.FrameType.OP_FRAME)
     )
-    attached = Robot(model, name="attached", tip_frame="attached", base_frame=robot.base_frame)
+    attached = PinocchioRobot(
+        model, name="attached", tip_frame="attached", base_frame=robot.base_frame
+    )
     for q in configurations(robot, rng, 10):
         r = attached.fk(q)[:3, 3] - robot.fk(q)[:3, 3]
         np.testing.assert_allclose(
@@ -205,3 +210,8 @@ def test_base_frame_other_than_the_root(rng):
                 shifted.jacobian(q, reference=reference),
                 atol=1e-12,
             )
+
+
+def test_integrate_is_pinocchio_integrate(pin_robot, rng):
+    q, dq = pin_robot.random(rng), rng.normal(size=pin_robot.dof)
+    np.testing.assert_allclose(pin_robot.integrate(q, dq), pin.integrate(pin_robot.model, q, dq))

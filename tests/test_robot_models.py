@@ -48,7 +48,7 @@ def test_panda_chain(panda):
 
 
 def test_every_robot_has_consistent_facts(robot, rng):
-    assert len(robot.joint_names) == robot.dof == robot.model.nq == robot.model.nv
+    assert len(robot.joint_names) == robot.dof
     assert robot.tip_frame in robot.frames and robot.base_frame in robot.frames
     assert np.all(robot.lower < robot.upper)
     assert np.all(robot.velocity_limit > 0)

@@ -63,8 +63,9 @@ def test_both_torque_computations_agree(robot, rng):
         )
 
 
-def test_torques_equal_pinocchio_rnea_with_an_external_force(robot, rng):
+def test_torques_equal_pinocchio_rnea_with_an_external_force(pin_robot, rng):
     """RNEA at rest without gravity, external force f on the tip body: tau = -J^T f."""
+    robot = pin_robot
     model = pin.Model(robot.model)
     model.gravity = pin.Motion.Zero()
     data = model.createData()

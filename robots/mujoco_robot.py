@@ -1,0 +1,256 @@
+"""``MujocoRobot``: a serial chain's kinematics computed by MuJoCo, through mink.
+
+The same :class:`~qpik.robots.robot.Robot` interface as the Pinocchio
+backend, on a ``mujoco.MjModel`` (from an MJCF file, or a bundled URDF
+compiled by MuJoCo). Frames are the model's sites, bodies and geoms, by name
+(a site wins over a body or geom of the same name, a body over a geom).
+
+What MJCF models do not say:
+
+* velocity limits: MJCF has none. ``load_mjcf(velocity_limits=...)`` gives
+  them by joint name; joints without one get ``inf`` (no velocity limit).
+* position limits: a joint with ``limited="false"`` (or no range) is unlimited
+  (``-inf``/``inf``), and :meth:`Robot.random` samples it in [-pi, pi].
+
+Only hinge and slide joints are supported; free and ball joints raise
+:class:`~qpik.robots.errors.ModelError`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+import mink
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from .errors import InvalidInput, ModelError
+from .jacobian import JointAxes
+from .robot import Robot
+from .spatial import rotation_6d, shift_reference_point
+
+_SITE, _BODY, _GEOM = 0, 1, 2
+
+
+class MujocoRobot(Robot):
+    """A :class:`Robot` computed by MuJoCo on a ``mink.Configuration``.
+
+    Attributes:
+        mj_model: The compiled MuJoCo model (do not modify).
+        configuration: This robot's own ``mink.Configuration`` (holds the ``MjData``).
+    """
+
+    backend = "mujoco"
+
+    def __init__(
+        self,
+        mj_model: mujoco.MjModel,
+        *,
+        name: str,
+        tip_frame: str,
+        base_frame: str | None = None,
+        velocity_limits: Mapping[str, float] | None = None,
+    ) -> None:
+        self.mj_model = mj_model
+        self.configuration = mink.Configuration(mj_model)
+        joint_names, prismatic, lower, upper = _joints(mj_model)
+        velocity = dict(velocity_limits or {})
+        unknown = sorted(set(velocity) - set(joint_names))
+        if unknown:
+            raise InvalidInput("velocity_limits", f"joint names of the model, got {unknown}")
+        self._velocity_limits = velocity
+        self._frames, frame_ids = _index_frames(mj_model)
+        base = base_frame if base_frame is not None else mj_model.body(0).name or "world"
+        if base not in frame_ids:  # the world body may be nameless
+            frame_ids[base] = len(self._frames)
+            self._frames.append((_BODY, 0))
+        super().__init__(
+            name=name,
+            joint_names=joint_names,
+            lower=lower,
+            upper=upper,
+            velocity_limit=np.array([velocity.get(j, np.inf) for j in joint_names]),
+            prismatic=prismatic,
+            frame_ids=frame_ids,
+            tip_frame=tip_frame,
+            base_frame=base,
+        )
+        base_id = self.frame_id(base)
+        if np.any(self.carriers(base_id)):
+            raise ModelError(f"base_frame: {base!r} is moved by joints of the model")
+        self.configuration.update(np.zeros(mj_model.nq))
+        world_base = self._pose_world(base_id)
+        self._rotation_base_world = world_base[:3, :3].T.copy()
+        self._position_base_world = -self._rotation_base_world @ world_base[:3, 3]
+        self._base_is_world = bool(np.array_equal(world_base, np.eye(4)))
+        self._jacp = np.zeros((3, mj_model.nv))
+        self._jacr = np.zeros((3, mj_model.nv))
+        self._pose = np.eye(4)
+
+    def copy(self) -> MujocoRobot:
+        """Return a robot on the same MuJoCo model with its own ``MjData``."""
+        return MujocoRobot(
+            self.mj_model,
+            name=self.name,
+            tip_frame=self.tip_frame,
+            base_frame=self.base_frame,
+            velocity_limits=self._velocity_limits,
+        )
+
+    # -- MuJoCo primitives -------------------------------------------------------------------
+
+    def _pose_world(self, frame_id: int) -> np.ndarray:
+        kind, index = self._frames[frame_id]
+        data = self.configuration.data
+        if kind == _SITE:
+            position, rotation = data.site_xpos[index], data.site_xmat[index]
+        elif kind == _BODY:
+            position, rotation = data.xpos[index], data.xmat[index]
+        else:
+            position, rotation = data.geom_xpos[index], data.geom_xmat[index]
+        pose = np.eye(4)
+        pose[:3, :3] = rotation.reshape(3, 3)
+        pose[:3, 3] = position
+        return pose
+
+    def _to_base(self, pose_world: np.ndarray) -> np.ndarray:
+        if self._base_is_world:
+            return pose_world
+        pose = np.eye(4)
+        pose[:3, :3] = self._rotation_base_world @ pose_world[:3, :3]
+        pose[:3, 3] = self._rotation_base_world @ pose_world[:3, 3] + self._position_base_world
+        return pose
+
+    def unchecked_pose(self, q: np.ndarray, frame_id: int) -> np.ndarray:
+        """Return the pose of a frame in the base frame (``mj_kinematics`` through mink)."""
+        self.configuration.update(q)
+        return self._to_base(self._pose_world(frame_id))
+
+    def unchecked_jacobian_and_pose(
+        self, q: np.ndarray, frame_id: int, reference: pin.ReferenceFrame
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(pose, J)`` from ``mj_jacSite`` / ``mj_jacBody`` / ``mj_jacGeom``.
+
+        MuJoCo gives the frame origin's velocity in world axes (``world_aligned``);
+        the other references follow by the transforms of :mod:`qpik.robots.spatial`.
+        """
+        self.configuration.update(q)
+        kind, index = self._frames[frame_id]
+        data = self.configuration.data
+        jac = (mujoco.mj_jacSite, mujoco.mj_jacBody, mujoco.mj_jacGeom)[kind]
+        jac(self.mj_model, data, self._jacp, self._jacr, index)
+        J = np.vstack(
+            [self._rotation_base_world @ self._jacp, self._rotation_base_world @ self._jacr]
+        )
+        pose = self._to_base(self._pose_world(frame_id))
+        if reference == pin.ReferenceFrame.LOCAL:
+            J = rotation_6d(pose[:3, :3].T) @ J
+        elif reference == pin.ReferenceFrame.WORLD:
+            J = shift_reference_point(-pose[:3, 3]) @ J
+        return pose, J
+
+    def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
+        """Return the joint axes from MuJoCo's ``xaxis`` and ``xanchor``."""
+        self.configuration.update(q)
+        data = self.configuration.data
+        axes = data.xaxis[: self.dof] @ self._rotation_base_world.T
+        origins = data.xanchor[: self.dof] @ self._rotation_base_world.T + self._position_base_world
+        return JointAxes(axes=axes, origins=origins, prismatic=self.prismatic.copy())
+
+    def carriers(self, frame_id: int) -> np.ndarray:
+        """Return the mask of joints on the path from the world to the frame's body."""
+        kind, index = self._frames[frame_id]
+        model = self.mj_model
+        if kind == _SITE:
+            body = int(model.site_bodyid[index])
+        elif kind == _GEOM:
+            body = int(model.geom_bodyid[index])
+        else:
+            body = index
+        ancestors = set()
+        while body != 0:
+            ancestors.add(int(body))
+            body = model.body_parentid[body]
+        return np.array([int(model.jnt_bodyid[j]) in ancestors for j in range(self.dof)])
+
+
+def _joints(model: mujoco.MjModel) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
+    names, prismatic, lower, upper = [], [], [], []
+    for j in range(model.njnt):
+        joint = model.joint(j)
+        kind = int(model.jnt_type[j])
+        if kind not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            raise ModelError(
+                f"joint {joint.name!r}: free and ball joints are not supported, "
+                "only hinge and slide",
+                field="source",
+            )
+        if model.jnt_qposadr[j] != j or model.jnt_dofadr[j] != j:
+            raise ModelError(f"joint {joint.name!r}: joints must be in qpos order", field="source")
+        names.append(joint.name)
+        prismatic.append(kind == mujoco.mjtJoint.mjJNT_SLIDE)
+        limited = bool(model.jnt_limited[j]) and model.jnt_range[j, 0] < model.jnt_range[j, 1]
+        lower.append(model.jnt_range[j, 0] if limited else -np.inf)
+        upper.append(model.jnt_range[j, 1] if limited else np.inf)
+    return tuple(names), np.array(prismatic, bool), np.array(lower), np.array(upper)
+
+
+def _index_frames(model: mujoco.MjModel) -> tuple[list[tuple[int, int]], dict[str, int]]:
+    frames: list[tuple[int, int]] = []
+    ids: dict[str, int] = {}
+    for kind, count, accessor in (
+        (_SITE, model.nsite, model.site),
+        (_BODY, model.nbody, model.body),
+        (_GEOM, model.ngeom, model.geom),
+    ):
+        for index in range(count):
+            name = accessor(index).name
+            if name and name not in ids:
+                ids[name] = len(frames)
+                frames.append((kind, index))
+    return frames, ids
+
+
+def load_mjcf(
+    source: str | os.PathLike[str],
+    tip_frame: str,
+    base_frame: str | None = None,
+    velocity_limits: Mapping[str, float] | None = None,
+    name: str | None = None,
+) -> MujocoRobot:
+    """Load a MuJoCo (MJCF) model as a :class:`MujocoRobot`.
+
+    Args:
+        source: Path to an ``.xml`` file, or the MJCF text itself.
+        tip_frame: Site, body or geom at the end of the chain.
+        base_frame: Body or site in which poses are expressed (default: the world body).
+        velocity_limits: Joint velocity limits [rad/s or m/s] by joint name
+            (MJCF has none; default: unlimited).
+        name: Robot name (default: the model's name).
+
+    Raises:
+        ModelError: MuJoCo cannot compile the model, or it has free or ball joints.
+        UnknownFrame: ``tip_frame`` or ``base_frame`` does not exist.
+    """
+    text = str(source)
+    try:
+        if text.lstrip().startswith("<"):
+            model = mujoco.MjModel.from_xml_string(text)
+        else:
+            model = mujoco.MjModel.from_xml_path(text)
+    except ValueError as exc:
+        raise ModelError(f"source: MuJoCo cannot compile the model: {exc}", field="source") from exc
+    return MujocoRobot(
+        model,
+        name=name or _model_name(model),
+        tip_frame=tip_frame,
+        base_frame=base_frame,
+        velocity_limits=velocity_limits,
+    )
+
+
+def _model_name(model: mujoco.MjModel) -> str:
+    raw = bytes(model.names)
+    return raw[: raw.index(b"\0")].decode() or "mujoco"

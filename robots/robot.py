@@ -1,0 +1,232 @@
+"""``Robot``: the kinematics interface of one serial chain, whatever computes it.
+
+Two backends implement it: :class:`~qpik.robots.pinocchio_robot.PinocchioRobot`
+(URDF through Pinocchio, the default) and
+:class:`~qpik.robots.mujoco_robot.MujocoRobot` (MJCF or URDF through MuJoCo and
+mink). The solvers and the service see only this interface.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import InvalidInput, UnknownFrame
+from .jacobian import JointAxes, geometric_jacobian
+from .spatial import rotation_6d, shift_reference_point
+from .validation import as_vector
+
+Reference = Literal["world", "local", "world_aligned"]
+
+#: The three references, named as Pinocchio names them (both backends take these).
+REFERENCES: dict[str, pin.ReferenceFrame] = {
+    "world": pin.ReferenceFrame.WORLD,
+    "local": pin.ReferenceFrame.LOCAL,
+    "world_aligned": pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
+}
+
+#: Range sampled by :meth:`Robot.random` for a joint without position limits [rad or m].
+UNBOUNDED_SAMPLING_RANGE = np.pi
+
+
+class Robot(abc.ABC):
+    """Kinematics of one serial chain from ``base_frame`` to ``tip_frame``.
+
+    Every pose and Jacobian is expressed in ``base_frame`` ("world" below means
+    the base frame). A robot owns its backend's workspace, so it is not safe
+    to use from two threads at once: give each thread its own :meth:`copy`.
+
+    Attributes:
+        name: Robot name.
+        backend: ``"pinocchio"`` or ``"mujoco"``.
+        dof: Number of joints (one coordinate each).
+        joint_names: Joint names, in ``q`` order.
+        lower, upper: Position limits [rad or m]; ``-inf`` / ``inf`` where unlimited.
+        velocity_limit: Velocity limits [rad/s or m/s]; ``inf`` where the model has none.
+        tip_frame, base_frame: Default tip frame and the frame of expression.
+        frames: Names of all frames of the model.
+        prismatic: ``(dof,)`` True where the joint is prismatic.
+    """
+
+    backend: str
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        joint_names: tuple[str, ...],
+        lower: np.ndarray,
+        upper: np.ndarray,
+        velocity_limit: np.ndarray,
+        prismatic: np.ndarray,
+        frame_ids: dict[str, int],
+        tip_frame: str,
+        base_frame: str,
+    ) -> None:
+        self.name = name
+        self.joint_names = joint_names
+        self.dof = len(joint_names)
+        self.lower = np.array(lower, dtype=float)
+        self.upper = np.array(upper, dtype=float)
+        unlimited = ~(self.lower < self.upper)
+        self.lower[unlimited] = -np.inf
+        self.upper[unlimited] = np.inf
+        velocity = np.array(velocity_limit, dtype=float)
+        self.velocity_limit = np.where(velocity > 0.0, velocity, np.inf)
+        self.prismatic = np.array(prismatic, dtype=bool)
+        self._frame_ids = dict(frame_ids)
+        self.frames: tuple[str, ...] = tuple(frame_ids)
+        self.tip_frame = tip_frame
+        self.base_frame = base_frame
+        self._tip_id = self.frame_id(tip_frame, field="tip_frame")
+        self.frame_id(base_frame, field="base_frame")
+
+    # -- what a backend provides ---------------------------------------------------------------
+
+    @abc.abstractmethod
+    def copy(self) -> Robot:
+        """Return a robot on the same model with its own workspace (for another thread)."""
+
+    @abc.abstractmethod
+    def unchecked_pose(self, q: np.ndarray, frame_id: int) -> np.ndarray:
+        """Return the 4x4 pose of a frame in the base frame for a validated ``q``."""
+
+    @abc.abstractmethod
+    def unchecked_jacobian_and_pose(
+        self, q: np.ndarray, frame_id: int, reference: pin.ReferenceFrame
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(pose, J)`` for an already validated ``q`` and frame id.
+
+        For callers that checked their input once (the solvers' inner loops).
+        The returned arrays may be the workspace's own: copy them to keep them.
+        """
+
+    @abc.abstractmethod
+    def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
+        """Return each joint's axis and origin in the base frame for a validated ``q``."""
+
+    @abc.abstractmethod
+    def carriers(self, frame_id: int) -> np.ndarray:
+        """Return a ``(dof,)`` mask of the joints whose motion moves the frame."""
+
+    # -- shared by every backend ---------------------------------------------------------------
+
+    def frame_id(self, frame: str | None, field: str = "frame") -> int:
+        """Return the backend's id of ``frame`` (None: the tip frame).
+
+        Raises:
+            UnknownFrame: The model has no frame of that name.
+        """
+        if frame is None:
+            return self._tip_id
+        try:
+            return self._frame_ids[frame]
+        except (KeyError, TypeError) as exc:
+            raise UnknownFrame(str(frame), self.name, field=field) from exc
+
+    def check_configuration(self, q: object, field: str = "q") -> np.ndarray:
+        """Return ``q`` as a finite vector of length ``dof`` or raise :class:`InvalidInput`."""
+        return as_vector(q, self.dof, field)
+
+    @staticmethod
+    def check_reference(reference: str, field: str = "reference") -> pin.ReferenceFrame:
+        """Return the reference's enum or raise :class:`InvalidInput`."""
+        try:
+            return REFERENCES[reference]
+        except (KeyError, TypeError) as exc:
+            raise InvalidInput(field, f"one of {sorted(REFERENCES)}", repr(reference)) from exc
+
+    def neutral(self) -> np.ndarray:
+        """Return the zero configuration, clipped into the limits."""
+        return np.clip(np.zeros(self.dof), self.lower, self.upper)
+
+    def middle(self) -> np.ndarray:
+        """Return the middle of each joint range (0 for an unlimited joint)."""
+        finite = np.isfinite(self.lower) & np.isfinite(self.upper)
+        return np.where(finite, 0.5 * (self.lower + self.upper), 0.0)
+
+    def random(self, rng: np.random.Generator) -> np.ndarray:
+        """Return a configuration drawn uniformly within the position limits.
+
+        Unlimited joints are sampled in ``[-pi, pi]``.
+        """
+        lower = np.where(np.isfinite(self.lower), self.lower, -UNBOUNDED_SAMPLING_RANGE)
+        upper = np.where(np.isfinite(self.upper), self.upper, UNBOUNDED_SAMPLING_RANGE)
+        return rng.uniform(lower, upper)
+
+    @staticmethod
+    def integrate(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Return ``q (+) dq``; every supported joint has one Euclidean coordinate: ``q + dq``."""
+        return q + dq
+
+    def fk(self, q: object, frame: str | None = None) -> np.ndarray:
+        """Return the 4x4 pose of ``frame`` (default: tip) in the base frame [m].
+
+        Raises:
+            InvalidInput: ``q`` has the wrong length or a non-finite entry.
+            UnknownFrame: No such frame.
+        """
+        q = self.check_configuration(q)
+        return self.unchecked_pose(q, self.frame_id(frame)).copy()
+
+    def fk_many(self, q: object, frames: list[str]) -> dict[str, np.ndarray]:
+        """Return the poses of several frames in the base frame."""
+        q = self.check_configuration(q)
+        ids = [self.frame_id(f, field="frames") for f in frames]
+        return {f: self.unchecked_pose(q, i).copy() for f, i in zip(frames, ids, strict=True)}
+
+    def jacobian(
+        self, q: object, frame: str | None = None, reference: Reference = "world_aligned"
+    ) -> np.ndarray:
+        """Return the 6 x dof frame Jacobian, rows linear then angular.
+
+        ``reference`` has Pinocchio's meaning with the base frame as "world":
+
+        * ``world_aligned``: velocity of the frame origin, base axes;
+        * ``local``: velocity of the frame origin, the frame's own axes;
+        * ``world``: spatial velocity, i.e. of the point at the base origin, base axes.
+
+        Computed by the backend (fast); :meth:`geometric_jacobian` is the
+        first-principles computation the tests hold it against.
+        """
+        J, _ = self.jacobian_and_pose(q, frame, reference)
+        return J
+
+    def jacobian_and_pose(
+        self, q: object, frame: str | None = None, reference: Reference = "world_aligned"
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(J, pose)`` of ``frame`` from one kinematics pass."""
+        enum = self.check_reference(reference)
+        q = self.check_configuration(q)
+        pose, J = self.unchecked_jacobian_and_pose(q, self.frame_id(frame), enum)
+        return J.copy(), pose.copy()
+
+    def joint_axes(self, q: object) -> JointAxes:
+        """Return each joint's axis ``z_{i-1}`` and origin ``p_{i-1}`` in the base frame."""
+        return self.unchecked_joint_axes(self.check_configuration(q))
+
+    def geometric_jacobian(
+        self, q: object, frame: str | None = None, reference: Reference = "world_aligned"
+    ) -> np.ndarray:
+        """Return the frame Jacobian built column by column from the joint axes.
+
+        ``[z x (p - o); z]`` per revolute joint, ``[z; 0]`` per prismatic joint
+        (see :mod:`qpik.robots.jacobian`), zero for joints downstream of the
+        frame, then changed to ``reference``: ``world`` moves the reference
+        point to the base origin (``[[I, -[r x]], [0, I]]`` with ``r = -p``),
+        ``local`` rotates the axes into the frame (``blockdiag(R^T, R^T)``).
+        """
+        self.check_reference(reference)
+        q = self.check_configuration(q)
+        frame_id = self.frame_id(frame)
+        pose = self.unchecked_pose(q, frame_id).copy()
+        J = geometric_jacobian(self.unchecked_joint_axes(q), pose[:3, 3])
+        J[:, ~self.carriers(frame_id)] = 0.0
+        if reference == "world":
+            return shift_reference_point(-pose[:3, 3]) @ J
+        if reference == "local":
+            return rotation_6d(pose[:3, :3].T) @ J
+        return J
