@@ -1,6 +1,6 @@
 """Differential inverse kinematics: closed form, QP formulation, tasks, limits, backends."""
 
-from . import closed_form
+from . import closed_form, secondary
 from .closed_form import (
     AdaptiveDamping,
     ClosedFormResult,
@@ -20,4 +20,5 @@ __all__ = [
     "UnknownSolver",
     "closed_form",
     "pose_error",
+    "secondary",
 ]
