@@ -26,7 +26,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from qpik.robots.errors import InvalidInput
@@ -44,6 +44,9 @@ EXISTENCE_RTOL = 1e-9
 BLOW_UP_NORM = 1e6
 
 _EPS = float(np.finfo(float).eps)
+
+#: ``(S, S^-1)`` with ``S^T S = W``: vectors for a diagonal weight, else matrices.
+WeightFactor = tuple[np.ndarray, np.ndarray]
 
 
 # -- regularisation rules --------------------------------------------------------------------
@@ -237,29 +240,58 @@ def solve(
     _check_scalar(damping, "damping", positive=False)
     _check_regularisation(damping, adaptive, filtering)
     tol_given = _check_tolerance(rank_tolerance)
-    task = _weight_factor(task_weights, m, "task_weights")
-    joint = _weight_factor(joint_weights, n, "joint_weights")
+    task = weight_factor(task_weights, m, "task_weights")
+    joint = weight_factor(joint_weights, n, "joint_weights")
     q0 = None if dq0 is None else as_vector(dq0, n, "dq0")
+    return solve_checked(
+        J,
+        dx,
+        damping=float(damping),
+        dq0=q0,
+        task=task,
+        joint=joint,
+        adaptive=adaptive,
+        filtering=filtering,
+        rank_tolerance=tol_given,
+    )
 
-    J_scaled = _scale(J, task, joint)
+
+def solve_checked(
+    J: np.ndarray,
+    dx: np.ndarray,
+    *,
+    damping: float,
+    dq0: np.ndarray | None,
+    task: WeightFactor | None,
+    joint: WeightFactor | None,
+    adaptive: AdaptiveDamping | None,
+    filtering: SingularValueFilter | None,
+    rank_tolerance: float | None,
+) -> ClosedFormResult:
+    """:func:`solve` for arguments already checked (the iterative solvers' inner loop).
+
+    ``task`` and ``joint`` are weight factors from :func:`weight_factor`.
+    """
+    m, n = J.shape
     b = dx if task is None else _left(task[0], dx)
-    U, s, Vt = np.linalg.svd(J_scaled)
-    tol = _tolerance(s, m, n, tol_given)
-    rank = int(np.count_nonzero(s > tol))
-    lam = adaptive.damping(float(s[-1])) if adaptive is not None else float(damping)
-    c = U.T @ b
-
-    gains = _gains(s, rank, lam, filtering)
-    k = gains.size
-    y = Vt[:k].T @ (gains * c[:k])
+    svd = _svd_solve(
+        _scale(J, task, joint),
+        b,
+        tolerance=rank_tolerance,
+        damping=damping,
+        adaptive=adaptive,
+        filtering=filtering,
+        full_matrices=True,
+    )
+    y, s, Vt, c, rank, lam = svd.y, svd.s, svd.Vt, svd.c, svd.rank, svd.damping
     N_scaled = Vt[rank:].T @ Vt[rank:]
     if joint is None:
         dq, projector = y, N_scaled
     else:
         dq = _left(joint[1], y)
         projector = _left(joint[1], _right(N_scaled, joint[0]))
-    if q0 is not None:
-        dq = dq + projector @ q0
+    if dq0 is not None:
+        dq = dq + projector @ dq0
 
     outside = float(np.linalg.norm(c[rank:])) if rank < m else 0.0
     exists = outside <= EXISTENCE_RTOL * float(np.linalg.norm(b))
@@ -276,10 +308,50 @@ def solve(
         residual=residual,
         damping=lam,
         singular_values=s,
-        tolerance=tol,
+        tolerance=svd.tolerance,
         projector=projector,
         filtered=filtering is not None,
     )
+
+
+def step_checked(
+    J: np.ndarray,
+    dx: np.ndarray,
+    *,
+    damping: float = 0.0,
+    adaptive: AdaptiveDamping | None = None,
+    task: WeightFactor | None = None,
+) -> np.ndarray:
+    """Return only ``dq = J^# dx`` of :func:`solve` for checked arguments (no null space).
+
+    The lean path of the iterative solvers: no projector, no existence test, no
+    result object. With a fixed ``damping > 0`` it solves the regularised normal
+    equation directly, ``J^T (J J^T + lambda^2 I)^-1 dx`` (m <= n) or
+    ``(J^T J + lambda^2 I)^-1 J^T dx`` (m > n): the matrix is positive definite,
+    with condition number at most ``1 + (sigma_max / lambda)^2``. Otherwise one
+    thin SVD, as in :func:`solve`.
+    """
+    b = dx if task is None else _left(task[0], dx)
+    J_scaled = J if task is None else _left(task[0], J)
+    if adaptive is None and damping > 0.0:
+        m, n = J_scaled.shape
+        lam2 = damping * damping
+        if m <= n:
+            A = J_scaled @ J_scaled.T
+            A.flat[:: m + 1] += lam2
+            return J_scaled.T @ np.linalg.solve(A, b)
+        A = J_scaled.T @ J_scaled
+        A.flat[:: n + 1] += lam2
+        return np.linalg.solve(A, J_scaled.T @ b)
+    return _svd_solve(
+        J_scaled,
+        b,
+        tolerance=None,
+        damping=damping,
+        adaptive=adaptive,
+        filtering=None,
+        full_matrices=False,
+    ).y
 
 
 def pseudo_inverse(
@@ -306,8 +378,8 @@ def pseudo_inverse(
     _check_scalar(damping, "damping", positive=False)
     _check_regularisation(damping, adaptive, filtering)
     tol_given = _check_tolerance(rank_tolerance)
-    task = _weight_factor(task_weights, m, "task_weights")
-    joint = _weight_factor(joint_weights, n, "joint_weights")
+    task = weight_factor(task_weights, m, "task_weights")
+    joint = weight_factor(joint_weights, n, "joint_weights")
     U, s, Vt = np.linalg.svd(_scale(J, task, joint), full_matrices=False)
     tol = _tolerance(s, m, n, tol_given)
     rank = int(np.count_nonzero(s > tol))
@@ -397,20 +469,24 @@ def solve_prioritized(
             ranks.append(0)
             lambdas.append(0.0)
             continue
-        U, s, Vt = np.linalg.svd(P)
         if tol_given is None:
             tol = max(m_k, n) * _EPS * float(np.linalg.norm(J_k))
         else:
             tol = tol_given
-        rank = int(np.count_nonzero(s > tol))
-        lam = adaptive.damping(float(s[-1])) if adaptive is not None else float(damping)
-        gains = _gains(s, rank, lam, None)
-        k = gains.size
-        step = Vt[:k].T @ (gains * (U[:, :k].T @ (dx_k - J_k @ dq)))
+        svd = _svd_solve(
+            P,
+            dx_k - J_k @ dq,
+            tolerance=tol,
+            damping=float(damping),
+            adaptive=adaptive,
+            filtering=None,
+            full_matrices=True,
+        )
+        step, rank, Vt = svd.y, svd.rank, svd.Vt
         dq = dq + (step if Z is None else Z @ step)
         Z = Vt[rank:].T if Z is None else Z @ Vt[rank:].T
         ranks.append(rank)
-        lambdas.append(lam)
+        lambdas.append(svd.damping)
 
     projector = np.eye(n) if Z is None else Z @ Z.T
     residuals = tuple(float(np.linalg.norm(J_k @ dq - dx_k)) for J_k, dx_k in checked)
@@ -472,6 +548,41 @@ def _tolerance(s: np.ndarray, m: int, n: int, given: float | None) -> float:
     return float(max(m, n) * _EPS * s[0]) if given is None else given
 
 
+class _SVDSolution(NamedTuple):
+    """One SVD ``A = U diag(s) V^T`` and the solution ``y = V diag(g(s)) U^T b`` it gives."""
+
+    y: np.ndarray
+    s: np.ndarray
+    Vt: np.ndarray
+    c: np.ndarray  # U^T b
+    tolerance: float
+    rank: int
+    damping: float
+
+
+def _svd_solve(
+    A: np.ndarray,
+    b: np.ndarray,
+    *,
+    tolerance: float | None,
+    damping: float,
+    adaptive: AdaptiveDamping | None,
+    filtering: SingularValueFilter | None,
+    full_matrices: bool,
+) -> _SVDSolution:
+    """Solve ``A y = b`` through one SVD: truncated, damped, adaptive or filtered."""
+    U, s, Vt = np.linalg.svd(A, full_matrices=full_matrices)
+    m, n = A.shape
+    tol = _tolerance(s, m, n, tolerance)
+    rank = int(np.count_nonzero(s > tol))
+    lam = adaptive.damping(float(s[-1])) if adaptive is not None else damping
+    c = U.T @ b
+    gains = _gains(s, rank, lam, filtering)
+    k = gains.size
+    y = Vt[:k].T @ (gains * c[:k])
+    return _SVDSolution(y=y, s=s, Vt=Vt, c=c, tolerance=tol, rank=rank, damping=lam)
+
+
 def _gains(
     s: np.ndarray, rank: int, lam: float, filtering: SingularValueFilter | None
 ) -> np.ndarray:
@@ -484,10 +595,7 @@ def _gains(
     return 1.0 / kept
 
 
-WeightFactor = tuple[np.ndarray, np.ndarray]
-
-
-def _weight_factor(weights: Any, size: int, field: str) -> WeightFactor | None:
+def weight_factor(weights: Any, size: int, field: str) -> WeightFactor | None:
     """Return ``(S, S^-1)`` with ``S^T S = W``: vectors for a diagonal ``W``, else matrices.
 
     ``S = sqrt(W)`` for a diagonal ``W``, ``S = L^T`` for the Cholesky factor
