@@ -113,15 +113,15 @@ def manipulability_gradient(
         raise InvalidInput("step", "a finite float > 0", repr(step))
     reference = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     gradient = np.empty(robot.dof)
-    for i in range(robot.dof):
-        # Every supported joint has one Euclidean coordinate: q (+) h e_i = q + h e_i.
-        q_plus = q.copy()
-        q_plus[i] += step
-        q_minus = q.copy()
-        q_minus[i] -= step
-        w_plus = manipulability(robot.unchecked_jacobian_and_pose(q_plus, frame_id, reference)[1])
-        w_minus = manipulability(robot.unchecked_jacobian_and_pose(q_minus, frame_id, reference)[1])
-        gradient[i] = (w_plus - w_minus) / (2.0 * step)
+    for i, tangent in enumerate(np.eye(robot.dof) * step):
+        jacobian_plus = robot.unchecked_jacobian_and_pose(
+            robot.integrate(q, tangent), frame_id, reference
+        )[1]
+        w_plus = manipulability(jacobian_plus)
+        jacobian_minus = robot.unchecked_jacobian_and_pose(
+            robot.integrate(q, -tangent), frame_id, reference
+        )[1]
+        gradient[i] = (w_plus - manipulability(jacobian_minus)) / (2.0 * step)
     return gradient
 
 

@@ -174,6 +174,22 @@ def test_damped_least_squares_is_the_regularised_minimiser(m: int, n: int, rank:
         assert np.linalg.norm(result.dq) <= np.linalg.norm(dx) / (2 * lam) + 1e-12
 
 
+@pytest.mark.parametrize(
+    ("m", "n", "rank"), [(6, 7, 6), (6, 7, 4), (6, 6, 6), (6, 5, 5), (3, 7, 3)]
+)
+def test_lean_step_is_the_same_solution(m: int, n: int, rank: int, rng) -> None:
+    J = random_matrix(rng, m, n, rank)
+    dx = rng.standard_normal(m)
+    weights = rng.uniform(0.5, 2.0, m)
+    task = closed_form.weight_factor(weights, m, "task_weights")
+    rule = AdaptiveDamping(10.0, 0.1)
+    for options in ({}, {"damping": 0.05}, {"adaptive": rule}):
+        for task_factor, task_weights in ((None, None), (task, weights)):
+            lean = closed_form.step_checked(J, dx, task=task_factor, **options)
+            full = closed_form.solve(J, dx, task_weights=task_weights, **options)
+            np.testing.assert_allclose(lean, full.dq, rtol=1e-9, atol=1e-10)
+
+
 def test_adaptive_damping_rule() -> None:
     rule = AdaptiveDamping(epsilon=0.1, lambda_max=0.2)
     assert rule.damping(0.1) == 0.0 and rule.damping(0.5) == 0.0
