@@ -180,7 +180,12 @@ def iterative_ik(
     q = _seed(robot, seed)
 
     weights = np.array([w_p] * 3 + [w_o] * 3)[rows]
-    task = closed_form.weight_factor(weights, weights.size, "weights")
+    # Unit weights (the default) scale nothing: skip the weighting in the inner loop.
+    task = (
+        None
+        if np.all(weights == 1.0)
+        else closed_form.weight_factor(weights, weights.size, "weights")
+    )
     solver = _Stepper(
         robot,
         frame_id,
@@ -276,9 +281,17 @@ class _Stepper:
         self.lower = robot.lower
         self.upper = robot.upper
 
-    def evaluate(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
-        """Return ``(J, e, cost, position error, orientation error)`` at ``q``."""
+    def evaluate(
+        self, q: np.ndarray, keep: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+        """Return ``(J, e, cost, position error, orientation error)`` at ``q``.
+
+        ``J`` may be the robot's workspace, overwritten by the next evaluation,
+        unless ``keep`` asks for a copy.
+        """
         pose, J = self.robot.unchecked_jacobian_and_pose(q, self.frame_id, _REFERENCE)
+        if keep and self.all_rows:
+            J = J.copy()
         e = pose_error(pose, self.target)
         position_error = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         orientation_error = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
@@ -286,13 +299,6 @@ class _Stepper:
             J, e = J[self.rows], e[self.rows]
         cost = 0.5 * float(e @ (self.weights * e))
         return J, e, cost, position_error, orientation_error
-
-    def cost(self, q: np.ndarray) -> float:
-        """Return ``1/2 e^T W e`` at ``q`` (one forward kinematics, no Jacobian)."""
-        e = pose_error(self.robot.unchecked_pose(q, self.frame_id), self.target)
-        if not self.all_rows:
-            e = e[self.rows]
-        return 0.5 * float(e @ (self.weights * e))
 
     def measure(self, q: np.ndarray) -> tuple[float, float, float]:
         """Return ``(cost, position error, orientation error)`` at ``q``."""
@@ -325,8 +331,9 @@ class _Stepper:
         check_p, check_o = bool(self.rows[0]), bool(self.rows[3])
         best_q, best_cost = q, math.inf
         reference_cost, since = math.inf, 0
+        current = self.evaluate(q)
         for iteration in range(max_iterations + 1):
-            J, e, cost, position_error, orientation_error = self.evaluate(q)
+            J, e, cost, position_error, orientation_error = current
             if cost < best_cost:
                 best_q, best_cost = q, cost
             if (not check_p or position_error <= tol_p) and (
@@ -346,16 +353,22 @@ class _Stepper:
             dq = _limited(self.step(J, e), step_limit)
             q_next = self.robot.integrate(q, dq)
             outside = (q_next < self.lower) | (q_next > self.upper)
-            clipped = np.clip(q_next, self.lower, self.upper)
+            q_clipped = np.clip(q_next, self.lower, self.upper)
             if self.clamping and outside.any():
-                # Keep whichever of the clamped and the merely clipped step lowers the cost
-                # more: with few free joints the clamped re-solve can be the worse one.
-                clamped = np.clip(
+                # Keep the clamped step if it lowers the cost, else fall back on the merely
+                # clipped one: with few free joints the clamped re-solve can be the worse one.
+                q_clamped = np.clip(
                     self.clamped(q, J, e, q_next, outside, step_limit), self.lower, self.upper
                 )
-                if self.cost(clamped) < self.cost(clipped):
-                    clipped = clamped
-            q = clipped
+                clamped = self.evaluate(q_clamped)
+                if clamped[2] < cost:
+                    q, current = q_clamped, clamped
+                else:
+                    q = q_clipped
+                    current = self.evaluate(q)
+            else:
+                q = q_clipped
+                current = self.evaluate(q)
         return "max_iterations", best_q, max_iterations
 
     def clamped(
