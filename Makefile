@@ -18,6 +18,9 @@ setup: $(STAMP)
 test: setup
 	$(BIN)/python -m pytest
 
+serve: setup
+	$(BIN)/qpik serve
+
 lint: setup
 	$(BIN)/ruff check robots solvers service bench tests
 	@# mypy needs the installed layout (qpik.robots, ...), which the repo folders only map to.

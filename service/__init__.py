@@ -1,3 +1,13 @@
 """The zenoh service: protocol, worker, client and command line."""
 
-__all__: list[str] = []
+from .client import Client, JacobianReply
+from .dispatcher import Dispatcher, Reply
+from .worker import Worker
+
+__all__ = [
+    "Client",
+    "Dispatcher",
+    "JacobianReply",
+    "Reply",
+    "Worker",
+]

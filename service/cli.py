@@ -1,0 +1,261 @@
+"""The ``qpik`` command line: ``serve`` a worker, or query the workers.
+
+::
+
+    qpik serve [--robot NAME | --robot PATH.urdf:TIP_FRAME]... [--mode peer|client|router]
+               [--listen ENDPOINT]... [--connect ENDPOINT]... [--config FILE.json5]
+               [--prefix qpik] [--debug-fault] [--log-level INFO]
+    qpik robots
+    qpik info ROBOT
+    qpik fk ROBOT --q Q1 Q2 ... [--frame FRAME]...
+    qpik jacobian ROBOT --q Q1 Q2 ... [--frame FRAME] [--reference world_aligned]
+    qpik statics ROBOT --q Q1 ... --force FX FY FZ --torque NX NY NZ [--frame FRAME]
+    qpik ik ROBOT --target X Y Z [W QX QY QZ] | --target JSON [--seed Q1 ...] [--method qp]
+    qpik step ROBOT --request FILE|-
+
+The query commands take ``--connect`` (repeatable), ``--config``, ``--prefix``
+and ``--timeout``. Each prints the reply body as JSON on stdout and exits 0;
+an error reply is printed on stderr as ``qpik <command>: <code>: <message>``
+with exit code 1 (2 for a malformed command line, argparse's convention).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from qpik.robots import Robot, available, load, load_urdf
+from qpik.robots.errors import InvalidInput, QpikError
+
+from .config import DEFAULT_PREFIX, MODES, build_config
+from .worker import Worker
+
+logger = logging.getLogger(__name__)
+
+#: Robots ``qpik serve`` serves when no ``--robot`` is given.
+DEFAULT_ROBOTS = ("panda", "ur5")
+
+
+def load_robot(spec: str) -> Robot:
+    """Return the robot of a ``--robot`` value: a bundled name or ``PATH.urdf:TIP_FRAME``.
+
+    Raises:
+        UnknownRobot: Not a bundled name (and not a URDF spec).
+        ModelError, UnknownFrame: The URDF cannot be loaded with that tip frame.
+    """
+    path, colon, tip = spec.rpartition(":")
+    if colon and path.lower().endswith(".urdf"):
+        return load_urdf(Path(path), tip)
+    return load(spec)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qpik", description="Differential inverse kinematics as a QP, served over zenoh."
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    serve = commands.add_parser("serve", help="run a worker until SIGINT or SIGTERM")
+    serve.add_argument(
+        "--robot",
+        action="append",
+        metavar="NAME|PATH.urdf:TIP_FRAME",
+        help=f"robot to serve, repeatable (default: {' '.join(DEFAULT_ROBOTS)}; "
+        f"bundled: {', '.join(available())})",
+    )
+    serve.add_argument("--mode", choices=MODES, help="zenoh mode (default: peer)")
+    serve.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="repeatable; default tcp/127.0.0.1:7447",
+    )
+    serve.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
+    serve.add_argument(
+        "--config", metavar="FILE.json5", help="zenoh config file (instead of the embedded default)"
+    )
+    serve.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: qpik)")
+    serve.add_argument(
+        "--debug-fault",
+        action="store_true",
+        help="also serve <prefix>/<robot>/fault, whose handler raises (tests the internal path)",
+    )
+    serve.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
+
+    def query(name: str, help_text: str) -> argparse.ArgumentParser:
+        sub = commands.add_parser(name, help=help_text)
+        sub.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
+        sub.add_argument("--config", metavar="FILE.json5", help="zenoh config file")
+        sub.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: qpik)")
+        sub.add_argument("--timeout", type=float, default=10.0, help="seconds (default: 10)")
+        if name != "robots":
+            sub.add_argument("robot", metavar="ROBOT")
+        return sub
+
+    query("robots", "list the robots the workers serve")
+    query("info", "joints, limits and frames of a robot")
+    fk = query("fk", "poses of frames at q")
+    fk.add_argument("--q", type=float, nargs="+", required=True, metavar="Q")
+    fk.add_argument("--frame", action="append", metavar="FRAME", help="repeatable; default: tip")
+    jacobian = query("jacobian", "Jacobian and singularity analysis at q")
+    jacobian.add_argument("--q", type=float, nargs="+", required=True, metavar="Q")
+    jacobian.add_argument("--frame")
+    jacobian.add_argument("--reference", choices=("local", "world", "world_aligned"))
+    statics = query("statics", "joint torques balancing a wrench")
+    statics.add_argument("--q", type=float, nargs="+", required=True, metavar="Q")
+    statics.add_argument("--force", type=float, nargs=3, required=True, metavar="F")
+    statics.add_argument("--torque", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar="N")
+    statics.add_argument("--frame")
+    statics.add_argument("--reference", choices=("local", "world", "world_aligned"))
+    ik = query("ik", "a configuration that puts the frame at a target pose")
+    ik.add_argument(
+        "--target",
+        nargs="+",
+        required=True,
+        metavar="V",
+        help="X Y Z [W QX QY QZ] in the base frame, or a JSON pose",
+    )
+    ik.add_argument("--frame")
+    ik.add_argument("--seed", type=float, nargs="+", metavar="Q")
+    ik.add_argument("--method", choices=("qp", "pinv", "dls"))
+    ik.add_argument("--solver")
+    ik.add_argument("--timeout-ms", type=float)
+    step = query("step", "one differential-IK step, request body from a file or stdin")
+    step.add_argument("--request", required=True, metavar="FILE|-")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``qpik`` command line; return the exit code."""
+    args = _parser().parse_args(argv)
+    if args.command == "serve":
+        return _serve(args)
+    try:
+        path, body = _request(args)
+    except QpikError as exc:
+        return _fail(args.command, exc)
+    except OSError as exc:
+        print(f"qpik {args.command}: {exc}", file=sys.stderr)
+        return 1
+    from .client import Client  # the client opens a session: only when querying
+
+    try:
+        with Client(
+            connect=args.connect, config=args.config, timeout=args.timeout, prefix=args.prefix
+        ) as client:
+            if path == "robots":
+                reply: Any = {"robots": client.robots()}
+            else:
+                reply = client.request(path, body)
+    except QpikError as exc:
+        return _fail(args.command, exc)
+    json.dump(reply, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+def _fail(command: str, exc: QpikError) -> int:
+    print(f"qpik {command}: {exc.code}: {exc.message}", file=sys.stderr)
+    return 1
+
+
+def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
+    """Return the key (under the prefix) and body of a query command."""
+    command = args.command
+    if command == "robots":
+        return "robots", None
+    path = f"{args.robot}/{command}"
+    if command == "info":
+        return path, None
+    if command == "fk":
+        return path, _compact({"q": args.q, "frames": args.frame})
+    if command == "jacobian":
+        return path, _compact({"q": args.q, "frame": args.frame, "reference": args.reference})
+    if command == "statics":
+        wrench = {"force": args.force, "torque": args.torque}
+        return path, _compact(
+            {"q": args.q, "frame": args.frame, "wrench": wrench, "reference": args.reference}
+        )
+    if command == "ik":
+        return path, _compact(
+            {
+                "target": _target(args.target),
+                "frame": args.frame,
+                "seed": args.seed,
+                "method": args.method,
+                "solver": args.solver,
+                "timeout_ms": args.timeout_ms,
+            }
+        )
+    text = sys.stdin.read() if args.request == "-" else Path(args.request).read_text()
+    try:
+        body = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInput("request", "a JSON object (the step request body)", str(exc)) from exc
+    if not isinstance(body, dict):
+        raise InvalidInput("request", "a JSON object (the step request body)", type(body).__name__)
+    return path, body
+
+
+def _compact(body: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in body.items() if v is not None}
+
+
+def _target(values: list[str]) -> Any:
+    """Return the wire pose of ``--target``: JSON text, or 3 or 7 numbers."""
+    if len(values) == 1 and values[0].lstrip().startswith("{"):
+        try:
+            return json.loads(values[0])
+        except json.JSONDecodeError as exc:
+            raise InvalidInput("target", "a JSON pose", str(exc)) from exc
+    try:
+        numbers = [float(v) for v in values]
+    except ValueError as exc:
+        raise InvalidInput("target", "X Y Z [W QX QY QZ] numbers or a JSON pose") from exc
+    if len(numbers) == 3:
+        numbers += [1.0, 0.0, 0.0, 0.0]
+    if len(numbers) != 7:
+        raise InvalidInput("target", "3 or 7 numbers (X Y Z [W QX QY QZ])", f"{len(numbers)}")
+    w, x, y, z = numbers[3:]
+    return {"position": numbers[:3], "orientation": {"w": w, "x": x, "y": y, "z": z}}
+
+
+def _serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        robots = [load_robot(spec) for spec in (args.robot or DEFAULT_ROBOTS)]
+        config = build_config(
+            config_file=args.config, mode=args.mode, listen=args.listen, connect=args.connect
+        )
+        worker = Worker(robots, config, prefix=args.prefix, debug_fault=args.debug_fault)
+    except QpikError as exc:
+        return _fail("serve", exc)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        logger.info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        worker.open()
+    except Exception as exc:  # zenoh reports e.g. an endpoint in use as a ZError
+        print(f"qpik serve: cannot start the zenoh session: {exc}", file=sys.stderr)
+        return 1
+    try:
+        stop.wait()
+    finally:
+        worker.close()
+    return 0

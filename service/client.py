@@ -1,0 +1,266 @@
+"""``Client``: the qpik service from Python, with numpy arrays in and out.
+
+One zenoh session per client and one declared querier per key, reused, each
+with the client's timeout, the default ``BEST_MATCHING`` target (one worker
+answers a query for a served robot) and no consolidation (the first reply is
+handed over the moment it arrives). An error reply is raised as the library
+exception of its code (:data:`qpik.service.protocol.ERROR_CLASSES`), so code
+that catches ``qpik.robots.InvalidInput`` or ``qpik.solvers.NoSolution``
+works the same against the library and against the network.
+
+A client is safe to share between threads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import zenoh
+from qpik.robots.errors import InvalidInput, QpikError
+from qpik.solvers.errors import DeadlineExceeded
+
+from . import protocol
+from .codec import decode, none_to_inf, pose_from_json
+from .config import DEFAULT_PREFIX, client_config
+
+logger = logging.getLogger(__name__)
+
+#: Default time a query waits for its reply [s].
+DEFAULT_TIMEOUT = 10.0
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+@dataclass(frozen=True)
+class JacobianReply:
+    """A ``jacobian`` reply.
+
+    Attributes:
+        jacobian: 6 x dof, rows linear [m/s] then angular [rad/s] per joint rate.
+        singular_values: Descending.
+        rank: Numerical rank.
+        manipulability: Product of the singular values.
+        condition_number: ``sigma_max / sigma_min`` (``inf`` at a singularity).
+    """
+
+    jacobian: np.ndarray
+    singular_values: np.ndarray
+    rank: int
+    manipulability: float
+    condition_number: float
+
+
+class Client:
+    """A connection to the qpik workers on a zenoh network.
+
+    Args:
+        connect: Endpoint(s) of a worker or router (default ``tcp/127.0.0.1:7447``).
+        config: A ``zenoh.Config`` or a zenoh JSON5 config file instead of the
+            default (peer mode, multicast scouting off); ``connect`` still
+            overrides its connect endpoints.
+        timeout: How long each query waits for its reply [s].
+        prefix: The workers' key prefix (default ``"qpik"``).
+
+    Raises:
+        InvalidInput: A malformed endpoint or config.
+    """
+
+    def __init__(
+        self,
+        connect: str | Sequence[str] | None = None,
+        config: zenoh.Config | str | Path | None = None,
+        timeout: float = DEFAULT_TIMEOUT,
+        prefix: str = DEFAULT_PREFIX,
+    ) -> None:
+        self.timeout = float(timeout)
+        self.prefix = prefix
+        self._session = zenoh.open(client_config(connect=connect, config=config))
+        self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
+        self._lock = threading.Lock()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare the queriers and close the session (idempotent)."""
+        with self._lock:
+            for querier in self._queriers.values():
+                querier.undeclare()
+            self._queriers.clear()
+            if not self._session.is_closed():
+                self._session.close()
+
+    # -- raw requests ------------------------------------------------------------------------
+
+    def _querier(self, key: str, every_worker: bool = False) -> zenoh.Querier:
+        with self._lock:
+            querier = self._queriers.get((key, every_worker))
+            if querier is None:
+                target = zenoh.QueryTarget.ALL if every_worker else zenoh.QueryTarget.BEST_MATCHING
+                querier = self._session.declare_querier(
+                    key,
+                    target=target,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                    timeout=self.timeout,
+                )
+                self._queriers[(key, every_worker)] = querier
+            return querier
+
+    def request(self, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Send one request and return its reply body, as the protocol defines them.
+
+        Args:
+            path: Key under the prefix: ``"robots"`` or ``"<robot>/<endpoint>"``.
+            body: Request body (JSON-ready, numpy arrays allowed); None sends no payload.
+
+        Raises:
+            QpikError: The subclass of the reply's error code.
+            DeadlineExceeded: No reply within the timeout.
+        """
+        key = f"{self.prefix}/{path}"
+        replies = self._querier(key).get(payload=_payload(body), encoding=JSON)
+        for reply in replies:
+            return _body(reply, key)
+        raise DeadlineExceeded(
+            f"{key}: no worker replied (none reachable serves it, "
+            f"or none answered within {self.timeout:g} s)"
+        )
+
+    # -- endpoints ---------------------------------------------------------------------------
+
+    def robots(self) -> list[dict[str, Any]]:
+        """Return the ``info`` of every robot that some worker on the network serves.
+
+        Asks every worker (query target ``ALL``), waits for all of them (at
+        most the timeout), and merges their lists by robot name, sorted.
+        """
+        key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
+        merged: dict[str, dict[str, Any]] = {}
+        for reply in self._querier(key, every_worker=True).get():
+            for info in _body(reply, key).get("robots", []):
+                merged.setdefault(info["name"], info)
+        return [merged[name] for name in sorted(merged)]
+
+    def info(self, robot: str) -> dict[str, Any]:
+        """Return the robot's ``info`` (limits are None where the joint has none)."""
+        return self.request(f"{robot}/info")
+
+    def fk(self, robot: str, q: Any, frame: str | None = None) -> np.ndarray:
+        """Return the 4x4 pose of ``frame`` (default: the tip) in the base frame [m]."""
+        body: dict[str, Any] = {"q": q}
+        if frame is not None:
+            body["frames"] = [frame]
+        poses = self.request(f"{robot}/fk", body)["poses"]
+        return pose_from_json(next(iter(poses.values())), "poses")
+
+    def fk_many(self, robot: str, q: Any, frames: Sequence[str]) -> dict[str, np.ndarray]:
+        """Return the 4x4 poses of several frames in the base frame [m]."""
+        poses = self.request(f"{robot}/fk", {"q": q, "frames": list(frames)})["poses"]
+        return {name: pose_from_json(pose, f"poses.{name}") for name, pose in poses.items()}
+
+    def jacobian(
+        self, robot: str, q: Any, frame: str | None = None, reference: str = "world_aligned"
+    ) -> JacobianReply:
+        """Return the 6 x dof Jacobian of ``frame`` and its singularity analysis."""
+        body = _without_none({"q": q, "frame": frame, "reference": reference})
+        reply = self.request(f"{robot}/jacobian", body)
+        condition = reply["condition_number"]
+        return JacobianReply(
+            jacobian=np.array(reply["jacobian"], dtype=float),
+            singular_values=np.array(reply["singular_values"], dtype=float),
+            rank=int(reply["rank"]),
+            manipulability=float(reply["manipulability"]),
+            condition_number=float("inf") if condition is None else float(condition),
+        )
+
+    def statics(
+        self,
+        robot: str,
+        q: Any,
+        force: Any,
+        torque: Any,
+        frame: str | None = None,
+        reference: str = "world_aligned",
+    ) -> np.ndarray:
+        """Return ``tau = J^T [force; torque]`` [N m or N] for a wrench at ``frame``."""
+        body = _without_none(
+            {
+                "q": q,
+                "frame": frame,
+                "wrench": {"force": force, "torque": torque},
+                "reference": reference,
+            }
+        )
+        return np.array(self.request(f"{robot}/statics", body)["tau"], dtype=float)
+
+    @staticmethod
+    def joint_limits(info: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(lower, upper, max_velocity)`` of an ``info`` reply, ``inf`` where unlimited."""
+        joints = info["joints"]
+        return (
+            none_to_inf([j["lower"] for j in joints], -1.0),
+            none_to_inf([j["upper"] for j in joints], 1.0),
+            none_to_inf([j["max_velocity"] for j in joints], 1.0),
+        )
+
+
+def _without_none(body: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in body.items() if v is not None}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _payload(body: dict[str, Any] | None) -> bytes | None:
+    if body is None:
+        return None
+    try:
+        return json.dumps(_jsonable(body), allow_nan=False, separators=(",", ":")).encode()
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(
+            "request", "JSON-ready values (finite numbers, lists, dicts, strings)", str(exc)
+        ) from exc
+
+
+def _body(reply: zenoh.Reply, key: str) -> dict[str, Any]:
+    sample = reply.ok
+    if sample is not None:
+        return decode(sample.payload.to_bytes(), field=f"reply of {key}")
+    error = reply.err
+    payload = error.payload.to_bytes() if error is not None else b""
+    try:
+        body = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        # zenoh itself reports e.g. a timeout as an error reply with a plain-text payload.
+        text = payload.decode(errors="replace")
+        if "timeout" in text.lower():
+            raise DeadlineExceeded(f"{key}: {text}") from None
+        raise QpikError(f"{key}: error reply that is not qpik JSON: {text}") from None
+    raise protocol.error_from_body(body)

@@ -1,0 +1,121 @@
+"""Values <-> JSON: poses, vectors, matrices, and floats that may be infinite.
+
+A pose on the wire is ``{"position": [x, y, z], "orientation": {"w", "x", "y", "z"}}``
+(unit quaternion, scalar first) or ``{"matrix": [[...] x 4]}``, in the robot's
+base frame [m]. JSON has no infinity and no NaN: a quantity that may be
+infinite (a condition number, a missing joint limit) is sent as ``null``, and
+a NaN is never sent (:func:`encode` refuses it, which the worker turns into an
+``internal`` error rather than a silent wrong answer).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+from qpik.robots.errors import InvalidInput
+from qpik.robots.orientation_rates import matrix_to_quaternion, quaternion_to_matrix
+from qpik.robots.validation import as_transform, as_vector
+
+#: Largest accepted ``| ||quaternion|| - 1 |``; within it the quaternion is normalised.
+QUATERNION_NORM_TOLERANCE = 1e-4
+
+_QUATERNION_KEYS = ("w", "x", "y", "z")
+
+
+def encode(body: dict[str, Any]) -> bytes:
+    """Return ``body`` as compact UTF-8 JSON.
+
+    Raises:
+        ValueError: ``body`` holds a NaN or an infinity (never valid JSON).
+    """
+    return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+
+
+def decode(payload: bytes | None, field: str = "request") -> dict[str, Any]:
+    """Return the JSON object in ``payload`` (an empty payload is ``{}``).
+
+    Raises:
+        InvalidInput: Not UTF-8 JSON, not an object, or a NaN / Infinity literal.
+    """
+    if not payload:
+        return {}
+    try:
+        value = json.loads(payload, parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        raise InvalidInput(field, "a UTF-8 JSON object", f"invalid JSON ({exc})") from exc
+    if not isinstance(value, dict):
+        raise InvalidInput(field, "a JSON object", type(value).__name__)
+    return value
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON")
+
+
+def finite_or_none(value: float) -> float | None:
+    """Return ``value`` as a float, or None when it is infinite (JSON ``null``)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def floats_or_none(values: np.ndarray) -> list[float | None]:
+    """Return a vector as a list of floats with ``null`` for each infinite entry."""
+    return [finite_or_none(v) for v in values.tolist()]
+
+
+def none_to_inf(values: list[float | None], sign: float) -> np.ndarray:
+    """Return a list with ``null`` entries as an array with ``sign * inf`` there."""
+    return np.array([sign * math.inf if v is None else v for v in values], dtype=float)
+
+
+def pose_to_json(transform: np.ndarray) -> dict[str, Any]:
+    """Return a 4x4 pose as ``{"position", "orientation": {w, x, y, z}}`` (``w >= 0``)."""
+    w, x, y, z = matrix_to_quaternion(transform[:3, :3]).tolist()
+    return {
+        "position": transform[:3, 3].tolist(),
+        "orientation": {"w": w, "x": x, "y": y, "z": z},
+    }
+
+
+def pose_from_json(value: Any, field: str) -> np.ndarray:
+    """Return the 4x4 transform of a wire pose.
+
+    Accepts ``{"position", "orientation": {w, x, y, z}}`` (the quaternion is
+    normalised when its norm is within :data:`QUATERNION_NORM_TOLERANCE` of 1)
+    or ``{"matrix": 4x4}`` (a proper rigid transform, to 1e-6).
+
+    Raises:
+        InvalidInput: Any other shape, naming the sub-field at fault.
+    """
+    expected = 'a pose {"position": [x, y, z], "orientation": {"w", "x", "y", "z"}} or {"matrix"}'
+    if not isinstance(value, dict):
+        raise InvalidInput(field, expected, type(value).__name__)
+    if "matrix" in value:
+        if set(value) != {"matrix"}:
+            raise InvalidInput(field, '{"matrix"} alone', f"keys {sorted(value)}")
+        return as_transform(value["matrix"], f"{field}.matrix")
+    if set(value) != {"position", "orientation"}:
+        raise InvalidInput(field, expected, f"keys {sorted(value)}")
+    position = as_vector(value["position"], 3, f"{field}.position")
+    orientation = value["orientation"]
+    if not isinstance(orientation, dict) or set(orientation) != set(_QUATERNION_KEYS):
+        raise InvalidInput(
+            f"{field}.orientation",
+            'a unit quaternion {"w", "x", "y", "z"}',
+            f"keys {sorted(orientation)}" if isinstance(orientation, dict) else None,
+        )
+    quaternion = as_vector([orientation[k] for k in _QUATERNION_KEYS], 4, f"{field}.orientation")
+    norm = float(np.linalg.norm(quaternion))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise InvalidInput(
+            f"{field}.orientation",
+            f"a unit quaternion (norm within {QUATERNION_NORM_TOLERANCE:g} of 1)",
+            f"norm {norm:.6g}",
+        )
+    transform = np.eye(4)
+    transform[:3, :3] = quaternion_to_matrix(quaternion / norm)
+    transform[:3, 3] = position
+    return transform

@@ -1,0 +1,166 @@
+"""``Dispatcher``: request bytes in, exactly one reply out, whatever happens in between.
+
+The dispatcher holds the robots a worker serves and routes each request to its
+handler (:mod:`qpik.service.handlers`). It owns the guarantees of the protocol
+that do not depend on zenoh:
+
+* every request gets exactly one :class:`Reply`, ok or error;
+* a library error (:class:`~qpik.robots.errors.QpikError`) becomes an error
+  reply with the error's own ``code``, ``message`` and ``field``;
+* any other exception, in a handler or in encoding its reply, becomes an
+  ``internal`` error reply and one ERROR log line with the request id (the
+  traceback goes to the DEBUG log); it never propagates to the transport;
+* every error reply is logged once, with the request id, never the payload.
+
+The worker (:mod:`qpik.service.worker`) only moves bytes between zenoh and
+:meth:`Dispatcher.handle`, so the tests can drive the same code in process.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from qpik.robots import Robot
+from qpik.robots.errors import InvalidInput, QpikError, UnknownRobot
+
+from . import handlers, protocol
+from .codec import decode, encode
+from .served_robot import ServedRobot
+
+logger = logging.getLogger(__name__)
+
+Handler = Callable[[ServedRobot, dict[str, Any]], dict[str, Any]]
+
+#: Handlers of the endpoints under ``<prefix>/<robot>/``.
+HANDLERS: dict[str, Handler] = {
+    "info": handlers.info,
+    "fk": handlers.fk,
+    "jacobian": handlers.jacobian,
+    "statics": handlers.statics,
+}
+
+
+@dataclass(frozen=True)
+class Reply:
+    """One reply: ``ok`` (a ``reply``) or not (a ``reply_err``), and its JSON payload."""
+
+    ok: bool
+    payload: bytes
+
+
+class Dispatcher:
+    """Routes requests for the robots of one worker to their handlers.
+
+    Args:
+        robots: The robots to serve (names must be distinct key chunks).
+        debug_fault: Also serve the ``fault`` endpoint, whose handler raises
+            (off by default; for testing the ``internal`` error path).
+        tag: Prefix of the request ids this dispatcher makes up (the worker
+            passes its zenoh id), for requests that bring no ``"id"``.
+
+    Raises:
+        InvalidInput: Two robots with one name, or a name that cannot be a key chunk.
+    """
+
+    def __init__(
+        self, robots: Sequence[Robot], *, debug_fault: bool = False, tag: str = ""
+    ) -> None:
+        self._served: dict[str, ServedRobot] = {}
+        for robot in robots:
+            protocol.check_key_chunk(robot.name, "robot")
+            if robot.name in self._served:
+                raise InvalidInput("robot", "distinct robot names", f"{robot.name!r} twice")
+            self._served[robot.name] = ServedRobot(robot)
+        self._handlers = dict(HANDLERS)
+        if debug_fault:
+            self._handlers[protocol.FAULT_ENDPOINT] = handlers.fault
+        self._tag = tag
+        self._counter = itertools.count(1)
+
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        """Names of the served robots, sorted."""
+        return tuple(sorted(self._served))
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Endpoints served under each ``<prefix>/<robot>/``."""
+        return tuple(self._handlers)
+
+    def robot(self, name: str) -> Robot:
+        """Return a served robot (for logging and tests; do not use it concurrently)."""
+        return self._served[name].robot
+
+    def serves(self, robot: str, endpoint: str) -> bool:
+        """Whether ``<prefix>/<robot>/<endpoint>`` is one of this dispatcher's keys."""
+        return robot in self._served and endpoint in self._handlers
+
+    def handle(self, robot: str | None, endpoint: str, payload: bytes | None) -> Reply:
+        """Answer one request: ``robot`` None for ``<prefix>/robots``."""
+        key = endpoint if robot is None else f"{robot}/{endpoint}"
+        return self._answer(key, payload, lambda body: self._route(robot, endpoint, body))
+
+    def handle_other(self, key: str, payload: bytes | None) -> Reply:
+        """Answer a request on a key under the prefix that has no handler here.
+
+        ``key`` is relative to the prefix (``"<robot>/<endpoint>"``). The reply is
+        ``unknown_robot`` for a robot this worker does not serve, else
+        ``invalid_request`` naming the known endpoints.
+        """
+        return self._answer(key, payload, lambda body: self._refuse(key))
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _route(self, robot: str | None, endpoint: str, body: dict[str, Any]) -> dict[str, Any]:
+        if robot is None:
+            return handlers.robots(list(self._served.values()), body)
+        served = self._served.get(robot)
+        if served is None:
+            raise UnknownRobot(robot, self.robot_names)
+        handler = self._handlers.get(endpoint)
+        if handler is None:
+            raise InvalidInput("key", f"an endpoint in {list(self._handlers)}", repr(endpoint))
+        with served.lock:
+            return handler(served, body)
+
+    def _refuse(self, key: str) -> dict[str, Any]:
+        if any(c in key for c in "*$?#"):
+            raise InvalidInput("key", "a key without wildcards, like 'qpik/panda/fk'", repr(key))
+        robot, _, endpoint = key.partition("/")
+        if robot not in self._served:
+            raise UnknownRobot(robot, self.robot_names)
+        raise InvalidInput("key", f"an endpoint in {list(self._handlers)}", repr(endpoint))
+
+    def _answer(
+        self,
+        key: str,
+        payload: bytes | None,
+        compute: Callable[[dict[str, Any]], dict[str, Any]],
+    ) -> Reply:
+        request = f"{self._tag}-{next(self._counter)}" if self._tag else str(next(self._counter))
+        try:
+            body = decode(payload)
+            given = protocol.request_id(body)
+            if given is not None:
+                request = given
+            reply = compute(body)
+            if given is not None:
+                reply["id"] = given
+            return Reply(True, encode(reply))
+        except QpikError as exc:
+            logger.warning("request %s on %s: %s: %s", request, key, exc.code, exc.message)
+            return Reply(False, encode(protocol.error_body(exc, request)))
+        except Exception as exc:  # the last line of defence: never let a query go unanswered
+            logger.error(
+                "request %s on %s: internal error: %s: %s", request, key, type(exc).__name__, exc
+            )
+            logger.debug("request %s traceback", request, exc_info=True)
+            error = QpikError(
+                f"internal error ({type(exc).__name__}) on {key}; "
+                f"the worker log has it under request id {request}"
+            )
+            return Reply(False, encode(protocol.error_body(error, request)))

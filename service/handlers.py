@@ -1,0 +1,96 @@
+"""One function per endpoint: a checked request dict in, a reply dict out, no transport.
+
+Each handler parses its request with :mod:`qpik.service.protocol`, calls the
+library, and returns plain JSON-ready values (lists of floats, ``None`` for
+an infinity). Errors are the library's own exceptions; the dispatcher turns
+them into error replies. The worker and the in-process tests call the very
+same functions.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from qpik.robots import Robot, analyze
+from qpik.robots.statics import joint_torques
+
+from . import protocol
+from .codec import finite_or_none, pose_to_json
+from .served_robot import ServedRobot
+
+
+def robot_info(robot: Robot) -> dict[str, Any]:
+    """Return the ``info`` reply of ``robot`` (``null`` for a missing limit)."""
+    joints = [
+        {
+            "name": name,
+            "lower": finite_or_none(lower),
+            "upper": finite_or_none(upper),
+            "max_velocity": finite_or_none(velocity),
+        }
+        for name, lower, upper, velocity in zip(
+            robot.joint_names,
+            robot.lower.tolist(),
+            robot.upper.tolist(),
+            robot.velocity_limit.tolist(),
+            strict=True,
+        )
+    ]
+    return {
+        "name": robot.name,
+        "dof": robot.dof,
+        "joints": joints,
+        "frames": list(robot.frames),
+        "tip_frame": robot.tip_frame,
+        "base_frame": robot.base_frame,
+        "backend": robot.backend,
+    }
+
+
+def robots(served: list[ServedRobot], body: dict[str, Any]) -> dict[str, Any]:
+    """``<prefix>/robots``: ``{"robots": [info, ...]}``, sorted by name."""
+    protocol.parse_empty(body)
+    return {"robots": [robot_info(s.robot) for s in sorted(served, key=lambda s: s.name)]}
+
+
+def info(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``<prefix>/<robot>/info``: names, joint limits and frames of the robot."""
+    protocol.parse_empty(body)
+    return robot_info(served.robot)
+
+
+def fk(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``fk``: ``{"poses": {frame: pose}}``, each pose in the base frame [m]."""
+    request = protocol.parse_fk(served.robot, body)
+    poses = served.robot.fk_many(request.q, list(request.frames))
+    return {"poses": {frame: pose_to_json(pose) for frame, pose in poses.items()}}
+
+
+def jacobian(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``jacobian``: ``J`` (rows linear then angular) and its singularity analysis.
+
+    ``manipulability = prod(sigma_i)`` (Yoshikawa's ``sqrt(det(J J^T))``),
+    ``condition_number = sigma_max / sigma_min`` (``null`` when infinite).
+    """
+    request = protocol.parse_jacobian(served.robot, body)
+    J = served.robot.jacobian(request.q, request.frame, request.reference)
+    analysis = analyze(J)
+    return {
+        "jacobian": J.tolist(),
+        "singular_values": analysis.singular_values.tolist(),
+        "rank": analysis.rank,
+        "manipulability": analysis.manipulability,
+        "condition_number": finite_or_none(analysis.condition_number),
+    }
+
+
+def statics(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``statics``: ``tau = J^T [f; n]`` [N m or N], ``J`` of ``frame`` in ``reference``."""
+    request = protocol.parse_statics(served.robot, body)
+    J = served.robot.jacobian(request.q, request.frame, request.reference)
+    return {"tau": joint_torques(J, request.wrench).tolist()}
+
+
+def fault(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``fault`` (only with ``qpik serve --debug-fault``): raise, to exercise the error path."""
+    raise RuntimeError(f"deliberate fault on {served.name!r} (qpik serve --debug-fault)")

@@ -1,0 +1,34 @@
+"""``ServedRobot``: one robot a worker serves, with the workspaces its handlers use."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+from qpik.robots import Robot
+
+
+@dataclass
+class ServedRobot:
+    """A robot and the state that belongs to serving it.
+
+    zenoh calls query callbacks from its own threads, possibly several at
+    once, while a :class:`~qpik.robots.Robot` (its Pinocchio workspace) and the
+    solvers' warm workspaces are not thread-safe: every handler runs under
+    ``lock``. Requests are independent of each other: nothing a request does
+    changes the answer to the next (warm starts only change how fast it comes).
+
+    Attributes:
+        robot: The robot model and its workspace.
+        lock: Held while a handler uses ``robot`` or ``solvers``.
+        solvers: Differential-IK objects by QP solver name, made on first use.
+    """
+
+    robot: Robot
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    solvers: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """The robot's name, its key chunk in ``<prefix>/<robot>/<endpoint>``."""
+        return self.robot.name

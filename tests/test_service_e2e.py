@@ -1,0 +1,456 @@
+"""The service end to end: real ``qpik serve`` subprocesses, real zenoh sessions on loopback.
+
+Each worker listens on a free TCP port of 127.0.0.1 with multicast scouting
+off, so test runs do not see each other. A worker is ready when its
+liveliness token ``qpik/@workers/<zid>`` shows up; every fixture kills its
+subprocess in teardown.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from jsonschema import Draft202012Validator
+from qpik.robots import InvalidInput, QpikError, UnknownFrame, UnknownRobot, analyze, load
+from qpik.robots.statics import joint_torques
+from qpik.service import Client
+from qpik.service.schemas import COMMON, SCHEMAS
+from qpik.solvers import DeadlineExceeded
+from referencing import Registry, Resource
+
+QPIK = Path(sys.executable).with_name("qpik")
+REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
+START_TIMEOUT = 60.0
+
+
+def validate(schema: str, body: dict) -> None:
+    validator = Draft202012Validator(SCHEMAS[schema], registry=REGISTRY)
+    errors = [e.message for e in validator.iter_errors(body)]
+    assert not errors, f"{schema}: {errors}"
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def session_config(connect: list[str]) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps(connect))
+    return config
+
+
+@dataclass
+class WorkerProcess:
+    process: subprocess.Popen
+    endpoint: str
+    log: Path
+    zid: str = ""
+
+    def log_text(self) -> str:
+        return self.log.read_text()
+
+
+def start_worker(
+    tmp: Path, *args: str, connect: str | None = None, prefix: str = "qpik"
+) -> WorkerProcess:
+    """Start ``qpik serve`` and return once its liveliness token is visible."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp / f"worker-{endpoint.rsplit(':', 1)[1]}.log"
+    command = [str(QPIK), "serve", "--listen", endpoint, "--prefix", prefix, *args]
+    if connect is not None:
+        command += ["--connect", connect]
+    with open(log, "w") as sink:
+        process = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
+    worker = WorkerProcess(process, endpoint, log)
+    deadline = time.monotonic() + START_TIMEOUT
+    try:
+        with zenoh.open(session_config([endpoint])) as session:
+            while time.monotonic() < deadline:
+                if process.poll() is not None:
+                    raise RuntimeError(
+                        f"qpik serve exited {process.returncode}: {worker.log_text()}"
+                    )
+                tokens = [
+                    str(reply.ok.key_expr)
+                    for reply in session.liveliness().get(f"{prefix}/@workers/*", timeout=1.0)
+                    if reply.ok is not None
+                ]
+                if tokens:
+                    worker.zid = tokens[0].rsplit("/", 1)[1]
+                    return worker
+                time.sleep(0.1)
+        raise RuntimeError(f"qpik serve not ready after {START_TIMEOUT} s: {worker.log_text()}")
+    except BaseException:
+        stop_worker(worker)
+        raise
+
+
+def stop_worker(worker: WorkerProcess) -> int:
+    if worker.process.poll() is None:
+        worker.process.send_signal(signal.SIGTERM)
+        try:
+            worker.process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            worker.process.kill()
+            worker.process.wait()
+    return worker.process.returncode
+
+
+@pytest.fixture(scope="module")
+def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
+    process = start_worker(
+        tmp_path_factory.mktemp("worker"), "--robot", "panda", "--robot", "ur5", "--debug-fault"
+    )
+    yield process
+    stop_worker(process)
+
+
+@pytest.fixture(scope="module")
+def client(worker) -> Iterator[Client]:
+    with Client(connect=worker.endpoint, timeout=10.0) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def session(worker) -> Iterator[zenoh.Session]:
+    with zenoh.open(session_config([worker.endpoint])) as session:
+        yield session
+
+
+def raw_get(session: zenoh.Session, key: str, payload: bytes | None) -> list[zenoh.Reply]:
+    """All replies to one query (BEST_MATCHING, no consolidation), as any client sees them."""
+    return list(
+        session.get(
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=10.0,
+        )
+    )
+
+
+def only_reply(session: zenoh.Session, key: str, body: dict | bytes | None) -> tuple[bool, dict]:
+    payload = body if isinstance(body, bytes) or body is None else json.dumps(body).encode()
+    replies = raw_get(session, key, payload)
+    assert len(replies) == 1, f"{key}: {len(replies)} replies"
+    reply = replies[0]
+    if reply.ok is not None:
+        assert reply.ok.encoding == zenoh.Encoding.APPLICATION_JSON
+        assert str(reply.ok.key_expr) == key
+        return True, json.loads(reply.ok.payload.to_bytes())
+    assert reply.err is not None and reply.err.encoding == zenoh.Encoding.APPLICATION_JSON
+    return False, json.loads(reply.err.payload.to_bytes())
+
+
+# -- every endpoint, against the library -----------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_info_and_robots(client, session, name):
+    robot = load(name)
+    info = client.info(name)
+    validate("info.reply", info)
+    assert info["name"] == name and info["dof"] == robot.dof
+    assert [j["name"] for j in info["joints"]] == list(robot.joint_names)
+    lower, upper, velocity = Client.joint_limits(info)
+    np.testing.assert_array_equal(lower, robot.lower)
+    np.testing.assert_array_equal(upper, robot.upper)
+    np.testing.assert_array_equal(velocity, robot.velocity_limit)
+    assert info["frames"] == list(robot.frames)
+    assert (info["tip_frame"], info["base_frame"], info["backend"]) == (
+        robot.tip_frame,
+        robot.base_frame,
+        robot.backend,
+    )
+    assert [r["name"] for r in client.robots()] == ["panda", "ur5"]
+    ok, body = only_reply(session, "qpik/robots", None)
+    assert ok
+    validate("robots.reply", body)
+    assert body["robots"][["panda", "ur5"].index(name)] == info
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_fk_jacobian_statics_equal_the_library(client, session, name, rng):
+    robot = load(name)
+    for _ in range(3):
+        q = robot.random(rng)
+        frames = [robot.tip_frame, robot.frames[len(robot.frames) // 2]]
+        np.testing.assert_allclose(client.fk(name, q), robot.fk(q), rtol=0, atol=1e-12)
+        poses = client.fk_many(name, q, frames)
+        for frame in frames:
+            np.testing.assert_allclose(poses[frame], robot.fk(q, frame), rtol=0, atol=1e-12)
+        for reference in ("world_aligned", "local", "world"):
+            reply = client.jacobian(name, q, frames[1], reference)
+            J = robot.jacobian(q, frames[1], reference)
+            analysis = analyze(J)
+            np.testing.assert_allclose(reply.jacobian, J, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(reply.singular_values, analysis.singular_values, atol=1e-12)
+            assert reply.rank == analysis.rank
+            assert reply.manipulability == pytest.approx(analysis.manipulability, abs=1e-12)
+            assert reply.condition_number == pytest.approx(analysis.condition_number, rel=1e-12)
+            force, torque = rng.normal(size=3), rng.normal(size=3)
+            tau = client.statics(name, q, force, torque, frames[1], reference)
+            expected = joint_torques(J, np.concatenate([force, torque]))
+            np.testing.assert_allclose(tau, expected, rtol=0, atol=1e-12)
+    q = robot.random(rng)
+    for endpoint, body in [
+        ("fk", {"q": q.tolist(), "frames": frames}),
+        ("jacobian", {"q": q.tolist()}),
+        ("statics", {"q": q.tolist(), "wrench": {"force": [0, 0, -9.81], "torque": [0, 0, 0]}}),
+    ]:
+        ok, reply = only_reply(session, f"qpik/{name}/{endpoint}", body)
+        assert ok
+        validate(f"{endpoint}.request", body)
+        validate(f"{endpoint}.reply", reply)
+
+
+def test_singular_jacobian_sends_null_condition_number(client, session):
+    q = [0.0] * 6  # ur5 stretched out: a rank-5 Jacobian
+    ok, reply = only_reply(session, "qpik/ur5/jacobian", {"q": q, "frame": "tool0"})
+    assert ok and reply["rank"] == 5
+    analysis = analyze(load("ur5").jacobian(np.zeros(6)))
+    if np.isinf(analysis.condition_number):
+        assert reply["condition_number"] is None
+    else:
+        assert reply["condition_number"] == pytest.approx(analysis.condition_number, rel=1e-9)
+
+
+# -- errors ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("key", "body", "code", "field", "message"),
+    [
+        (
+            "qpik/panda/fk",
+            {"q": [0.0] * 3},
+            "invalid_request",
+            "q",
+            "q: expected 7 finite floats, got list of length 3",
+        ),
+        (
+            "qpik/panda/fk",
+            b"{not json",
+            "invalid_request",
+            "request",
+            "request: expected a UTF-8 JSON object",
+        ),
+        (
+            "qpik/panda/jacobian",
+            {"q": [0.0] * 7, "frame": "hand"},
+            "unknown_frame",
+            "frame",
+            "frame: robot 'panda' has no frame 'hand'",
+        ),
+        (
+            "qpik/kuka/fk",
+            {"q": [0.0] * 7},
+            "unknown_robot",
+            "robot",
+            "robot: unknown robot 'kuka'; expected one of ['panda', 'ur5']",
+        ),
+        (
+            "qpik/panda/walk",
+            {},
+            "invalid_request",
+            "key",
+            "key: expected an endpoint in ['info', 'fk', 'jacobian', 'statics'",
+        ),
+    ],
+)
+def test_bad_requests_get_exactly_one_typed_error(session, key, body, code, field, message):
+    ok, reply = only_reply(session, key, body)
+    assert not ok
+    validate("error", reply)
+    assert reply["error"]["code"] == code
+    assert reply["error"]["field"] == field
+    assert reply["error"]["message"].startswith(message)
+    assert reply["id"]
+
+
+def test_client_raises_the_library_classes(client):
+    with pytest.raises(InvalidInput, match="^q: expected 6 finite floats") as info:
+        client.fk("ur5", [0.0] * 7)
+    assert info.value.field == "q" and info.value.code == "invalid_request"
+    with pytest.raises(UnknownFrame, match="^frames\\[0\\]: robot 'ur5' has no frame 'x'"):
+        client.fk("ur5", [0.0] * 6, "x")
+    with pytest.raises(UnknownRobot, match="^robot: unknown robot 'kuka'"):
+        client.info("kuka")
+
+
+def test_handler_exception_is_internal_and_the_worker_goes_on(worker, client, session):
+    ok, reply = only_reply(session, "qpik/panda/fault", {"id": "fault-1"})
+    assert not ok
+    assert reply["error"]["code"] == "internal"
+    assert reply["error"]["message"] == (
+        "internal error (RuntimeError) on panda/fault; "
+        "the worker log has it under request id fault-1"
+    )
+    with pytest.raises(QpikError, match="internal error") as info:
+        client.request("ur5/fault", {})
+    assert type(info.value) is QpikError and info.value.code == "internal"
+    np.testing.assert_allclose(
+        client.fk("panda", np.zeros(7)), load("panda").fk(np.zeros(7)), atol=1e-12
+    )
+    assert worker.process.poll() is None
+    for _ in range(50):  # the log line is written by another process: allow it a moment
+        lines = [line for line in worker.log_text().splitlines() if "request fault-1 " in line]
+        if lines:
+            break
+        time.sleep(0.1)
+    assert len(lines) == 1
+    assert (
+        "ERROR qpik.service.dispatcher: request fault-1 on panda/fault: "
+        "internal error: RuntimeError" in lines[0]
+    )
+
+
+def test_no_worker_for_the_key_is_a_timeout(worker):
+    with Client(connect=worker.endpoint, timeout=1.0, prefix="elsewhere") as client:
+        with pytest.raises(DeadlineExceeded, match="^elsewhere/panda/info: no worker replied"):
+            client.info("panda")
+
+
+# -- lifecycle -------------------------------------------------------------------------------
+
+
+def test_worker_logs_and_stops_cleanly_on_sigterm(tmp_path):
+    worker = start_worker(tmp_path, "--robot", "ur3", prefix="lab/qpik")
+    try:
+        with Client(connect=worker.endpoint, prefix="lab/qpik", timeout=10.0) as client:
+            assert [r["name"] for r in client.robots()] == ["ur3"]
+        with zenoh.open(session_config([worker.endpoint])) as session:
+            tokens = [
+                str(r.ok.key_expr) for r in session.liveliness().get("lab/qpik/@workers/*") if r.ok
+            ]
+            assert tokens == [f"lab/qpik/@workers/{worker.zid}"]
+    finally:
+        code = stop_worker(worker)
+    assert code == 0
+    log = worker.log_text()
+    assert (
+        f"qpik worker {worker.zid} listening on {worker.endpoint}, serving ur3 (6 dof, tip tool0)"
+        in log
+    )
+    assert "received SIGTERM, shutting down" in log
+    assert f"qpik worker {worker.zid} stopped" in log
+    assert "Traceback" not in log
+
+
+def test_bad_robot_spec_fails_at_start(tmp_path):
+    result = subprocess.run(
+        [str(QPIK), "serve", "--robot", "kuka", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 1
+    assert result.stderr.strip().endswith(
+        "qpik serve: unknown_robot: robot: unknown robot 'kuka'; expected one of "
+        "['kinova', 'panda', 'so101', 'talos_left_arm', 'ur10', 'ur3', 'ur5', 'xarm7', 'z1']"
+    )
+
+
+# -- two workers -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def two_workers(tmp_path_factory) -> Iterator[tuple[WorkerProcess, WorkerProcess]]:
+    tmp = tmp_path_factory.mktemp("two")
+    first = start_worker(tmp, "--robot", "panda")
+    try:
+        second = start_worker(tmp, "--robot", "panda", "--robot", "ur5", connect=first.endpoint)
+    except BaseException:
+        stop_worker(first)
+        raise
+    yield first, second
+    stop_worker(second)
+    stop_worker(first)
+
+
+def test_two_workers_answer_each_query_exactly_once(two_workers):
+    first, second = two_workers
+    robot = load("panda")
+    with zenoh.open(session_config([first.endpoint, second.endpoint])) as session:
+        deadline = time.monotonic() + 10.0
+        while len(list(session.liveliness().get("qpik/@workers/*"))) < 2:
+            assert time.monotonic() < deadline, "the client never saw both workers"
+            time.sleep(0.1)
+        rng = np.random.default_rng(5)
+        for i in range(30):
+            q = robot.random(rng)
+            replies = raw_get(session, "qpik/panda/fk", json.dumps({"q": q.tolist()}).encode())
+            assert len(replies) == 1, f"query {i}: {len(replies)} replies"
+            assert replies[0].ok is not None
+        replies = raw_get(session, "qpik/ur5/info", None)
+        assert len(replies) == 1 and json.loads(replies[0].ok.payload.to_bytes())["name"] == "ur5"
+        # Nobody serves kuka: each worker's wildcard says so, once.
+        replies = raw_get(session, "qpik/kuka/info", None)
+        assert len(replies) == 2
+        for reply in replies:
+            assert json.loads(reply.err.payload.to_bytes())["error"]["code"] == "unknown_robot"
+    with Client(connect=[first.endpoint], timeout=10.0) as client:
+        # The client meets the second worker through the first (gossip), shortly after opening.
+        deadline = time.monotonic() + 10.0
+        while (names := [r["name"] for r in client.robots()]) != ["panda", "ur5"]:
+            assert time.monotonic() < deadline, f"robots() stayed {names}"
+            time.sleep(0.1)
+        with pytest.raises(UnknownRobot):
+            client.info("kuka")
+
+
+# -- the command line ------------------------------------------------------------------------
+
+
+def run_cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [str(QPIK), *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+
+
+def test_cli_queries_print_json_and_errors_exit_non_zero(worker):
+    connect = ["--connect", worker.endpoint]
+    q = [0.1, -0.4, 0.2, -2.0, 0.3, 1.6, 0.5]
+    result = run_cli("fk", "panda", "--q", *map(str, q), *connect)
+    assert result.returncode == 0, result.stderr
+    pose = json.loads(result.stdout)["poses"]["panda_hand_tcp"]
+    from qpik.service.codec import pose_from_json
+
+    np.testing.assert_allclose(pose_from_json(pose, "pose"), load("panda").fk(q), atol=1e-12)
+    result = run_cli("robots", *connect)
+    assert result.returncode == 0 and [r["name"] for r in json.loads(result.stdout)["robots"]] == [
+        "panda",
+        "ur5",
+    ]
+    result = run_cli("fk", "panda", "--q", "0", *connect)
+    assert result.returncode == 1 and result.stdout == ""
+    assert (
+        result.stderr.strip()
+        == "qpik fk: invalid_request: q: expected 7 finite floats, got list of length 1"
+    )
+    result = run_cli("info", "kuka", *connect)
+    assert result.returncode == 1
+    assert result.stderr.startswith("qpik info: unknown_robot: robot: unknown robot 'kuka'")

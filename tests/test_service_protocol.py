@@ -1,0 +1,377 @@
+"""The service's protocol in process: codec, request checks, error mapping, dispatcher.
+
+The same dispatcher the worker runs, driven with bytes, without zenoh (the
+network path is in ``test_service_e2e.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from jsonschema import Draft202012Validator
+from qpik.robots import InvalidInput, QpikError, UnknownFrame, UnknownRobot, load
+from qpik.service import protocol
+from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
+from qpik.service.config import DEFAULT_CONFIG, build_config, client_config
+from qpik.service.dispatcher import Dispatcher
+from qpik.service.schemas import COMMON, SCHEMAS
+from qpik.solvers import DeadlineExceeded, NoSolution, UnknownSolver
+from referencing import Registry, Resource
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
+
+
+def validate(schema: str, body: dict) -> None:
+    errors = [
+        e.message
+        for e in Draft202012Validator(SCHEMAS[schema], registry=REGISTRY).iter_errors(body)
+    ]
+    assert not errors, f"{schema}: {errors}"
+
+
+@pytest.fixture(scope="module")
+def dispatcher(panda, ur5) -> Dispatcher:
+    return Dispatcher([load("panda"), load("ur5")], debug_fault=True, tag="test")
+
+
+def call(dispatcher: Dispatcher, robot: str | None, endpoint: str, body) -> tuple[bool, dict]:
+    payload = (
+        None if body is None else (body if isinstance(body, bytes) else json.dumps(body).encode())
+    )
+    reply = dispatcher.handle(robot, endpoint, payload)
+    return reply.ok, json.loads(reply.payload)
+
+
+# -- codec -----------------------------------------------------------------------------------
+
+
+def test_pose_round_trip_matches_pinocchio_quaternion(rng):
+    for _ in range(20):
+        transform = pin.SE3.Random().homogeneous
+        wire = pose_to_json(transform)
+        quaternion = pin.Quaternion(transform[:3, :3])  # (x, y, z, w) in coeffs()
+        x, y, z, w = quaternion.coeffs() * (1 if quaternion.w >= 0 else -1)
+        got = wire["orientation"]
+        np.testing.assert_allclose(
+            [got["w"], got["x"], got["y"], got["z"]], [w, x, y, z], atol=1e-12
+        )
+        assert got["w"] >= 0.0
+        np.testing.assert_allclose(pose_from_json(wire, "target"), transform, atol=1e-12)
+        np.testing.assert_array_equal(
+            pose_from_json({"matrix": transform.tolist()}, "t"), transform
+        )
+
+
+def test_pose_normalises_a_nearly_unit_quaternion_and_refuses_others():
+    pose = {"position": [0, 0, 0], "orientation": {"w": 1.00005, "x": 0, "y": 0, "z": 0}}
+    np.testing.assert_allclose(pose_from_json(pose, "target")[:3, :3], np.eye(3), atol=1e-15)
+    pose["orientation"]["w"] = 1.01
+    with pytest.raises(InvalidInput, match=r"target\.orientation: expected a unit quaternion"):
+        pose_from_json(pose, "target")
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ([1, 2, 3], r"^target: expected a pose"),
+        (
+            {"position": [0, 0], "orientation": {"w": 1, "x": 0, "y": 0, "z": 0}},
+            r"^target\.position: expected 3 finite floats",
+        ),
+        (
+            {"position": [0, 0, 0], "orientation": [1, 0, 0, 0]},
+            r"^target\.orientation: expected a unit quaternion",
+        ),
+        ({"position": [0, 0, 0]}, r"^target: expected a pose .*got keys \['position'\]"),
+        ({"matrix": np.eye(3).tolist()}, r"^target\.matrix: expected a finite 4x4 matrix"),
+        ({"matrix": (2 * np.eye(4)).tolist()}, r"^target\.matrix: expected a rotation matrix"),
+        (
+            {"matrix": np.eye(4).tolist(), "position": [0, 0, 0]},
+            r"^target: expected \{\"matrix\"\} alone",
+        ),
+    ],
+)
+def test_bad_poses_name_the_field(value, message):
+    with pytest.raises(InvalidInput, match=message):
+        pose_from_json(value, "target")
+
+
+def test_encode_refuses_non_finite_and_decode_refuses_non_json():
+    with pytest.raises(ValueError):
+        encode({"x": math.inf})
+    with pytest.raises(ValueError):
+        encode({"x": math.nan})
+    assert decode(b"") == {}
+    for payload, got in [
+        (b"{", "invalid JSON"),
+        (b"[1]", "list"),
+        (b'{"q": NaN}', "invalid JSON"),
+        (b"\xff", "invalid JSON"),
+    ]:
+        with pytest.raises(InvalidInput, match=f"request: expected .*got {got}"):
+            decode(payload)
+
+
+# -- configuration ---------------------------------------------------------------------------
+
+
+def test_embedded_default_and_overrides():
+    config = build_config()
+    assert json.loads(config.get_json("mode")) == "peer"
+    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    config = build_config(mode="client", listen=[], connect=["tcp/127.0.0.1:1"])
+    assert json.loads(config.get_json("mode")) == "client"
+    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:1"]
+    client = client_config()
+    assert json.loads(client.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(client.get_json("listen/endpoints")) == []
+    assert "7447" in DEFAULT_CONFIG
+
+
+def test_config_file_is_passed_through(tmp_path):
+    path = tmp_path / "zenoh.json5"
+    path.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:9"] } }')
+    config = build_config(config_file=path, listen=["tcp/127.0.0.1:8"])
+    assert json.loads(config.get_json("mode")) == "client"
+    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:9"]
+    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:8"]
+    with pytest.raises(InvalidInput, match="^config: expected a readable zenoh JSON5 config file"):
+        build_config(config_file=tmp_path / "missing.json5")
+    with pytest.raises(
+        InvalidInput, match=r"^mode: expected one of \['peer', 'client', 'router'\]"
+    ):
+        build_config(mode="broker")
+    with pytest.raises(InvalidInput, match="^listen: expected zenoh endpoints"):
+        build_config(listen=["7447"])
+
+
+# -- errors ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "error",
+    [
+        InvalidInput("q", "7 finite floats", "list of length 3"),
+        UnknownRobot("kuka", ["panda"]),
+        UnknownFrame("hand", "panda", field="tasks[0].frame"),
+        UnknownSolver("gurobi", ["daqp"]),
+        NoSolution("contradictory limits", status="infeasible"),
+        DeadlineExceeded("ran out of 1 ms"),
+        QpikError("internal error (RuntimeError)"),
+    ],
+)
+def test_error_bodies_rebuild_the_same_class(error):
+    body = json.loads(encode(protocol.error_body(error, "r-1")))
+    validate("error", body)
+    assert body["id"] == "r-1"
+    rebuilt = protocol.error_from_body(body)
+    assert type(rebuilt) is type(error)
+    assert rebuilt.code == error.code
+    assert rebuilt.message == error.message == str(rebuilt)
+    assert rebuilt.field == error.field
+    assert set(protocol.ERROR_CLASSES) == {
+        "invalid_request",
+        "unknown_robot",
+        "unknown_frame",
+        "unknown_solver",
+        "infeasible",
+        "timeout",
+        "internal",
+    }
+    assert protocol.ERROR_CLASSES[error.code] is type(error)
+
+
+def test_malformed_error_body_is_internal():
+    error = protocol.error_from_body({"oops": 1})
+    assert type(error) is QpikError and error.code == "internal"
+    assert "malformed error reply" in error.message
+
+
+# -- dispatcher ------------------------------------------------------------------------------
+
+
+def test_dispatcher_answers_like_the_library(dispatcher, panda, rng):
+    q = panda.random(rng)
+    ok, body = call(
+        dispatcher, "panda", "fk", {"q": q.tolist(), "frames": ["panda_link4", panda.tip_frame]}
+    )
+    assert ok
+    validate("fk.reply", body)
+    for frame, pose in body["poses"].items():
+        np.testing.assert_allclose(pose_from_json(pose, "pose"), panda.fk(q, frame), atol=1e-12)
+    ok, body = call(dispatcher, "panda", "jacobian", {"q": q.tolist(), "reference": "local"})
+    assert ok
+    validate("jacobian.reply", body)
+    np.testing.assert_allclose(body["jacobian"], panda.jacobian(q, None, "local"), atol=1e-12)
+
+
+def test_request_id_is_echoed(dispatcher):
+    ok, body = call(dispatcher, "ur5", "info", {"id": "abc"})
+    assert ok and body["id"] == "abc" and body["name"] == "ur5"
+    ok, body = call(dispatcher, "ur5", "fk", {"id": 7, "q": [0.0]})
+    assert not ok and body["id"] == "7"
+    ok, body = call(dispatcher, "ur5", "fk", {"q": [0.0]})
+    assert not ok and re.fullmatch(r"test-\d+", body["id"])
+    ok, body = call(dispatcher, "ur5", "info", {"id": [1]})
+    assert not ok and body["error"]["field"] == "id"
+
+
+@pytest.mark.parametrize(
+    ("robot", "endpoint", "body", "code", "field", "message"),
+    [
+        (
+            "panda",
+            "fk",
+            {"q": [0.0] * 6},
+            "invalid_request",
+            "q",
+            "q: expected 7 finite floats, got list of length 6",
+        ),
+        (
+            "panda",
+            "fk",
+            None,
+            "invalid_request",
+            "q",
+            "q: expected this required field, got nothing",
+        ),
+        (
+            "panda",
+            "fk",
+            b"not json",
+            "invalid_request",
+            "request",
+            "request: expected a UTF-8 JSON object",
+        ),
+        (
+            "panda",
+            "fk",
+            {"q": [0.0] * 7, "frame": "x"},
+            "invalid_request",
+            "frame",
+            "frame: expected no such field; known fields are ['frames', 'q']",
+        ),
+        (
+            "panda",
+            "fk",
+            {"q": [0.0] * 7, "frames": ["nope"]},
+            "unknown_frame",
+            "frames[0]",
+            "frames[0]: robot 'panda' has no frame 'nope'",
+        ),
+        (
+            "panda",
+            "jacobian",
+            {"q": [0.0] * 7, "reference": "base"},
+            "invalid_request",
+            "reference",
+            "reference: expected one of ['local', 'world', 'world_aligned'], got 'base'",
+        ),
+        (
+            "panda",
+            "statics",
+            {"q": [0.0] * 7, "wrench": {"force": [0, 0, 1]}},
+            "invalid_request",
+            "wrench.torque",
+            "wrench.torque: expected this required field",
+        ),
+        (
+            "panda",
+            "info",
+            {"q": []},
+            "invalid_request",
+            "q",
+            "q: expected no such field; known fields are []",
+        ),
+        (
+            "kuka",
+            "fk",
+            {"q": []},
+            "unknown_robot",
+            "robot",
+            "robot: unknown robot 'kuka'; expected one of ['panda', 'ur5']",
+        ),
+        ("panda", "walk", {}, "invalid_request", "key", "key: expected an endpoint in"),
+    ],
+)
+def test_bad_requests_get_typed_errors(dispatcher, robot, endpoint, body, code, field, message):
+    ok, reply = call(dispatcher, robot, endpoint, body)
+    assert not ok
+    validate("error", reply)
+    assert reply["error"]["code"] == code
+    assert reply["error"]["field"] == field
+    assert reply["error"]["message"].startswith(message)
+
+
+def test_refusals_for_keys_without_handler(dispatcher):
+    reply = json.loads(dispatcher.handle_other("kuka/fk", None).payload)
+    assert reply["error"]["code"] == "unknown_robot"
+    reply = json.loads(dispatcher.handle_other("panda/walk", None).payload)
+    assert reply["error"]["code"] == "invalid_request" and "'walk'" in reply["error"]["message"]
+    reply = json.loads(dispatcher.handle_other("*/fk", None).payload)
+    assert reply["error"]["message"].startswith("key: expected a key without wildcards")
+    assert dispatcher.serves("panda", "fk") and not dispatcher.serves("panda", "walk")
+
+
+def test_handler_exception_becomes_internal_and_one_log_line(dispatcher, caplog, panda):
+    with caplog.at_level(logging.DEBUG, logger="qpik.service.dispatcher"):
+        ok, reply = call(dispatcher, "panda", "fault", {"id": "boom-1"})
+    assert not ok
+    assert reply == {
+        "error": {
+            "code": "internal",
+            "message": "internal error (RuntimeError) on panda/fault; "
+            "the worker log has it under request id boom-1",
+        },
+        "id": "boom-1",
+    }
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1
+    assert errors[0].getMessage() == (
+        "request boom-1 on panda/fault: internal error: RuntimeError: "
+        "deliberate fault on 'panda' (qpik serve --debug-fault)"
+    )
+    ok, _ = call(dispatcher, "panda", "fk", {"q": panda.neutral().tolist()})
+    assert ok  # the lock was released
+
+
+def test_fault_endpoint_is_off_by_default():
+    dispatcher = Dispatcher([load("ur5")])
+    assert "fault" not in dispatcher.endpoints
+    ok, reply = call(dispatcher, "ur5", "fault", {})
+    assert not ok and reply["error"]["code"] == "invalid_request"
+
+
+def test_robot_names_must_be_distinct_key_chunks(ur5):
+    with pytest.raises(InvalidInput, match="^robot: expected distinct robot names"):
+        Dispatcher([load("ur5"), load("ur5")])
+    robot = load("ur5")
+    robot.name = "ur/5"
+    with pytest.raises(InvalidInput, match="^robot: expected a non-empty name without '/'"):
+        Dispatcher([robot])
+
+
+# -- the document ----------------------------------------------------------------------------
+
+
+def documented_schemas() -> dict[str, dict]:
+    text = DOC.read_text()
+    blocks = re.findall(r"<!-- schema: ([\w.]+) -->\s*```json\n(.*?)```", text, flags=re.S)
+    return {name: json.loads(body) for name, body in blocks}
+
+
+def test_every_schema_is_documented_verbatim():
+    documented = documented_schemas()
+    assert documented.pop("common") == COMMON
+    assert documented == SCHEMAS
+    for schema in [COMMON, *SCHEMAS.values()]:
+        Draft202012Validator.check_schema(schema)
