@@ -1,27 +1,75 @@
 """Differential inverse kinematics: closed form, QP formulation, tasks, limits, backends."""
 
-from . import closed_form, secondary
+from . import backends, closed_form, limits, secondary, tasks
+from .backends import available_solvers
 from .closed_form import (
     AdaptiveDamping,
     ClosedFormResult,
     PrioritizedResult,
     SingularValueFilter,
 )
+from .comparison import Comparison, LimitViolation, PseudoInverseAnswer
+from .damping import ConstantDamping, Damping, ErrorAdaptiveDamping, SingularValueDamping
+from .diff_ik import DiffIK
 from .errors import DeadlineExceeded, NoSolution, UnknownSolver
 from .iterative_ik import IKResult, iterative_ik
+from .limits import AccelerationLimit, ConfigurationLimit, Constraint, Limit, VelocityLimit
 from .pose_error import pose_error
+from .position_ik import IKSolution, solve_ik
+from .problem import ActiveLimit, Problem, RelaxedLimit
+from .step_result import LevelReport, SingularityReport, StepResult, TaskReport
+from .tasks import (
+    FrameTask,
+    JointLimitTask,
+    ManipulabilityTask,
+    PostureTask,
+    RelativeFrameTask,
+    Task,
+)
 
 __all__ = [
+    "AccelerationLimit",
+    "ActiveLimit",
     "AdaptiveDamping",
     "ClosedFormResult",
+    "Comparison",
+    "ConfigurationLimit",
+    "ConstantDamping",
+    "Constraint",
+    "Damping",
     "DeadlineExceeded",
+    "DiffIK",
+    "ErrorAdaptiveDamping",
+    "FrameTask",
     "IKResult",
+    "IKSolution",
+    "JointLimitTask",
+    "LevelReport",
+    "Limit",
+    "LimitViolation",
+    "ManipulabilityTask",
     "NoSolution",
+    "PostureTask",
     "PrioritizedResult",
+    "Problem",
+    "PseudoInverseAnswer",
+    "RelativeFrameTask",
+    "RelaxedLimit",
+    "SingularValueDamping",
     "SingularValueFilter",
+    "SingularityReport",
+    "StepResult",
+    "Task",
+    "TaskReport",
     "UnknownSolver",
+    "VelocityLimit",
+    "available_solvers",
+    "backends",
     "closed_form",
     "iterative_ik",
+    "limits",
     "pose_error",
     "secondary",
+    "solve_ik",
+    "tasks",
 ]

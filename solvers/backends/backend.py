@@ -1,0 +1,70 @@
+"""The interface every QP backend implements, and what a solve reports."""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..problem import Problem
+
+
+class BackendResult(NamedTuple):
+    """What a backend says about one solve.
+
+    Attributes:
+        x: The solution (n,), or None when the solver found none.
+        found: Whether the solver reports success.
+        status: The solver's own status string.
+        iterations: Iterations the solver reports (None when it reports none).
+        solve_time_us: Wall time of the backend call, data transfer included [us].
+        solver: Backend name.
+    """
+
+    x: np.ndarray | None
+    found: bool
+    status: str
+    iterations: int | None
+    solve_time_us: float
+    solver: str
+
+
+class Backend(abc.ABC):
+    """A QP solver behind one interface: ``solve(Problem) -> BackendResult``.
+
+    A backend owns its workspaces (one per problem shape) and warm-starts each
+    from the previous solve of the same shape, which is what makes a control
+    loop of similar problems fast. It is not thread-safe: one per thread,
+    like the :class:`~qpik.robots.Robot` it serves.
+
+    Attributes:
+        name: Registry name of the backend.
+        tolerance: Primal feasibility the backend achieves [units of x]; a bound
+            within ``10 * tolerance`` of the answer counts as active.
+    """
+
+    name: str = "backend"
+    tolerance: float = 1e-9
+
+    def __init__(self, **options: Any) -> None:
+        self.options = options
+
+    def solve(self, problem: Problem) -> BackendResult:
+        """Solve ``problem`` and time the call."""
+        start = time.perf_counter_ns()
+        x, found, status, iterations = self._solve(problem)
+        elapsed = (time.perf_counter_ns() - start) * 1e-3
+        if found and (x is None or not math.isfinite(float(x @ x))):
+            found, status = False, f"{status} (non-finite solution)"
+        return BackendResult(x if found else None, found, status, iterations, elapsed, self.name)
+
+    @abc.abstractmethod
+    def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
+        """Return ``(x, found, status, iterations)``."""
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget every workspace and warm start."""

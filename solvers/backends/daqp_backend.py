@@ -1,0 +1,104 @@
+"""DAQP called directly: a dual active-set solver, exact on small dense problems."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import daqp
+import numpy as np
+
+from ..problem import Problem
+from .backend import Backend
+
+#: DAQP exit flags and their meaning (its documentation).
+EXIT_FLAGS = {
+    1: "solved",
+    2: "soft_optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration_limit",
+    -5: "nonconvex",
+    -6: "initial_infeasible",
+}
+
+
+class DaqpBackend(Backend):
+    """DAQP (Arnstrom, Bemporad, Axehill 2022) with bounds as simple bounds.
+
+    One ``daqp.Model`` workspace per problem shape ``(n, rows, bounds)``: the
+    first problem of a shape calls ``setup``, later ones ``update`` and solve
+    from the previous working set (DAQP keeps it in the workspace), so a
+    control loop of similar steps usually solves in one or two iterations.
+    DAQP needs ``H`` positive definite (``DiffIK`` keeps ``lambda >= 1e-12``;
+    ``eps_prox`` adds proximal regularisation for a semidefinite one).
+    Infinite bounds are passed as they are (DAQP treats them as absent).
+
+    Args:
+        primal_tol: Primal feasibility tolerance (default 1e-9).
+        eps_prox: DAQP's proximal weight (default 0: H must be positive definite).
+        iter_limit: Iteration cap.
+        dual_tol: Dual feasibility tolerance.
+    """
+
+    name = "daqp"
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.settings: dict[str, Any] = {
+            "primal_tol": float(options.get("primal_tol", 1e-9)),
+            "eps_prox": float(options.get("eps_prox", 0.0)),
+        }
+        for key in ("iter_limit", "dual_tol"):
+            if key in options:
+                self.settings[key] = options[key]
+        self.tolerance = self.settings["primal_tol"]
+        self._models: dict[int | tuple[int, int, bool], Any] = {}
+
+    def reset(self) -> None:
+        """Drop every workspace."""
+        self._models.clear()
+
+    def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
+        G = problem.G
+        lower, upper = problem.lower, problem.upper
+        if G is None and lower is not None:  # the step's usual shape: bounds only, key n
+            key: int | tuple[int, int, bool] = problem.c.shape[0]
+            model = self._models.get(key)
+            if model is not None:
+                model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
+                return self._finish(model, key)
+        n = problem.n
+        rows = 0 if G is None else G.shape[0]
+        bounds = lower is not None and upper is not None
+        h = problem.h if rows and problem.h is not None else np.zeros(0)
+        if lower is not None and upper is not None:
+            if rows:
+                upper = np.concatenate([upper, h])
+                lower = np.concatenate([lower, np.full(rows, -np.inf)])
+        else:
+            upper = h
+            lower = np.full(rows, -np.inf)
+        key = n if rows == 0 and bounds else (n, rows, bounds)
+        model = self._models.get(key)
+        if model is None:
+            model = daqp.Model()
+            model.settings = self.settings
+            A = G if rows else np.zeros((0, n))
+            sense = np.zeros(upper.shape[0], dtype=np.intc)  # C int, as DAQP reads it
+            model.setup(problem.H, problem.c, A, upper, lower, sense)
+            self._models[key] = model
+        elif rows:
+            model.update(H=problem.H, f=problem.c, A=G, bupper=upper, blower=lower)
+        else:
+            model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
+        return self._finish(model, key)
+
+    def _finish(
+        self, model: Any, key: int | tuple[int, int, bool]
+    ) -> tuple[np.ndarray | None, bool, str, int | None]:
+        x, _, exitflag, info = model.solve()
+        if exitflag > 0:
+            return x, True, "solved" if exitflag == 1 else EXIT_FLAGS[exitflag], info["iterations"]
+        del self._models[key]  # start the next problem of this shape afresh
+        return x, False, EXIT_FLAGS.get(int(exitflag), str(exitflag)), info["iterations"]

@@ -1,0 +1,93 @@
+"""ProxQP (proxsuite, dense) called directly: one workspace per problem shape, warm-started."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import proxsuite
+
+from ..problem import Problem
+from .backend import Backend
+
+_Key = tuple[int, int, bool]
+
+
+class ProxqpBackend(Backend):
+    """proxsuite's dense ProxQP with box constraints passed as box constraints.
+
+    The first problem of a shape ``(n, m, bounds)`` calls ``init`` and solves
+    cold; every later one calls ``update`` and solves warm-started from the
+    previous result (``WARM_START_WITH_PREVIOUS_RESULT``), the preconditioner
+    kept. A failed solve drops the workspace, so the next one starts afresh.
+
+    Args:
+        eps_abs: Absolute stopping tolerance (default 1e-9).
+        eps_rel: Relative stopping tolerance (default 0).
+        max_iter: Iteration cap (default 1000).
+    """
+
+    name = "proxqp"
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.eps_abs = float(options.get("eps_abs", 1e-9))
+        self.eps_rel = float(options.get("eps_rel", 0.0))
+        self.max_iter = int(options.get("max_iter", 1000))
+        self.tolerance = self.eps_abs
+        self._workspaces: dict[_Key, Any] = {}
+
+    def reset(self) -> None:
+        """Drop every workspace."""
+        self._workspaces.clear()
+
+    def _new(self, problem: Problem) -> Any:
+        qp = proxsuite.proxqp.dense.QP(
+            problem.n, 0, problem.n_inequalities, box_constraints=problem.has_bounds
+        )
+        settings = qp.settings
+        settings.eps_abs = self.eps_abs
+        settings.eps_rel = self.eps_rel
+        settings.max_iter = self.max_iter
+        settings.verbose = False
+        qp.init(
+            problem.H,
+            problem.c,
+            None,
+            None,
+            problem.G,
+            None,
+            problem.h,
+            problem.lower,
+            problem.upper,
+        )
+        return qp
+
+    def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
+        key = (problem.n, problem.n_inequalities, problem.has_bounds)
+        qp = self._workspaces.get(key)
+        if qp is None:
+            qp = self._new(problem)
+        else:
+            qp.update(
+                H=problem.H,
+                g=problem.c,
+                C=problem.G,
+                u=problem.h,
+                l_box=problem.lower,
+                u_box=problem.upper,
+            )
+        qp.solve()
+        info = qp.results.info
+        status = info.status
+        found = status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        if found and key not in self._workspaces:
+            # Only now: proxsuite 0.8 crashes when asked to warm-start before any result.
+            qp.settings.initial_guess = (
+                proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            )
+            self._workspaces[key] = qp
+        elif not found:
+            # A bad warm start must not poison the next step: start this shape afresh.
+            self._workspaces.pop(key, None)
+        return qp.results.x.copy(), found, status.name, int(info.iter)

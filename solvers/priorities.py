@@ -1,0 +1,231 @@
+r"""Priorities between tasks: one weighted QP, or a strict cascade of QPs.
+
+Both take the tasks' residuals ``1/2 ||A_k dq - b_k||^2`` (see
+:class:`~qpik.solvers.tasks.Task`), the damping ``lambda`` and the joint-space
+bounds ``lower <= dq <= upper`` of the limits.
+
+**Weighted** (what mink and pink do): every task in one QP, the costs deciding,
+
+.. math:: \min_{dq} \tfrac12 \textstyle\sum_k \|A_k dq - b_k\|^2 + \tfrac12 \lambda \|dq\|^2
+   \quad \text{s.t.} \quad \mathrm{lower} \le dq \le \mathrm{upper}.
+
+**Strict**: one QP per priority level ``p = 0, 1, ...`` (the stacked tasks of
+that level as ``(A_p, b_p)``). Level ``p`` minimises its own residual and the
+damping subject to every limit and to the residuals of all higher levels held
+at their optimum. Since each higher level's optimal set is
+``{dq : A_j dq = A_j dq*_j}`` (its cost is strictly convex in ``A_j dq``), the
+cascade writes ``dq = dq_{p-1} + Z_p z`` with ``Z_p`` an orthonormal basis of
+``null([A_0; ...; A_{p-1}])``, built recursively by SVD as in
+:func:`qpik.solvers.closed_form.solve_prioritized` (same rank tolerance
+``max(m_p, n) eps ||A_p||_F``):
+
+.. math:: \min_z \tfrac12 \|A_p (dq_{p-1} + Z_p z) - b_p\|^2
+   + \tfrac12 \lambda \|dq_{p-1} + Z_p z\|^2
+   \quad \text{s.t.} \quad \mathrm{lower} - dq_{p-1} \le Z_p z \le \mathrm{upper} - dq_{p-1}.
+
+Without active limits ``dq_{p-1}`` lies in the row space of the higher levels
+(``Z_p^T dq_{p-1} = 0``), so the damping splits, ``z`` is the damped
+least-squares answer of ``A_p Z_p z = b_p - A_p dq_{p-1}``, and the cascade is
+exactly the recursive null-space projection (Siciliano & Slotine 1991) with
+``closed_form`` damping ``sqrt(lambda)``. With active limits it is its
+limit-respecting analogue; ``z = 0`` is always feasible, so no level can make
+the problem infeasible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from .backends import Backend, BackendResult
+from .errors import NoSolution
+from .problem import Problem
+from .step_result import EvaluatedTask, LevelSolve
+from .tasks import Residual
+
+_EPS = float(np.finfo(float).eps)
+
+
+class Level(NamedTuple):
+    """The tasks of one priority level and their stacked residual ``1/2 ||A dq - b||^2``."""
+
+    priority: int
+    tasks: tuple[EvaluatedTask, ...]
+    A: np.ndarray
+    b: np.ndarray
+
+
+class Outcome(NamedTuple):
+    """What a priority scheme returns: the displacement and each QP it solved."""
+
+    dq: np.ndarray
+    levels: tuple[LevelSolve, ...]
+    status: str
+    iterations: int | None
+    solve_time_us: float
+
+
+def group_levels(evaluated: Sequence[EvaluatedTask]) -> list[Level]:
+    """Group the tasks by priority, highest priority (lowest number) first, residuals stacked."""
+    levels = []
+    for p in sorted({item.task.priority for item in evaluated}):
+        members = tuple(item for item in evaluated if item.task.priority == p)
+        A, b = stack_residuals([item.residual() for item in members])
+        levels.append(Level(p, members, A, b))
+    return levels
+
+
+def stack_residuals(
+    residuals: Sequence[Residual] | Sequence[tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stack residuals into one ``(A, b)``."""
+    if len(residuals) == 1:
+        return residuals[0][0], residuals[0][1]
+    return np.vstack([r[0] for r in residuals]), np.concatenate([r[1] for r in residuals])
+
+
+def fill_objective(problem: Problem, evaluated: Sequence[EvaluatedTask], damping: float) -> None:
+    """Write ``H = sum_k A_k^T A_k + lambda I`` and ``c = -sum_k A_k^T b_k`` into ``problem``."""
+    H, c = problem.H, problem.c
+    H.fill(0.0)
+    c.fill(0.0)
+    for item in evaluated:
+        item.task.add_qp_objective(item.error, item.jacobian, H, c)
+    H.ravel()[:: problem.n + 1] += damping
+
+
+def _solve(backend: Backend, problem: Problem, what: str) -> BackendResult:
+    result = backend.solve(problem)
+    if not result.found or result.x is None:
+        raise NoSolution(
+            f"{backend.name} found no solution to the {what}: {result.status}",
+            status=result.status,
+            problem=problem.copy(),
+        )
+    return result
+
+
+def solve_weighted(
+    evaluated: Sequence[EvaluatedTask],
+    damping: float,
+    problem: Problem,
+    backend: Backend,
+    priority: int = 0,
+) -> Outcome:
+    """Solve the weighted QP of ``evaluated`` within the bounds of ``problem``.
+
+    Args:
+        evaluated: The tasks, each with its error and Jacobian.
+        damping: ``lambda >= 0``.
+        problem: The caller's workspace problem: ``H`` and ``c`` are overwritten,
+            the bounds used as they are.
+        backend: The QP solver.
+        priority: Priority reported for the single level.
+
+    Raises:
+        NoSolution: The backend failed (a copy of the problem is attached).
+    """
+    fill_objective(problem, evaluated, damping)
+    result = _solve(backend, problem, "weighted QP")
+    level = LevelSolve(
+        priority,
+        tuple(evaluated),
+        problem.n,
+        result.status,
+        result.iterations,
+        result.solve_time_us,
+    )
+    assert result.x is not None  # _solve raised otherwise
+    return Outcome(result.x, (level,), result.status, result.iterations, result.solve_time_us)
+
+
+def solve_strict(
+    levels: Sequence[Level], damping: float, problem: Problem, backend: Backend
+) -> Outcome:
+    """Solve the strict cascade, one QP per level (see the module docstring).
+
+    Raises:
+        NoSolution: A backend failed (the failing level's problem is attached).
+    """
+    first = levels[0]
+    top = solve_weighted(first.tasks, damping, problem, backend, first.priority)
+    dq = top.dq
+    solves = list(top.levels)
+    iterations = top.iterations
+    solve_time = top.solve_time_us
+    status = top.status
+    Z = _null_space(first.A, None, first.A)
+    for level in levels[1:]:
+        r = Z.shape[1]
+        if r == 0:
+            solves.append(LevelSolve(level.priority, level.tasks, 0, "no freedom left", 0, 0.0))
+            continue
+        AZ = level.A @ Z
+        H = AZ.T @ AZ
+        H.ravel()[:: r + 1] += damping
+        c = AZ.T @ (level.A @ dq - level.b) + damping * (Z.T @ dq)
+        G, h = _shifted_rows(Z, dq, problem.lower, problem.upper)
+        result = _solve(backend, Problem(H, c, G, h), f"strict QP of priority {level.priority}")
+        dq = dq + Z @ result.x
+        status = result.status
+        iterations = (
+            None
+            if iterations is None or result.iterations is None
+            else iterations + result.iterations
+        )
+        solve_time += result.solve_time_us
+        solves.append(
+            LevelSolve(
+                level.priority,
+                level.tasks,
+                r,
+                result.status,
+                result.iterations,
+                result.solve_time_us,
+            )
+        )
+        Z = _null_space(AZ, Z, level.A)
+    return Outcome(dq, tuple(solves), status, iterations, solve_time)
+
+
+def _null_space(AZ: np.ndarray, Z: np.ndarray | None, A: np.ndarray) -> np.ndarray:
+    """Return an orthonormal basis of ``{Z y : A Z y = 0}`` (``Z = None``: the identity).
+
+    ``y`` spans the right singular vectors of ``A Z`` whose singular values are
+    at or below ``max(m, n) eps ||A||_F``, the rank tolerance of
+    :func:`qpik.solvers.closed_form.solve_prioritized`.
+    """
+    m, n = A.shape
+    if m == 0:
+        return np.eye(n) if Z is None else Z
+    _, s, Vt = np.linalg.svd(AZ)
+    tolerance = max(m, n) * _EPS * float(np.linalg.norm(A))
+    rank = int(np.count_nonzero(s > tolerance))
+    null = Vt[rank:].T
+    return null if Z is None else Z @ null
+
+
+def _shifted_rows(
+    Z: np.ndarray, dq: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Return ``G z <= h`` for ``lower <= dq + Z z <= upper``, finite rows only.
+
+    The right-hand sides are clipped at 0 so that ``z = 0`` (the higher levels'
+    answer) stays feasible when the solver left ``dq`` a hair outside a bound.
+    """
+    if lower is None or upper is None:
+        return None, None
+    has_upper = np.isfinite(upper)
+    has_lower = np.isfinite(lower)
+    G = np.vstack([Z[has_upper], -Z[has_lower]])
+    if G.shape[0] == 0:
+        return None, None
+    h = np.concatenate(
+        [
+            np.maximum(upper[has_upper] - dq[has_upper], 0.0),
+            np.maximum(dq[has_lower] - lower[has_lower], 0.0),
+        ]
+    )
+    return G, h

@@ -1,0 +1,173 @@
+"""``Problem``: one differential-IK step as a plain quadratic program, before any solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from .limits import Bounds
+
+
+@dataclass(frozen=True)
+class ActiveLimit:
+    """A bound that the answer touches.
+
+    Attributes:
+        joint: Joint name.
+        limit: Name of the limit that set the bound (``"configuration"``, ``"velocity"``, ...).
+        side: ``"lower"`` or ``"upper"``.
+        bound: The bound on the joint displacement ``dq`` [rad or m].
+    """
+
+    joint: str
+    limit: str
+    side: str
+    bound: float
+
+
+@dataclass(frozen=True)
+class RelaxedLimit:
+    """A limit that was relaxed because a harder one contradicted it on a joint.
+
+    Attributes:
+        joint: Joint name.
+        limit: The relaxed limit (e.g. ``"configuration"``).
+        side: Which of its bounds moved (``"lower"`` or ``"upper"``).
+        requested: The bound it asked for on ``dq`` [rad or m].
+        applied: The bound used instead [rad or m].
+        amount: ``|requested - applied|`` [rad or m].
+    """
+
+    joint: str
+    limit: str
+    side: str
+    requested: float
+    applied: float
+    amount: float
+
+
+class BoxBounds(NamedTuple):
+    """The joint-space bounds of a step and where each came from.
+
+    ``lower = max_k boxes[k].lower`` and ``upper = min_k boxes[k].upper`` over the
+    limits, except on joints where limits contradicted each other and the softer
+    one was relaxed (``relaxed``).
+
+    Attributes:
+        lower: Lower bounds on ``dq`` (n,) [rad or m].
+        upper: Upper bounds on ``dq`` (n,).
+        joint_names: Joint names, in ``dq`` order.
+        limit_names: Name of each limit.
+        boxes: Each limit's own box, in the same order.
+        relaxed: The relaxations applied.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    joint_names: tuple[str, ...]
+    limit_names: tuple[str, ...]
+    boxes: tuple[Bounds, ...]
+    relaxed: tuple[RelaxedLimit, ...]
+
+    def source(self, joint: int, side: str) -> str:
+        """Return the name of the limit that set one bound of one joint."""
+        for relaxation in self.relaxed:
+            if relaxation.side == side and relaxation.joint == self.joint_names[joint]:
+                return relaxation.limit
+        value = (self.lower if side == "lower" else self.upper)[joint]
+        for name, box in zip(self.limit_names, self.boxes, strict=True):
+            if (box.lower if side == "lower" else box.upper)[joint] == value:
+                return name
+        return "bound"
+
+    def active(self, x: np.ndarray, tolerance: float) -> tuple[ActiveLimit, ...]:
+        """Return the bounds that ``x`` (n,) touches to ``tolerance``, named after their limit."""
+        active: list[ActiveLimit] = []
+        for side, touching, bounds in (
+            ("lower", x - self.lower <= tolerance, self.lower),
+            ("upper", self.upper - x <= tolerance, self.upper),
+        ):
+            for i in touching.nonzero()[0]:
+                active.append(
+                    ActiveLimit(self.joint_names[i], self.source(i, side), side, float(bounds[i]))
+                )
+        return tuple(active)
+
+
+@dataclass(eq=False)
+class Problem:
+    r"""The QP ``min 1/2 x^T H x + c^T x  s.t.  G x <= h,  lower <= x <= upper``.
+
+    Built by :class:`~qpik.solvers.DiffIK` (see ``DiffIK.build``), solved by a
+    backend (:mod:`qpik.solvers.backends`). ``x`` is the joint displacement
+    ``dq`` [rad or m] for a weighted step or the first level of a strict one; a
+    lower level of a strict cascade solves for the coordinates ``z`` of ``dq``
+    in the remaining null space, with rows ``G, h`` only.
+
+    Attributes:
+        H: Hessian (n, n), symmetric positive definite.
+        c: Linear term (n,).
+        G: Inequality matrix (m, n), or None.
+        h: Inequality right-hand side (m,), or None.
+        lower: Lower bounds (n,) (``-inf`` where none), or None.
+        upper: Upper bounds (n,) (``inf`` where none), or None.
+        box: Where the bounds came from (the metadata that names active limits).
+    """
+
+    H: np.ndarray
+    c: np.ndarray
+    G: np.ndarray | None = None
+    h: np.ndarray | None = None
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+    box: BoxBounds | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return int(self.c.shape[0])
+
+    @property
+    def n_inequalities(self) -> int:
+        """Number of rows of ``G`` (bounds not counted)."""
+        return 0 if self.G is None else int(self.G.shape[0])
+
+    @property
+    def has_bounds(self) -> bool:
+        """Whether the problem has box bounds."""
+        return self.lower is not None
+
+    def copy(self) -> Problem:
+        """Return a copy that owns its arrays (a step's workspace is reused by the next)."""
+
+        def dup(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a.copy()
+
+        return replace(
+            self,
+            H=self.H.copy(),
+            c=self.c.copy(),
+            G=dup(self.G),
+            h=dup(self.h),
+            lower=dup(self.lower),
+            upper=dup(self.upper),
+        )
+
+    def objective(self, x: np.ndarray) -> float:
+        """Return ``1/2 x^T H x + c^T x``."""
+        return float(0.5 * x @ self.H @ x + self.c @ x)
+
+    def violation(self, x: np.ndarray) -> float:
+        """Return the largest constraint violation of ``x`` (0 when feasible)."""
+        worst = 0.0
+        if self.G is not None and self.h is not None and self.G.shape[0]:
+            worst = max(worst, float(np.max(self.G @ x - self.h)))
+        if self.lower is not None and self.upper is not None:
+            worst = max(worst, float(np.max(self.lower - x)), float(np.max(x - self.upper)))
+        return worst
+
+    def active_limits(self, x: np.ndarray, tolerance: float) -> tuple[ActiveLimit, ...]:
+        """Return the bounds ``x`` touches, named after their limits (see :class:`BoxBounds`)."""
+        return () if self.box is None else self.box.active(x, tolerance)

@@ -1,0 +1,226 @@
+"""What one differential-IK step returns: the velocity, and everything needed to trust it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Literal, NamedTuple
+
+import numpy as np
+from qpik.robots import analyze
+
+from .problem import ActiveLimit, BoxBounds, RelaxedLimit
+from .tasks.task import Residual
+
+if TYPE_CHECKING:
+    from .comparison import Comparison
+    from .tasks import Task
+
+Mode = Literal["weighted", "strict"]
+
+
+@dataclass(frozen=True)
+class TaskReport:
+    """How far one task is from its target, before the step and after it.
+
+    Attributes:
+        name: The task's name.
+        kind: The task's kind (``"frame"``, ``"posture"``, ...).
+        priority: Its priority level.
+        error_before: ``||e(q)||`` over the coordinates with non-zero cost [unit of e].
+        error_after: ``||e(q) - J dq||``: the error left after the step, to first order.
+    """
+
+    name: str
+    kind: str
+    priority: int
+    error_before: float
+    error_after: float
+
+
+@dataclass(frozen=True)
+class SingularityReport:
+    """How close the primary tasks are to a singularity.
+
+    Attributes:
+        manipulability: Product of the singular values of the primary Jacobian
+            (rows with non-zero cost of the priority-0 tasks, stacked).
+        condition_number: ``sigma_max / sigma_min`` (``inf`` at a singularity).
+        sigma_min: Smallest singular value.
+        damping: The QP damping ``lambda`` this step used.
+    """
+
+    manipulability: float
+    condition_number: float
+    sigma_min: float
+    damping: float
+
+
+@dataclass(frozen=True)
+class LevelReport:
+    """One QP of a step (weighted mode has one; strict mode one per priority level).
+
+    Attributes:
+        priority: The priority level solved (the highest present, in weighted mode).
+        residual: ``||A dq - b||`` of the level's tasks at the final ``dq`` [cost].
+        freedom: Number of variables the level could still move (``n`` at the top).
+        status: The solver's status, or ``"no freedom left"`` when none was.
+        iterations: Solver iterations (None when not reported).
+        solve_time_us: Backend wall time [us].
+    """
+
+    priority: int
+    residual: float
+    freedom: int
+    status: str
+    iterations: int | None
+    solve_time_us: float
+
+
+class EvaluatedTask(NamedTuple):
+    """A task's error and Jacobian at the step's configuration (kept for the reports)."""
+
+    task: Task
+    error: np.ndarray
+    jacobian: np.ndarray
+
+    def rows(self) -> np.ndarray:
+        """Mask of the error coordinates with non-zero cost."""
+        return self.task.weights(self.error.shape[0]) > 0.0
+
+    def predicted_error(self, dq: np.ndarray) -> float:
+        """Return ``||e - J dq||`` over the rows with non-zero cost."""
+        rest = (self.error - self.jacobian @ dq)[self.rows()]
+        return math.sqrt(float(rest @ rest))
+
+    def residual(self) -> Residual:
+        """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
+        return self.task.compute_qp_residual(self.error, self.jacobian)
+
+    def current_error(self) -> float:
+        """Return ``||e||`` over the rows with non-zero cost."""
+        e = self.error[self.rows()]
+        return math.sqrt(float(e @ e))
+
+
+class LevelSolve(NamedTuple):
+    """A solved level before its report: the level's tasks and the solver's word."""
+
+    priority: int
+    tasks: tuple[EvaluatedTask, ...]
+    freedom: int
+    status: str
+    iterations: int | None
+    solve_time_us: float
+
+
+@dataclass(eq=False)
+class StepResult:
+    """The answer of :meth:`DiffIK.step <qpik.solvers.DiffIK.step>` (treat as read-only).
+
+    Attributes:
+        velocity: Joint velocity ``dq / dt`` (n,) [rad/s or m/s].
+        dq: Joint displacement over the step (n,) [rad or m].
+        q: Configuration the step started from (n,).
+        q_next: ``q + dq`` (n,).
+        dt: Step duration [s].
+        status: ``"ok"``, or ``"recovered"`` when the start was outside the position
+            limits or a limit had to be relaxed (see ``outside_limits``, ``relaxed_limits``).
+        mode: ``"weighted"`` or ``"strict"``.
+        solver: Backend name.
+        solver_status: The backend's status of the last QP.
+        iterations: Iterations summed over the QPs (None when the solver reports none).
+        solve_time_us: Backend time summed over the QPs [us].
+        time_us: Wall time of the whole step, from input checks to this result [us].
+        damping: The QP damping ``lambda`` used [cost^2 / rad^2].
+        relaxed_limits: Limits relaxed to keep the QP feasible.
+        outside_limits: Joints that started outside their position limits.
+        comparison: The pseudo-inverse answer to the same tasks, when asked for.
+        box: The joint-space bounds of the step and their sources.
+        tolerance: Distance to a bound under which it counts as active [rad or m].
+
+    The diagnostics below are computed on first access, so a control loop that
+    reads only ``velocity`` does not pay for them: ``active_limits``, ``tasks``,
+    ``singularity``, ``levels``.
+    """
+
+    velocity: np.ndarray
+    dq: np.ndarray
+    q: np.ndarray
+    q_next: np.ndarray
+    dt: float
+    status: str
+    mode: Mode
+    solver: str
+    solver_status: str
+    iterations: int | None
+    solve_time_us: float
+    time_us: float
+    damping: float
+    relaxed_limits: tuple[RelaxedLimit, ...]
+    outside_limits: tuple[str, ...]
+    box: BoxBounds = field(repr=False)
+    tolerance: float = field(repr=False)
+    evaluated: tuple[EvaluatedTask, ...] = field(default=(), repr=False)
+    level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
+    comparison: Comparison | None = None
+
+    @cached_property
+    def active_limits(self) -> tuple[ActiveLimit, ...]:
+        """The bounds the answer touches, each named after its limit."""
+        return self.box.active(self.dq, self.tolerance)
+
+    @cached_property
+    def tasks(self) -> tuple[TaskReport, ...]:
+        """Per task (in the order given): error before and predicted error after."""
+        return tuple(
+            TaskReport(
+                name=item.task.name,
+                kind=item.task.kind,
+                priority=item.task.priority,
+                error_before=item.current_error(),
+                error_after=item.predicted_error(self.dq),
+            )
+            for item in self.evaluated
+        )
+
+    @cached_property
+    def levels(self) -> tuple[LevelReport, ...]:
+        """One report per QP solved (per priority level in strict mode)."""
+        reports = []
+        for level in self.level_solves:
+            squared = 0.0
+            for item in level.tasks:
+                A, b = item.residual()
+                rest = A @ self.dq - b
+                squared += float(rest @ rest)
+            reports.append(
+                LevelReport(
+                    priority=level.priority,
+                    residual=math.sqrt(squared),
+                    freedom=level.freedom,
+                    status=level.status,
+                    iterations=level.iterations,
+                    solve_time_us=level.solve_time_us,
+                )
+            )
+        return tuple(reports)
+
+    @cached_property
+    def singularity(self) -> SingularityReport:
+        """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost)."""
+        top = min((item.task.priority for item in self.evaluated), default=0)
+        blocks = [
+            item.jacobian[item.rows()] for item in self.evaluated if item.task.priority == top
+        ]
+        J = np.vstack(blocks) if blocks else np.zeros((0, self.dq.shape[0]))
+        if J.shape[0] == 0:
+            return SingularityReport(0.0, math.inf, 0.0, self.damping)
+        analysis = analyze(J)
+        return SingularityReport(
+            manipulability=analysis.manipulability,
+            condition_number=analysis.condition_number,
+            sigma_min=analysis.sigma_min,
+            damping=self.damping,
+        )

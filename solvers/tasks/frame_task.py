@@ -1,0 +1,116 @@
+"""``FrameTask``: bring a frame to a target pose (position, orientation, or both)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from qpik.robots.errors import InvalidInput
+from qpik.robots.validation import as_transform
+
+from ..checks import as_cost
+from ..kinematics import Kinematics
+from .task import Task
+
+
+def check_frame_name(value: Any, field: str) -> str:
+    """Return a frame name, or raise :class:`InvalidInput` (existence is checked per robot)."""
+    if not isinstance(value, str) or not value:
+        raise InvalidInput(field, "a frame name (non-empty string)", repr(value))
+    return value
+
+
+def frame_costs(position_cost: Any, orientation_cost: Any) -> np.ndarray:
+    """Return the 6 costs ``[position x3, orientation x3]``, each part a scalar or 3 floats."""
+    cost = np.empty(6)
+    cost[:3] = as_cost(position_cost, 3, "position_cost")
+    cost[3:] = as_cost(orientation_cost, 3, "orientation_cost")
+    return cost
+
+
+def rotation_error_and_jacobian(
+    rotation_target: np.ndarray,
+    rotation: np.ndarray,
+    jacobian_angular: np.ndarray,
+    error_out: np.ndarray,
+    jacobian_out: np.ndarray,
+) -> None:
+    """Write ``e_R = log3(R_t R^T)`` to ``error_out``, ``Jlog3(R_t R^T) J_w`` to ``jacobian_out``.
+
+    With ``dR = [w]x R`` (``w = J_w dq``, same axes as ``R``),
+    ``R_t (R + dR)^T = E exp(-[w]x)`` for ``E = R_t R^T``, so
+    ``log3(E exp(-w)) ~= log3(E) - Jlog3(E) w``: the rotation error falls by
+    ``Jlog3(E) J_w dq``, Pinocchio's ``Jlog3`` being the derivative of ``log3``
+    under a right perturbation. ``jacobian_out`` must not overlap ``jacobian_angular``.
+    """
+    E = rotation_target @ rotation.T
+    error_out[:] = pin.log3(E)
+    np.matmul(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
+
+
+class FrameTask(Task):
+    """Drive a frame's pose to a target pose, both in the robot's base frame.
+
+    Error (6,) [m, rad], in base axes: ``e = [p_t - p; log3(R_t R^T)]``.
+    Jacobian: ``J = [J_v; Jlog3(R_t R^T) J_w]`` with ``(J_v; J_w)`` the frame's
+    world-aligned Jacobian, the exact derivative ``-de/dq`` (see
+    :func:`rotation_error_and_jacobian`). A zero ``orientation_cost`` makes it a
+    position task, a zero ``position_cost`` an orientation task.
+
+    Args:
+        frame: Name of the robot frame to move.
+        target: 4x4 target pose of that frame in the base frame [m].
+        position_cost: Weight of the position error [1/m] (scalar or 3 floats, >= 0).
+        orientation_cost: Weight of the orientation error [1/rad] (scalar or 3, >= 0).
+        gain: Task gain ``alpha`` in ``[0, 1]``.
+        priority: Priority level, 0 the highest.
+        name: Label in reports (default ``"frame"``).
+
+    Raises:
+        InvalidInput: A malformed argument (the field is named).
+    """
+
+    kind = "frame"
+
+    def __init__(
+        self,
+        frame: str,
+        target: Any,
+        *,
+        position_cost: Any = 1.0,
+        orientation_cost: Any = 1.0,
+        gain: Any = 1.0,
+        priority: Any = 0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(
+            frame_costs(position_cost, orientation_cost), gain=gain, priority=priority, name=name
+        )
+        self.frame = check_frame_name(frame, "frame")
+        self.set_target(target)
+
+    def set_target(self, target: Any) -> None:
+        """Replace the target pose (4x4, base frame) [m]."""
+        self.target = as_transform(target, "target")
+        self._position_target = self.target[:3, 3].copy()
+        self._rotation_target = self.target[:3, :3].copy()
+
+    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``[p_t - p; log3(R_t R^T)]`` (6,) [m, rad]."""
+        return self.compute_error_and_jacobian(kinematics)[0]
+
+    def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``[J_v; Jlog3(R_t R^T) J_w]`` (6, n)."""
+        return self.compute_error_and_jacobian(kinematics)[1]
+
+    def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """Return the error and the Jacobian from one frame lookup."""
+        pose, J = kinematics.frame(self.frame)
+        error = np.empty(6)
+        np.subtract(self._position_target, pose[:3, 3], out=error[:3])
+        jacobian = J.copy()
+        rotation_error_and_jacobian(
+            self._rotation_target, pose[:3, :3], J[3:], error[3:], jacobian[3:]
+        )
+        return error, jacobian

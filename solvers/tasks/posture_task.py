@@ -1,0 +1,90 @@
+"""``PostureTask``: pull the joints toward a reference configuration."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from qpik.robots.errors import InvalidInput
+from qpik.robots.validation import as_vector
+
+from ..checks import as_cost
+from ..kinematics import Kinematics
+from .task import Task
+
+#: Read-only identity matrices by size: the posture Jacobian, shared by every step.
+_IDENTITY: dict[int, np.ndarray] = {}
+
+
+def identity(n: int) -> np.ndarray:
+    """Return a read-only ``n x n`` identity (allocated once per size)."""
+    eye = _IDENTITY.get(n)
+    if eye is None:
+        eye = np.eye(n)
+        eye.setflags(write=False)
+        _IDENTITY[n] = eye
+    return eye
+
+
+class PostureTask(Task):
+    """Drive the configuration to ``target`` in joint space.
+
+    Error (n,) [rad or m]: ``e = q_t - q``; Jacobian ``J = I``. Usually a
+    low-cost, low-priority task that makes a redundant arm's answer unique.
+
+    Args:
+        target: Reference configuration (n,) [rad or m].
+        cost: Weight [1/rad], a scalar or one per joint, >= 0.
+        gain: Task gain ``alpha`` in ``[0, 1]``.
+        priority: Priority level, 0 the highest.
+        name: Label in reports (default ``"posture"``).
+
+    Raises:
+        InvalidInput: A malformed argument; at step time, a ``target`` or ``cost``
+            whose length is not the robot's number of joints.
+    """
+
+    kind = "posture"
+
+    def __init__(
+        self,
+        target: Any,
+        *,
+        cost: Any = 1.0,
+        gain: Any = 1.0,
+        priority: Any = 0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(as_cost(cost, None, "cost"), gain=gain, priority=priority, name=name)
+        self.target = as_vector(target, None, "target")
+
+    def set_target(self, target: Any) -> None:
+        """Replace the reference configuration [rad or m]."""
+        self.target = as_vector(target, None, "target")
+
+    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``q_t - q`` (n,) [rad or m]."""
+        dof = kinematics.q.shape[0]
+        if self.target.shape[0] != dof:
+            raise InvalidInput("target", f"{dof} finite floats", f"{self.target.shape[0]} floats")
+        return self.target - kinematics.q
+
+    def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
+        """Return the identity (n, n) (read-only, shared)."""
+        return identity(kinematics.q.shape[0])
+
+    def add_qp_objective(
+        self, error: np.ndarray, jacobian: np.ndarray, H: np.ndarray, c: np.ndarray
+    ) -> None:
+        """Add ``A^T A = W^2`` to the diagonal of ``H`` and ``-A^T b = -alpha W^2 e`` to ``c``.
+
+        The base class's result for ``J = I``, without forming ``A``.
+        """
+        H.ravel()[:: H.shape[0] + 1] += self._squared_cost
+        c -= self._gained_squared_cost * error
+
+    def _refresh(self) -> None:
+        super()._refresh()
+        squared = self._cost * self._cost
+        self._squared_cost: float | np.ndarray = float(squared) if squared.ndim == 0 else squared
+        self._gained_squared_cost: float | np.ndarray = self._gain * self._squared_cost

@@ -1,0 +1,150 @@
+"""The base class of every task: an error, its Jacobian, and the QP objective derived once."""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, NamedTuple
+
+import numpy as np
+from qpik.robots.errors import InvalidInput
+
+from ..checks import as_cost, as_gain, as_priority
+from ..kinematics import Kinematics
+
+
+class Residual(NamedTuple):
+    """A task's cost as a least-squares residual: ``1/2 ||A dq - b||^2``.
+
+    Attributes:
+        A: Weighted Jacobian ``W J`` (k, n).
+        b: Weighted, gained error ``W alpha e`` (k,).
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+
+
+class Objective(NamedTuple):
+    """A quadratic cost ``1/2 dq^T H dq + c^T dq``.
+
+    Attributes:
+        H: Hessian (n, n).
+        c: Linear term (n,).
+    """
+
+    H: np.ndarray
+    c: np.ndarray
+
+
+class Task(abc.ABC):
+    r"""A task: drive an error ``e(q)`` to zero with first-order dynamics.
+
+    Sign convention: ``e`` is what the task still wants, target minus current
+    (for a frame, :func:`qpik.solvers.pose_error`), and ``J = -de/dq``, so that
+    ``e(q + dq) ~= e(q) - J dq``. A step asks ``J dq = alpha e``, which leaves
+    ``(1 - alpha) e`` to first order. The task's cost is
+
+    .. math:: \frac{1}{2} \| W (J\,dq - \alpha e) \|^2 = \frac{1}{2} \| A\,dq - b \|^2,
+       \quad A = W J, \; b = \alpha W e, \; W = \mathrm{diag}(\mathrm{cost}),
+
+    i.e. the issue's ``||W (J dq + alpha e')||^2`` with ``e' = -e`` (mink's and
+    pink's sign). As a QP objective this is ``H = A^T A``, ``c = -A^T b``.
+
+    Subclasses implement :meth:`compute_error` and :meth:`compute_jacobian`
+    (and may override :meth:`compute_error_and_jacobian` to share work); the
+    residual and the objective are derived here and nowhere else.
+
+    Attributes:
+        cost: Weight of each error coordinate (``W`` diagonal) [1/unit of e];
+            a 0-d array when one cost applies to every coordinate.
+        gain: ``alpha`` in ``[0, 1]``: 1 is dead-beat, smaller values low-pass.
+        priority: 0 is the highest. Weighted mode ignores it in the QP (cost
+            decides); strict mode and the pseudo-inverse comparison honour it.
+        name: Label used in reports (defaults to the task kind).
+    """
+
+    kind: str = "task"
+
+    def __init__(self, cost: np.ndarray, *, gain: Any, priority: Any, name: Any) -> None:
+        self._cost = cost
+        self._gain = as_gain(gain)
+        self._refresh()
+        self.priority = as_priority(priority)
+        if name is not None and not isinstance(name, str):
+            raise InvalidInput("name", "a string or None", type(name).__name__)
+        self.name: str = self.kind if name is None else name
+
+    @property
+    def cost(self) -> np.ndarray:
+        """``diag(W)``: a vector, or a 0-d array for one cost on every coordinate."""
+        return self._cost
+
+    @cost.setter
+    def cost(self, value: Any) -> None:
+        size = None if self._cost.ndim == 0 else self._cost.shape[0]
+        self._cost = as_cost(value, size, "cost")
+        self._refresh()
+
+    @property
+    def gain(self) -> float:
+        """``alpha`` in ``[0, 1]``."""
+        return self._gain
+
+    @gain.setter
+    def gain(self, value: Any) -> None:
+        self._gain = as_gain(value)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Derive, once per change of cost or gain, the factors the QP terms use."""
+        cost = self._cost
+        self._row_weight: float | np.ndarray = float(cost) if cost.ndim == 0 else cost[:, None]
+        self._gained_cost: float | np.ndarray = self._gain * (
+            float(cost) if cost.ndim == 0 else cost
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, priority={self.priority})"
+
+    @abc.abstractmethod
+    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
+        """Return the task error ``e`` (k,) at the configuration of ``kinematics``."""
+
+    @abc.abstractmethod
+    def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``J = -de/dq`` (k, n) at the configuration of ``kinematics``."""
+
+    def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(e, J)``; the solvers call this once per task and step."""
+        return self.compute_error(kinematics), self.compute_jacobian(kinematics)
+
+    def weights(self, dimension: int) -> np.ndarray:
+        """Return ``diag(W)`` as a vector of the error's ``dimension``."""
+        if self.cost.ndim == 0:
+            return np.full(dimension, float(self.cost))
+        if self.cost.shape[0] != dimension:
+            raise InvalidInput(
+                "cost", f"{dimension} costs for this robot", f"{self.cost.shape[0]} costs"
+            )
+        return self.cost
+
+    def compute_qp_residual(self, error: np.ndarray, jacobian: np.ndarray) -> Residual:
+        """Return ``(A, b) = (W J, alpha W e)`` for an error and Jacobian of this task."""
+        return Residual(self._row_weight * jacobian, self._gained_cost * error)
+
+    def compute_qp_objective(self, kinematics: Kinematics) -> Objective:
+        """Return ``(H, c) = (A^T A, -A^T b)``: this task's cost as a QP objective."""
+        A, b = self.compute_qp_residual(*self.compute_error_and_jacobian(kinematics))
+        return Objective(A.T @ A, -(A.T @ b))
+
+    def add_qp_objective(
+        self, error: np.ndarray, jacobian: np.ndarray, H: np.ndarray, c: np.ndarray
+    ) -> None:
+        """Add this task's objective to ``H += A^T A`` and ``c -= A^T b``, in place.
+
+        The solvers' hot path (no (n, n) temporary per task beyond ``A^T A``).
+        Subclasses with structure may override it, keeping the same result.
+        """
+        A = self._row_weight * jacobian
+        H += A.T @ A
+        c -= (self._gained_cost * error) @ A
