@@ -14,7 +14,7 @@ positions with gain 0.95, joint velocities) and default damping ``lambda``:
   (0.1 m/s and 0.1 rad/s along a random direction), so that the manipulability
   ``w = prod sigma_i`` goes to zero.
 
-Three answers at each: the QP (:class:`qpik.solvers.diff_ik.DiffIK`), the
+Three answers at each: the QP (:class:`qpik.solvers.DiffIK`), the
 pseudo-inverse qpik sets beside it (:attr:`StepResult.comparison`: the damped
 ``J^T (J J^T + lambda I)^-1 e``, same damping, no limits), and the undamped
 pseudo-inverse ``numpy.linalg.pinv(J) e``. Before anything is counted, the
@@ -33,9 +33,8 @@ import numpy as np
 import pinocchio as pin
 from matplotlib.figure import Figure
 from qpik.robots import Robot, analyze, load
+from qpik.solvers import DiffIK, FrameTask
 from qpik.solvers.comparison import limit_violations
-from qpik.solvers.diff_ik import DiffIK
-from qpik.solvers.tasks import FrameTask
 from scipy.optimize import minimize
 
 from . import common, report

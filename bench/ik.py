@@ -16,9 +16,10 @@ Systems:
 * ``qpik closed form``: :func:`qpik.solvers.iterative_ik`, damped Newton
   (``"dls"``) with joint clamping and random restarts until the budget.
 * ``mink``: ``mink.solve_ik`` + ``Configuration.integrate_inplace`` iterated on
-  the MuJoCo model compiled from the same URDF, until within tolerance, with
-  the same restart rule as qpik's closed form (an attempt ends after 100
-  iterations or when the cost has not fallen by 1 % in 5) inside the same budget.
+  the MuJoCo model compiled from the same URDF until within tolerance, posed
+  exactly as ``qpik QP`` poses it (:class:`MinkIK`), restarts inside the same
+  budget. (With mink's example settings instead, a constant damping of 1e-3 and
+  no trust region, it succeeded on 50 to 66 % of the targets in a full run.)
 
 TRAC-IK's own figures are quoted from its README (v1.5.1), labelled as
 published and not measured here: TRAC-IK is C++ on ROS, not installed.
@@ -26,7 +27,6 @@ published and not measured here: TRAC-IK is C++ on ROS, not installed.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import time
@@ -41,8 +41,7 @@ import numpy as np
 import pinocchio as pin
 from matplotlib.figure import Figure
 from qpik.robots import Robot, load, mujoco_model
-from qpik.solvers import iterative_ik, pose_error
-from qpik.solvers.iterative_ik import STALL_FACTOR, STALL_ITERATIONS
+from qpik.solvers import iterative_ik, pose_error, position_ik, solve_ik
 
 from . import common, report
 from .common import Row
@@ -61,12 +60,13 @@ BUDGET_MS = 5.0
 WARMUP = 20
 QUICK_WARMUP = 3
 
-#: mink settings: the damping of mink's examples that iterate ``solve_ik`` to convergence.
+#: mink's QP solver (qpik's default backend, through qpsolvers) and step duration.
 MINK_SOLVER = "daqp"
-MINK_DAMPING = 1e-3
-MINK_DT = 1.0  # [s]; mink's QP variable is dq = v dt, so dt only scales v.
-#: An attempt's iteration cap, shared with qpik's closed form (its default).
-MAX_ITERATIONS = 100
+MINK_DT = 1.0  # [s]: a trust region in rad is then a velocity limit in rad/s.
+
+#: Bins of the time histograms the plot draws (kept in ``ik.json``'s series) [ms].
+TIME_BINS = np.logspace(math.log10(0.05), math.log10(4 * BUDGET_MS), 61)
+HISTOGRAM_RANGE = (float(TIME_BINS[0]), float(TIME_BINS[-1]) * (1 - 1e-12))
 
 #: A returned configuration may lie this far outside the joint limits and still count [rad].
 LIMIT_TOLERANCE = 1e-9
@@ -106,12 +106,8 @@ class Answer:
 # -- systems ---------------------------------------------------------------------------------
 
 
-def qpik_qp(robot: Robot, seed: int) -> Callable[[Case], Answer] | None:
-    """Return qpik's QP position IK on ``robot``, or None if this checkout has no ``solve_ik``."""
-    solvers = importlib.import_module("qpik.solvers")
-    solve_ik = getattr(solvers, "solve_ik", None)
-    if solve_ik is None:
-        return None
+def qpik_qp(robot: Robot, seed: int) -> Callable[[Case], Answer]:
+    """Return qpik's QP position IK (:func:`qpik.solvers.solve_ik`) on ``robot``."""
     rng = np.random.default_rng(seed)
 
     def solve(case: Case) -> Answer:
@@ -122,7 +118,7 @@ def qpik_qp(robot: Robot, seed: int) -> Callable[[Case], Answer] | None:
             timeout_ms=BUDGET_MS,
             rng=rng,
         )
-        return Answer(np.asarray(result.q), int(result.iterations))
+        return Answer(result.q, result.iterations)
 
     return solve
 
@@ -149,22 +145,38 @@ def qpik_closed_form(robot: Robot, seed: int) -> Callable[[Case], Answer]:
 class MinkIK:
     """``mink.solve_ik`` iterated to convergence on the robot's MuJoCo model, with restarts.
 
-    Targets arrive in the robot's base frame; mink works in MuJoCo's world frame,
-    so each target is mapped by the base frame's world pose (fixed: no joint moves it).
+    Posed as qpik's QP position IK poses it (:mod:`qpik.solvers.position_ik`), so
+    that the two differ in implementation, not in algorithm: a frame task of gain 1
+    with Levenberg-Marquardt damping ``lambda_0 + mu ||e||^2`` (mink's ``lm_damping``
+    is ``mu``), position limits with gain 1, a trust region ``|dq_i| <= max_step``
+    (mink's ``VelocityLimit`` with ``dt = 1``), the same restart rule and the same
+    DAQP solver (through qpsolvers). Targets arrive in the robot's base frame; mink
+    works in MuJoCo's world frame, so each target is mapped by the base frame's
+    world pose (fixed: no joint moves it).
     """
 
     def __init__(self, robot: Robot, seed: int) -> None:
         self.robot = robot
         self.model = mujoco_model(robot)
         self.configuration = mink.Configuration(self.model)
-        self.task = mink.FrameTask(robot.tip_frame, "site", position_cost=1.0, orientation_cost=1.0)
+        self.task = mink.FrameTask(
+            robot.tip_frame,
+            "site",
+            position_cost=1.0,
+            orientation_cost=1.0,
+            gain=1.0,
+            lm_damping=position_ik.LM_SCALE,
+        )
+        self.limits = [
+            mink.ConfigurationLimit(self.model, gain=1.0),
+            mink.VelocityLimit(self.model, {j: position_ik.MAX_STEP for j in robot.joint_names}),
+        ]
         self.site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.tip_frame)
         self.configuration.update(robot.middle())
         self.transform_world_base = self.configuration.get_transform_frame_to_world(
             robot.base_frame, "site"
         ).as_matrix()
         self.rng = np.random.default_rng(seed)
-        self.stall = STALL_ITERATIONS["dls"]
 
     def pose_world(self) -> np.ndarray:
         """Return the tip's pose in the world at the configuration's current ``q``."""
@@ -182,45 +194,50 @@ class MinkIK:
         return position, orientation
 
     def __call__(self, case: Case) -> Answer:
+        """Iterate from the middle of the ranges, restarting like ``solve_ik``, until done."""
         deadline = time.perf_counter() + BUDGET_MS * 1e-3
         target_world = self.transform_world_base @ case.transform_base_target
         self.task.set_target(mink.SE3.from_matrix(target_world))
-        q = self.robot.middle()
-        best_q, best_cost = q, math.inf
-        iterations = 0
+        self.configuration.update(self.robot.middle())
+        best_q, best_size = self.configuration.q.copy(), math.inf
+        iterations = attempt = stalled = 0
+        previous = math.inf
         while True:
-            self.configuration.update(q)
-            reference, since = math.inf, 0
-            for iteration in range(MAX_ITERATIONS + 1):
-                position, orientation = self.errors(target_world)
-                cost = 0.5 * (position * position + orientation * orientation)
-                if cost < best_cost:
-                    best_q, best_cost = self.configuration.q.copy(), cost
-                if position <= TOLERANCE and orientation <= TOLERANCE:
-                    return Answer(best_q, iterations)
-                if iteration == MAX_ITERATIONS or time.perf_counter() >= deadline:
-                    break
-                if cost < STALL_FACTOR * reference:
-                    reference, since = cost, 0
-                else:
-                    since += 1
-                    if since >= self.stall:
-                        break
+            position, orientation = self.errors(target_world)
+            iterations += 1
+            size = math.hypot(position, orientation)
+            if size < best_size:
+                best_q, best_size = self.configuration.q.copy(), size
+            if position <= TOLERANCE and orientation <= TOLERANCE:
+                break
+            if time.perf_counter() >= deadline:
+                break
+            stalled = stalled + 1 if size > position_ik.STALL_RATIO * previous else 0
+            attempt += 1
+            velocity = None
+            if (
+                stalled < position_ik.STALL_ITERATIONS
+                and attempt < position_ik.MAX_ATTEMPT_ITERATIONS
+            ):
+                previous = size
                 try:
                     velocity = mink.solve_ik(
                         self.configuration,
                         [self.task],
                         MINK_DT,
                         MINK_SOLVER,
-                        damping=MINK_DAMPING,
+                        damping=position_ik.LM_BASE,
+                        limits=self.limits,
                     )
                 except mink.NoSolutionFound:
-                    break  # counts as a failed attempt: restart, as for a stall
-                self.configuration.integrate_inplace(velocity, MINK_DT)
-                iterations += 1
-            if time.perf_counter() >= deadline:
-                return Answer(best_q, iterations)
-            q = self.robot.random(self.rng)
+                    velocity = None  # a failed attempt: restart, as after a stall
+            if velocity is None:
+                self.configuration.update(self.robot.random(self.rng))
+                attempt = stalled = 0
+                previous = math.inf
+                continue
+            self.configuration.integrate_inplace(velocity, MINK_DT)
+        return Answer(best_q, iterations)
 
 
 # -- the suite -------------------------------------------------------------------------------
@@ -269,12 +286,11 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
     cases = targets(robot, count, seed)
     mink_ik = MinkIK(robot.copy(), seed + 2)
     check_frames(robot, mink_ik, cases[: min(len(cases), 50)])
-    systems: dict[str, Callable[[Case], Answer]] = {}
-    qp = qpik_qp(robot.copy(), seed + 1)
-    if qp is not None:
-        systems[QP] = qp
-    systems[CLOSED_FORM] = qpik_closed_form(robot.copy(), seed + 3)
-    systems[MINK] = mink_ik
+    systems = {
+        QP: qpik_qp(robot.copy(), seed + 1),
+        CLOSED_FORM: qpik_closed_form(robot.copy(), seed + 3),
+        MINK: mink_ik,
+    }
     warm = targets(robot, warmup, seed + 1000)
     for case in warm:
         for solve in systems.values():
@@ -303,10 +319,9 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
             ),
             common.row(SUITE, system, robot_name, "iterations_mean", iterations.mean(), "1"),
         ]
-        series[f"{robot_name}/{system}"] = {
-            "time_ms": [round(float(t), 5) for t in ms],
-            "success": success.astype(int).tolist(),
-        }
+        solved, _ = np.histogram(np.clip(ms[success], *HISTOGRAM_RANGE), TIME_BINS)
+        failed, _ = np.histogram(np.clip(ms[~success], *HISTOGRAM_RANGE), TIME_BINS)
+        series[f"{robot_name}/{system}"] = {"solved": solved.tolist(), "failed": failed.tolist()}
     return rows, series
 
 
@@ -317,12 +332,19 @@ def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
     left.set_ylabel("success rate [%]")
     left.set_ylim(0, 105)
     left.axhline(100, color="grey", lw=0.5)
+    robots = list(dict.fromkeys(r["robot"] for r in rows))
+    for name, value in series.get("published_success", {}).items():
+        if name in robots:
+            i = robots.index(name)
+            left.hlines(value, i - 0.45, i + 0.45, color="black", ls=":", lw=1.2)
+    left.plot([], [], color="black", ls=":", label="TRAC-IK (published, not measured)")
     left.legend(fontsize=7, loc="lower left")
     left.set_title(f"success (tolerance {TOLERANCE:g}, {BUDGET_MS:g} ms budget)", fontsize=9)
-    upper = max((max(s["time_ms"], default=0.0) for s in series.values()), default=1.0)
-    bins = np.logspace(-2, math.log10(max(upper, BUDGET_MS) * 1.2), 60)
-    for name, values in series.items():
-        right.hist(values["time_ms"], bins=bins, histtype="step", label=name)
+    for name, counts in series.items():
+        if name in ("time_bins_ms", "published_success"):
+            continue
+        total = np.add(counts["solved"], counts["failed"])
+        right.stairs(total, TIME_BINS, label=name)
     right.set_xscale("log")
     right.set_xlabel("time per target [ms]")
     right.set_ylabel("targets")
@@ -341,20 +363,15 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
         robot_rows, robot_series = measure(name, count, warmup, seed + 100 * offset)
         rows += robot_rows
         series.update(robot_series)
-    systems = {r["system"] for r in rows}
-    reference = QP if QP in systems else CLOSED_FORM
-    rows += common.ratio_rows(rows, reference, ["time_mean", "time_median"])
+    rows += common.ratio_rows(rows, QP, ["time_mean", "time_median"])
     notes = [
         "Success is checked by Pinocchio FK of each returned q (both errors <= "
         f"{TOLERANCE:g}, q within limits), the same test for every system.",
-        f"mink: solve_ik({MINK_SOLVER}, damping={MINK_DAMPING:g}) + integrate_inplace, "
-        f"restart after {MAX_ITERATIONS} iterations or a stall, inside the same budget.",
+        f"mink: solve_ik({MINK_SOLVER}) + integrate_inplace, posed as qpik QP poses it: "
+        f"lm_damping={position_ik.LM_SCALE:g}, damping={position_ik.LM_BASE:g}, "
+        f"ConfigurationLimit(gain=1), VelocityLimit({position_ik.MAX_STEP:g} rad per "
+        "iteration), the same restart rule, inside the same budget.",
     ]
-    if QP not in systems:
-        notes.append(
-            "qpik QP (qpik.solvers.solve_ik) is absent from this checkout: not measured; "
-            "ratios are to qpik closed form."
-        )
     published = [
         common.row(SUITE, system, robot, metric, value, unit)
         for system, robot, metric, value, unit in PUBLISHED
@@ -371,11 +388,17 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "budget_ms": BUDGET_MS,
             "seed": "middle of the joint ranges",
             "rng_seed": seed,
-            "ratio_reference": reference,
+            "ratio_reference": QP,
         },
         published=published,
         published_source=PUBLISHED_SOURCE,
         notes=notes,
     )
+    series["time_bins_ms"] = TIME_BINS.tolist()
+    series["published_success"] = {
+        r["robot"]: r["value"]
+        for r in published
+        if r["system"] == "TRAC-IK" and r["metric"] == "success_rate"
+    }
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot)
     return rows

@@ -71,11 +71,17 @@ def write_suite(
     for index, r in enumerate(rows):
         if tuple(r) != ROW_KEYS:
             raise ValueError(f"rows[{index}]: keys {tuple(r)}, expected {ROW_KEYS}")
-    document: dict[str, Any] = {"results": list(rows), "meta": dict(meta)}
+    # Rows and meta one item per line, for reading and diffs; the series compact.
+    text = (
+        '{"results": '
+        + json.dumps(list(rows), indent=1, allow_nan=False)
+        + ',\n"meta": '
+        + json.dumps(dict(meta), indent=1, allow_nan=False)
+    )
     if series is not None:
-        document["series"] = dict(series)
+        text += ',\n"series": ' + json.dumps(dict(series), allow_nan=False)
     path = directory / f"{suite}.json"
-    path.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    path.write_text(text + "}\n")
     figure = Figure(figsize=figsize, layout="constrained")
     (plot or bar_plot)(figure, rows, series or {})
     figure.suptitle(f"{suite}  ({meta.get('cpu', '?')}, {meta.get('date', '?')})", fontsize=9)
