@@ -50,8 +50,10 @@ logger = logging.getLogger(__name__)
 #: to keep ``H`` well conditioned when a redundant arm has only a frame task.
 DEFAULT_DAMPING = 1e-6
 
-#: Damping never goes below this (DAQP needs a positive definite ``H``).
-MIN_DAMPING = 1e-12
+#: Damping never goes below this: with a task of fewer rows than joints ``H`` is
+#: singular without it, and DAQP's Cholesky factorisation needs
+#: ``cond(H) = sigma_max^2 / lambda`` well inside double precision.
+MIN_DAMPING = 1e-9
 
 #: A joint further than this outside its range counts as outside [rad or m].
 OUTSIDE_TOLERANCE = 1e-9

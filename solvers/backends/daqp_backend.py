@@ -66,8 +66,8 @@ class DaqpBackend(Backend):
             key: int | tuple[int, int, bool] = problem.c.shape[0]
             model = self._models.get(key)
             if model is not None:
-                model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
-                return self._finish(model, key)
+                flag = model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
+                return self._finish(model, key, flag)
         n = problem.n
         rows = 0 if G is None else G.shape[0]
         bounds = lower is not None and upper is not None
@@ -86,17 +86,20 @@ class DaqpBackend(Backend):
             model.settings = self.settings
             A = G if rows else np.zeros((0, n))
             sense = np.zeros(upper.shape[0], dtype=np.intc)  # C int, as DAQP reads it
-            model.setup(problem.H, problem.c, A, upper, lower, sense)
+            flag, _ = model.setup(problem.H, problem.c, A, upper, lower, sense)
             self._models[key] = model
         elif rows:
-            model.update(H=problem.H, f=problem.c, A=G, bupper=upper, blower=lower)
+            flag = model.update(H=problem.H, f=problem.c, A=G, bupper=upper, blower=lower)
         else:
-            model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
-        return self._finish(model, key)
+            flag = model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
+        return self._finish(model, key, flag)
 
     def _finish(
-        self, model: Any, key: int | tuple[int, int, bool]
+        self, model: Any, key: int | tuple[int, int, bool], flag: int
     ) -> tuple[np.ndarray | None, bool, str, int | None]:
+        if flag < 0:  # setup or update refused the data (e.g. H not positive definite)
+            del self._models[key]
+            return None, False, f"setup: {EXIT_FLAGS.get(int(flag), str(flag))}", 0
         x, _, exitflag, info = model.solve()
         if exitflag > 0:
             return x, True, "solved" if exitflag == 1 else EXIT_FLAGS[exitflag], info["iterations"]

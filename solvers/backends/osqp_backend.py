@@ -124,9 +124,15 @@ class OsqpBackend(Backend):
 
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         key = (problem.n, problem.n_inequalities, problem.has_bounds)
+        if problem.has_bounds and np.any(problem.lower > problem.upper):  # type: ignore[operator]
+            return None, False, "primal infeasible (lower > upper)", 0
         workspace = self._workspaces.get(key)
         if workspace is None:
-            workspace = self._workspaces[key] = self._new(problem)
+            try:
+                workspace = self._new(problem)
+            except (osqp.OSQPException, ValueError) as exc:
+                return None, False, f"setup failed: {exc}", 0
+            self._workspaces[key] = workspace
         else:
             self._fill_bounds(problem, workspace)
             update: dict[str, Any] = {

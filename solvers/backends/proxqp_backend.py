@@ -22,7 +22,9 @@ class ProxqpBackend(Backend):
     kept. A failed solve drops the workspace, so the next one starts afresh.
 
     Args:
-        eps_abs: Absolute stopping tolerance (default 1e-9).
+        eps_abs: Absolute stopping tolerance (default 1e-12: ProxQP stops on scaled
+            residuals, and on these small problems its answer was seen up to
+            ``1e4 eps_abs`` from the exact one; 1e-12 costs ~3 more iterations).
         eps_rel: Relative stopping tolerance (default 0).
         max_iter: Iteration cap (default 1000).
     """
@@ -31,10 +33,10 @@ class ProxqpBackend(Backend):
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
-        self.eps_abs = float(options.get("eps_abs", 1e-9))
+        self.eps_abs = float(options.get("eps_abs", 1e-12))
         self.eps_rel = float(options.get("eps_rel", 0.0))
         self.max_iter = int(options.get("max_iter", 1000))
-        self.tolerance = self.eps_abs
+        self.tolerance = max(1e4 * self.eps_abs, 1e-9)
         self._workspaces: dict[_Key, Any] = {}
 
     def reset(self) -> None:

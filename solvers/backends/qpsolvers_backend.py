@@ -16,7 +16,9 @@ _NO_WARM_START = frozenset({"daqp", "quadprog", "clarabel", "piqp", "ecos", "scs
 #: Settings that bring a solver's accuracy to that of the direct backends (overridable).
 DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": False},
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "proxqp": {"eps_abs": 1e-12, "eps_rel": 0.0},
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
 }
 
 

@@ -1,0 +1,104 @@
+"""solve_ik: the TRAC-IK protocol on panda and ur5 (checked by FK), failures, input checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from qpik.robots import InvalidInput, Robot, UnknownFrame
+from qpik.solvers import IKSolution, UnknownSolver, pose_error, solve_ik
+
+TOLERANCE = 1e-5
+TARGETS = 15
+#: Generous: the tests check answers, not speed (``python -m bench ik`` times the 5 ms protocol).
+BUDGET_MS = 500.0
+
+
+def within_limits(robot: Robot, q: np.ndarray) -> bool:
+    return bool(np.all(q >= robot.lower) and np.all(q <= robot.upper))
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_trac_ik_protocol_targets_are_reached_within_the_limits(name, panda, ur5, rng):
+    robot = panda if name == "panda" else ur5
+    for _ in range(TARGETS):
+        target = robot.fk(robot.random(rng))
+        solution = solve_ik(robot, target, tolerance=TOLERANCE, timeout_ms=BUDGET_MS, rng=rng)
+        assert solution.success and solution.status == "converged"
+        assert within_limits(robot, solution.q)
+        # checked independently, by forward kinematics of the answer
+        error = pose_error(robot.fk(solution.q), target)
+        assert np.linalg.norm(error[:3]) <= TOLERANCE
+        assert np.linalg.norm(error[3:]) <= TOLERANCE
+        assert solution.position_error == pytest.approx(np.linalg.norm(error[:3]), abs=1e-12)
+        assert solution.orientation_error == pytest.approx(np.linalg.norm(error[3:]), abs=1e-12)
+        assert solution.iterations >= 1 and solution.time_ms > 0.0
+
+
+def test_a_seed_at_the_answer_converges_at_once(panda, rng):
+    q = panda.random(rng)
+    solution = solve_ik(panda, panda.fk(q), seed=q)
+    assert solution.success and solution.iterations == 1 and solution.restarts == 0
+    np.testing.assert_array_equal(solution.q, q)
+
+
+def test_another_frame_can_be_placed(panda, rng):
+    frame = "panda_link5"
+    q = panda.random(rng)
+    solution = solve_ik(panda, panda.fk(q, frame), frame=frame, timeout_ms=BUDGET_MS)
+    assert solution.success
+    np.testing.assert_allclose(panda.fk(solution.q, frame), panda.fk(q, frame), atol=1e-5)
+
+
+def test_an_unreachable_target_returns_the_best_iterate_within_the_limits(ur5):
+    target = np.eye(4)
+    target[:3, 3] = [3.0, 0.0, 0.5]  # 3 m away: beyond a UR5's reach
+    solution = solve_ik(ur5, target, timeout_ms=20.0)
+    assert isinstance(solution, IKSolution)
+    assert not solution.success and solution.status == "timeout"
+    assert within_limits(ur5, solution.q)
+    # the best iterate: stretched toward the target, about 3 m minus the reach away
+    reached = ur5.fk(solution.q)[:3, 3]
+    assert solution.position_error == pytest.approx(np.linalg.norm(target[:3, 3] - reached))
+    assert 2.0 < solution.position_error < 3.0
+    assert solution.restarts >= 1
+
+
+def test_a_seed_outside_the_limits_is_clipped(panda, rng):
+    q = panda.random(rng)
+    seed = panda.upper + 1.0
+    solution = solve_ik(panda, panda.fk(q), seed=seed, timeout_ms=BUDGET_MS)
+    assert solution.success and within_limits(panda, solution.q)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"target": np.eye(3)}, "target"),
+        ({"tolerance": 0.0}, "tolerance"),
+        ({"timeout_ms": -1.0}, "timeout_ms"),
+        ({"max_step": 0.0}, "max_step"),
+        ({"seed": [0.0, 1.0]}, "seed"),
+        ({"rng": "seed"}, "rng"),
+    ],
+)
+def test_bad_input_raises_invalid_input(panda, kwargs, field):
+    arguments = {"target": np.eye(4), **kwargs}
+    with pytest.raises(InvalidInput) as info:
+        solve_ik(panda, **arguments)
+    assert info.value.field == field
+
+
+def test_unknown_frame_and_solver(panda):
+    with pytest.raises(UnknownFrame) as info:
+        solve_ik(panda, np.eye(4), frame="nowhere")
+    assert info.value.field == "frame"
+    with pytest.raises(UnknownSolver):
+        solve_ik(panda, np.eye(4), solver="nope")
+
+
+def test_same_seed_same_answer(ur5, rng):
+    target = ur5.fk(ur5.random(rng))
+    first = solve_ik(ur5, target, rng=7, timeout_ms=BUDGET_MS)
+    second = solve_ik(ur5, target, rng=7, timeout_ms=BUDGET_MS)
+    np.testing.assert_array_equal(first.q, second.q)
+    assert first.iterations == second.iterations
