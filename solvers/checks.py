@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 from qpik.robots.errors import InvalidInput
-from qpik.robots.validation import as_vector
+from qpik.robots.validation import ROTATION_TOLERANCE, as_transform, as_vector
 
 
 def _is_real(value: Any) -> bool:
@@ -124,3 +124,30 @@ def as_gain(value: Any, field: str = "gain") -> float:
 def as_dt(value: Any, field: str = "dt") -> float:
     """Return a step duration [s]: a finite float > 0."""
     return as_scalar(value, field, minimum=0.0, strict_minimum=True)
+
+
+def as_pose(value: Any, field: str) -> np.ndarray:
+    """Return ``value`` as a 4x4 transform, as :func:`qpik.robots.validation.as_transform` does.
+
+    A float64 (4, 4) array takes a fast path (a target arrives at every control
+    tick): finiteness, ``|R^T R - I| <= ROTATION_TOLERANCE``, ``|det R - 1|`` within
+    it and the last row ``[0, 0, 0, 1]``, in scalar arithmetic. Anything else, and
+    anything the fast path rejects, goes through ``as_transform``, which accepts or
+    raises :class:`~qpik.robots.InvalidInput` with its own message.
+    """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (4, 4):
+        (a, b, c, _), (d, e, f, _), (g, h, i, _), last = value.tolist()
+        tol = ROTATION_TOLERANCE
+        if (
+            math.isfinite(sum(value.ravel().tolist()))
+            and abs(a * a + d * d + g * g - 1.0) <= tol
+            and abs(b * b + e * e + h * h - 1.0) <= tol
+            and abs(c * c + f * f + i * i - 1.0) <= tol
+            and abs(a * b + d * e + g * h) <= tol
+            and abs(a * c + d * f + g * i) <= tol
+            and abs(b * c + e * f + h * i) <= tol
+            and abs(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) - 1.0) <= tol
+            and last == [0.0, 0.0, 0.0, 1.0]
+        ):
+            return value.copy()
+    return as_transform(value, field)

@@ -311,3 +311,32 @@ def test_frame_task_set_target_replaces_and_checks(panda):
     with pytest.raises(InvalidInput, match="target"):
         task.set_target(np.zeros((4, 4)))
     assert pin.log3(task.target[:3, :3]) is not None
+
+
+def test_the_fast_pose_check_accepts_and_rejects_what_as_transform_does(rng):
+    from qpik.robots.validation import as_transform
+    from qpik.solvers.checks import as_pose
+
+    candidates = []
+    for _ in range(50):
+        T = np.eye(4)
+        T[:3, :3] = pin.exp3(rng.normal(size=3))
+        T[:3, 3] = rng.normal(size=3)
+        candidates.append(T)
+        for scale in (1e-7, 1e-5):  # inside and outside the 1e-6 rotation tolerance
+            noisy = T.copy()
+            noisy[:3, :3] += scale * rng.normal(size=(3, 3))
+            candidates.append(noisy)
+        flipped = T.copy()
+        flipped[:3, 0] *= -1.0  # det -1
+        candidates.append(flipped)
+    candidates += [np.eye(4).tolist(), np.eye(4, dtype=np.float32), np.eye(3)]
+    for T in candidates:
+        try:
+            expected = as_transform(T, "target")
+        except InvalidInput as exc:
+            with pytest.raises(InvalidInput) as info:
+                as_pose(T, "target")
+            assert info.value.message == exc.message
+        else:
+            np.testing.assert_array_equal(as_pose(T, "target"), expected)

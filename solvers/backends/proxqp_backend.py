@@ -26,7 +26,11 @@ class ProxqpBackend(Backend):
             residuals, and on these small problems its answer was seen up to
             ``1e4 eps_abs`` from the exact one; 1e-12 costs ~3 more iterations).
         eps_rel: Relative stopping tolerance (default 0).
-        max_iter: Iteration cap (default 1000).
+        max_iter: Iteration cap of a cold solve (default 1000).
+        max_warm_iter: Iteration cap of a warm-started solve (default 100); when
+            it is reached the problem is solved again cold (ProxQP at
+            ``eps_abs = 1e-12`` converges cold in ~15 iterations on the step
+            problem, but a warm start from a dissimilar problem can take 1000+).
     """
 
     name = "proxqp"
@@ -36,6 +40,7 @@ class ProxqpBackend(Backend):
         self.eps_abs = float(options.get("eps_abs", 1e-12))
         self.eps_rel = float(options.get("eps_rel", 0.0))
         self.max_iter = int(options.get("max_iter", 1000))
+        self.max_warm_iter = int(options.get("max_warm_iter", 100))
         self.tolerance = max(1e4 * self.eps_abs, 1e-9)
         self._workspaces: dict[_Key, Any] = {}
 
@@ -68,9 +73,19 @@ class ProxqpBackend(Backend):
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         key = (problem.n, problem.n_inequalities, problem.has_bounds)
         qp = self._workspaces.get(key)
-        if qp is None:
-            qp = self._new(problem)
-        else:
+        if qp is not None:
+            x, found, status, iterations = self._solve_in(qp, key, problem, warm=True)
+            if found:
+                return x, found, status, iterations
+            # A warm start from a dissimilar problem can stall: solve this one cold.
+            x, found, status, cold = self._solve_in(self._new(problem), key, problem, warm=False)
+            return x, found, status, iterations + cold
+        return self._solve_in(self._new(problem), key, problem, warm=False)
+
+    def _solve_in(
+        self, qp: Any, key: _Key, problem: Problem, warm: bool
+    ) -> tuple[np.ndarray | None, bool, str, int]:
+        if warm:
             qp.update(
                 H=problem.H,
                 g=problem.c,
@@ -79,6 +94,7 @@ class ProxqpBackend(Backend):
                 l_box=problem.lower,
                 u_box=problem.upper,
             )
+        qp.settings.max_iter = self.max_warm_iter if warm else self.max_iter
         qp.solve()
         info = qp.results.info
         status = info.status

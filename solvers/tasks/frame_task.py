@@ -7,9 +7,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 from qpik.robots.errors import InvalidInput
-from qpik.robots.validation import as_transform
 
-from ..checks import as_cost
+from ..checks import as_cost, as_pose
 from ..kinematics import Kinematics
 from .task import Task
 
@@ -92,7 +91,7 @@ class FrameTask(Task):
 
     def set_target(self, target: Any) -> None:
         """Replace the target pose (4x4, base frame) [m]."""
-        self.target = as_transform(target, "target")
+        self.target = as_pose(target, "target")
         self._position_target = self.target[:3, 3].copy()
         self._rotation_target = self.target[:3, :3].copy()
 

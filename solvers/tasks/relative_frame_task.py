@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 from qpik.robots.spatial import skew
-from qpik.robots.validation import as_transform
 
+from ..checks import as_pose
 from ..kinematics import Kinematics
 from .frame_task import check_frame_name, frame_costs, rotation_error_and_jacobian
 from .task import Task
@@ -58,11 +58,11 @@ class RelativeFrameTask(Task):
         )
         self.frame = check_frame_name(frame, "frame")
         self.root = check_frame_name(root, "root")
-        self.target = as_transform(target, "target")
+        self.target = as_pose(target, "target")
 
     def set_target(self, target: Any) -> None:
         """Replace the target pose of ``frame`` in ``root`` [m]."""
-        self.target = as_transform(target, "target")
+        self.target = as_pose(target, "target")
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[p_t - p_rf; log3(R_t R_rf^T)]`` (6,) [m, rad], root axes."""
