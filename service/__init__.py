@@ -1,13 +1,17 @@
 """The zenoh service: protocol, worker, client and command line."""
 
-from .client import Client, JacobianReply
+from .client import Client
 from .dispatcher import Dispatcher, Reply
+from .replies import IkReply, JacobianReply, PinvReply, StepReply
 from .worker import Worker
 
 __all__ = [
     "Client",
     "Dispatcher",
+    "IkReply",
     "JacobianReply",
+    "PinvReply",
     "Reply",
+    "StepReply",
     "Worker",
 ]

@@ -17,7 +17,6 @@ import json
 import logging
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -30,6 +29,7 @@ from qpik.solvers.errors import DeadlineExceeded
 from . import protocol
 from .codec import decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config
+from .replies import IkReply, JacobianReply, StepReply
 
 logger = logging.getLogger(__name__)
 
@@ -37,25 +37,6 @@ logger = logging.getLogger(__name__)
 DEFAULT_TIMEOUT = 10.0
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-
-
-@dataclass(frozen=True)
-class JacobianReply:
-    """A ``jacobian`` reply.
-
-    Attributes:
-        jacobian: 6 x dof, rows linear [m/s] then angular [rad/s] per joint rate.
-        singular_values: Descending.
-        rank: Numerical rank.
-        manipulability: Product of the singular values.
-        condition_number: ``sigma_max / sigma_min`` (``inf`` at a singularity).
-    """
-
-    jacobian: np.ndarray
-    singular_values: np.ndarray
-    rank: int
-    manipulability: float
-    condition_number: float
 
 
 class Client:
@@ -181,15 +162,7 @@ class Client:
     ) -> JacobianReply:
         """Return the 6 x dof Jacobian of ``frame`` and its singularity analysis."""
         body = _without_none({"q": q, "frame": frame, "reference": reference})
-        reply = self.request(f"{robot}/jacobian", body)
-        condition = reply["condition_number"]
-        return JacobianReply(
-            jacobian=np.array(reply["jacobian"], dtype=float),
-            singular_values=np.array(reply["singular_values"], dtype=float),
-            rank=int(reply["rank"]),
-            manipulability=float(reply["manipulability"]),
-            condition_number=float("inf") if condition is None else float(condition),
-        )
+        return JacobianReply.from_json(self.request(f"{robot}/jacobian", body))
 
     def statics(
         self,
@@ -211,6 +184,103 @@ class Client:
         )
         return np.array(self.request(f"{robot}/statics", body)["tau"], dtype=float)
 
+    def step(
+        self,
+        robot: str,
+        q: Any,
+        tasks: Sequence[dict[str, Any]],
+        dt: float,
+        *,
+        limits: dict[str, Any] | None = None,
+        velocity_previous: Any = None,
+        damping: float | dict[str, Any] | None = None,
+        priorities: str | None = None,
+        solver: str | None = None,
+        compare: bool | None = None,
+    ) -> StepReply:
+        """Solve one differential-IK step on the worker (fields as in ``docs/protocol.md``).
+
+        ``tasks`` are the protocol's task objects; numpy arrays may stand for
+        vectors, and a 4x4 array for a ``target`` pose.
+        """
+        body = _without_none(
+            {
+                "q": q,
+                "dt": dt,
+                "tasks": [_task(task, f"tasks[{i}]") for i, task in enumerate(tasks)],
+                "limits": limits,
+                "velocity_previous": velocity_previous,
+                "damping": damping,
+                "priorities": priorities,
+                "solver": solver,
+                "compare": compare,
+            }
+        )
+        return StepReply.from_json(self.request(f"{robot}/step", body))
+
+    def ik(
+        self,
+        robot: str,
+        target: Any,
+        *,
+        frame: str | None = None,
+        seed: Any = None,
+        tolerance: float | tuple[float, float] | None = None,
+        timeout_ms: float | None = None,
+        method: str | None = None,
+        solver: str | None = None,
+    ) -> IkReply:
+        """Find ``q`` putting ``frame`` at ``target`` (4x4 or a wire pose) on the worker.
+
+        ``tolerance``: one number for both errors, or ``(position [m], orientation [rad])``.
+        """
+        body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
+        body["target"] = _pose(target)
+        return IkReply.from_json(self.request(f"{robot}/ik", body))
+
+    def ik_many(
+        self,
+        robot: str,
+        targets: Sequence[Any],
+        *,
+        frame: str | None = None,
+        seed: Any = None,
+        tolerance: float | tuple[float, float] | None = None,
+        timeout_ms: float | None = None,
+        method: str | None = None,
+        solver: str | None = None,
+    ) -> list[IkReply]:
+        """Solve a batch of targets in one request; ``timeout_ms`` is the whole batch's budget."""
+        body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
+        body["targets"] = [_pose(target) for target in targets]
+        return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
+
+    @staticmethod
+    def _ik_body(
+        frame: str | None,
+        seed: Any,
+        tolerance: float | tuple[float, float] | None,
+        timeout_ms: float | None,
+        method: str | None,
+        solver: str | None,
+    ) -> dict[str, Any]:
+        if tolerance is None:
+            tolerances = None
+        elif isinstance(tolerance, (tuple, list)):
+            tolerances = {"position": tolerance[0], "orientation": tolerance[1]}
+        else:
+            tolerances = {"position": tolerance, "orientation": tolerance}
+        return _without_none(
+            {
+                "frame": frame,
+                "seed": seed,
+                "tolerance": tolerances,
+                "timeout_ms": timeout_ms,
+                "method": method,
+                "solver": solver,
+            }
+        )
+
     @staticmethod
     def joint_limits(info: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(lower, upper, max_velocity)`` of an ``info`` reply, ``inf`` where unlimited."""
@@ -220,6 +290,21 @@ class Client:
             none_to_inf([j["upper"] for j in joints], 1.0),
             none_to_inf([j["max_velocity"] for j in joints], 1.0),
         )
+
+
+def _pose(value: Any) -> Any:
+    """A 4x4 array as ``{"matrix"}`` (exact, no quaternion round trip); else as given."""
+    if isinstance(value, np.ndarray) and value.shape == (4, 4):
+        return {"matrix": value.tolist()}
+    return value
+
+
+def _task(task: Any, field: str) -> dict[str, Any]:
+    if not isinstance(task, dict):
+        raise InvalidInput(field, "a task object of the protocol (a dict)", type(task).__name__)
+    if "target" in task:
+        return {**task, "target": _pose(task["target"])}
+    return task
 
 
 def _without_none(body: dict[str, Any]) -> dict[str, Any]:

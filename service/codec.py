@@ -15,8 +15,8 @@ import math
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from qpik.robots.errors import InvalidInput
-from qpik.robots.orientation_rates import matrix_to_quaternion, quaternion_to_matrix
 from qpik.robots.validation import as_transform, as_vector
 
 #: Largest accepted ``| ||quaternion|| - 1 |``; within it the quaternion is normalised.
@@ -72,12 +72,16 @@ def none_to_inf(values: list[float | None], sign: float) -> np.ndarray:
 
 
 def pose_to_json(transform: np.ndarray) -> dict[str, Any]:
-    """Return a 4x4 pose as ``{"position", "orientation": {w, x, y, z}}`` (``w >= 0``)."""
-    w, x, y, z = matrix_to_quaternion(transform[:3, :3]).tolist()
-    return {
-        "position": transform[:3, 3].tolist(),
-        "orientation": {"w": w, "x": x, "y": y, "z": z},
-    }
+    """Return a 4x4 pose as ``{"position", "orientation": {w, x, y, z}}`` (``w >= 0``).
+
+    The quaternion is Pinocchio's (``pin.Quaternion(R)``, a few times faster
+    than the numpy route on the hot path); the tests hold it equal to
+    :func:`qpik.robots.orientation_rates.matrix_to_quaternion`.
+    """
+    x, y, z, w = pin.Quaternion(transform[:3, :3]).coeffs().tolist()
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    return {"position": transform[:3, 3].tolist(), "orientation": {"w": w, "x": x, "y": y, "z": z}}
 
 
 def pose_from_json(value: Any, field: str) -> np.ndarray:
@@ -116,6 +120,7 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
             f"norm {norm:.6g}",
         )
     transform = np.eye(4)
-    transform[:3, :3] = quaternion_to_matrix(quaternion / norm)
+    w, x, y, z = (quaternion / norm).tolist()
+    transform[:3, :3] = pin.Quaternion(w, x, y, z).toRotationMatrix()
     transform[:3, 3] = position
     return transform

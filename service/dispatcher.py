@@ -41,6 +41,8 @@ HANDLERS: dict[str, Handler] = {
     "fk": handlers.fk,
     "jacobian": handlers.jacobian,
     "statics": handlers.statics,
+    "step": handlers.step,
+    "ik": handlers.ik,
 }
 
 

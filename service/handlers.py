@@ -9,14 +9,20 @@ same functions.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from qpik.robots import Robot, analyze
 from qpik.robots.statics import joint_torques
+from qpik.solvers import DeadlineExceeded, IKResult, IKSolution, iterative_ik, solve_ik
+from qpik.solvers.backends import DEFAULT_SOLVER
 
 from . import protocol
 from .codec import finite_or_none, pose_to_json
+from .ik_request import IkRequest, parse_ik
+from .replies import ik_to_json, step_to_json
 from .served_robot import ServedRobot
+from .step_request import parse_step
 
 
 def robot_info(robot: Robot) -> dict[str, Any]:
@@ -89,6 +95,85 @@ def statics(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
     request = protocol.parse_statics(served.robot, body)
     J = served.robot.jacobian(request.q, request.frame, request.reference)
     return {"tau": joint_torques(J, request.wrench).tolist()}
+
+
+def step(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics.
+
+    The robot's ``DiffIK`` for the requested solver is kept between requests
+    (its QP workspaces and warm starts); the request's damping rule is set on
+    it before each step, so no setting of one request outlives it.
+    """
+    request = parse_step(served.robot, body)
+    ik = served.diff_ik(request.solver)
+    ik.damping = request.damping
+    result = ik.step(
+        request.q,
+        request.tasks,
+        request.dt,
+        limits=request.limits,
+        velocity_previous=request.velocity_previous,
+        mode=request.mode,  # type: ignore[arg-type]
+        compare=request.compare,
+    )
+    return step_to_json(result)
+
+
+def ik(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+    """``ik``: position IK of one target, or of a batch sharing one time budget."""
+    start = time.perf_counter()
+    request = parse_ik(served.robot, body)
+    deadline = start + request.timeout_ms * 1e-3
+    results = []
+    count = len(request.targets)
+    for index, target in enumerate(request.targets):
+        left_ms = (deadline - time.perf_counter()) * 1e3
+        if left_ms <= 0.0:
+            raise DeadlineExceeded(
+                f"timeout_ms: the budget of {request.timeout_ms:g} ms ran out after "
+                f"{index} of {count} targets",
+                field="timeout_ms",
+            )
+        results.append(solve_one(served.robot, request, target, left_ms / (count - index)))
+    if request.batch:
+        return {"results": results}
+    return results[0]
+
+
+def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -> dict[str, Any]:
+    """Solve one target of an ``ik`` request within ``budget_ms`` [ms].
+
+    ``"qp"`` calls :func:`~qpik.solvers.solve_ik` with the smaller of the two
+    tolerances (it takes one for both errors); ``success`` is judged against
+    the request's own two tolerances.
+    """
+    solution: IKSolution | IKResult
+    if request.method == "qp":
+        solution = solve_ik(
+            robot,
+            target,
+            frame=request.frame,
+            seed=request.seed,
+            tolerance=min(request.position_tolerance, request.orientation_tolerance),
+            timeout_ms=budget_ms,
+            solver=request.solver or DEFAULT_SOLVER,
+        )
+    else:
+        solution = iterative_ik(
+            robot,
+            target,
+            frame=request.frame,
+            seed=request.seed,
+            method=request.method,  # type: ignore[arg-type]
+            tolerance=(request.position_tolerance, request.orientation_tolerance),
+            timeout_ms=budget_ms,
+            restarts=None,
+        )
+    success = (
+        solution.position_error <= request.position_tolerance
+        and solution.orientation_error <= request.orientation_tolerance
+    )
+    return ik_to_json(solution, success)
 
 
 def fault(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:

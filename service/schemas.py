@@ -36,6 +36,25 @@ def _object(
     }
 
 
+def _plain_object(properties: dict[str, Schema], required: tuple[str, ...] = ()) -> Schema:
+    """An object with exactly these properties."""
+    return _object(properties, required, id_field=False)
+
+
+def _task(kind: str, properties: dict[str, Schema], required: tuple[str, ...]) -> Schema:
+    """One task type: its own fields, plus ``type``, ``gain``, ``priority`` and ``name``."""
+    return _plain_object(
+        {
+            "type": {"const": kind},
+            **properties,
+            "gain": {"type": "number", "minimum": 0, "maximum": 1},
+            "priority": {"type": "integer", "minimum": 0},
+            "name": _STRING,
+        },
+        ("type", *required),
+    )
+
+
 _NUMBER = {"type": "number"}
 _INTEGER = {"type": "integer"}
 _STRING = {"type": "string"}
@@ -51,6 +70,18 @@ _INFO_PROPERTIES: dict[str, Schema] = {
     "backend": _STRING,
 }
 _INFO_REQUIRED = ("name", "dof", "joints", "frames", "tip_frame", "base_frame", "backend")
+
+_IK_RESULT_PROPERTIES: dict[str, Schema] = {
+    "success": _BOOLEAN,
+    "q": _ref("vector"),
+    "iterations": _INTEGER,
+    "position_error": _NUMBER,
+    "orientation_error": _NUMBER,
+    "time_ms": _NUMBER,
+    "restarts": _INTEGER,
+    "status": _STRING,
+}
+_IK_RESULT_REQUIRED = tuple(_IK_RESULT_PROPERTIES)
 
 #: Definitions shared by the message schemas.
 COMMON: Schema = {
@@ -109,6 +140,159 @@ COMMON: Schema = {
             ],
         },
         "reference": {"enum": ["world_aligned", "local", "world"]},
+        "cost": {
+            "description": "A weight >= 0: one number, or one per error coordinate.",
+            "oneOf": [{"type": "number", "minimum": 0}, {"$ref": "#/$defs/vector"}],
+        },
+        "task": {
+            "oneOf": [
+                _task(
+                    "frame",
+                    {
+                        "frame": _STRING,
+                        "target": {"$ref": "#/$defs/pose"},
+                        "position_cost": {"$ref": "#/$defs/cost"},
+                        "orientation_cost": {"$ref": "#/$defs/cost"},
+                    },
+                    ("target",),
+                ),
+                _task(
+                    "posture",
+                    {"target": {"$ref": "#/$defs/vector"}, "cost": {"$ref": "#/$defs/cost"}},
+                    ("target",),
+                ),
+                _task(
+                    "relative_frame",
+                    {
+                        "frame": _STRING,
+                        "root": _STRING,
+                        "target": {"$ref": "#/$defs/pose"},
+                        "position_cost": {"$ref": "#/$defs/cost"},
+                        "orientation_cost": {"$ref": "#/$defs/cost"},
+                    },
+                    ("frame", "root", "target"),
+                ),
+                _task(
+                    "joint_limit",
+                    {
+                        "cost": {"$ref": "#/$defs/cost"},
+                        "margin": {"type": "number", "exclusiveMinimum": 0, "maximum": 0.5},
+                    },
+                    (),
+                ),
+                _task(
+                    "manipulability",
+                    {
+                        "frame": _STRING,
+                        "target": {"type": "number", "exclusiveMinimum": 0},
+                        "part": {"enum": ["full", "position", "orientation"]},
+                        "cost": {"type": "number", "minimum": 0},
+                        "one_sided": _BOOLEAN,
+                    },
+                    ("target",),
+                ),
+            ]
+        },
+        "limits": {
+            "type": "object",
+            "properties": {
+                "position": {
+                    "oneOf": [
+                        _BOOLEAN,
+                        _plain_object(
+                            {
+                                "gain": {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
+                                "margin": {"type": "number", "minimum": 0},
+                            }
+                        ),
+                    ]
+                },
+                "velocity": {
+                    "oneOf": [
+                        _BOOLEAN,
+                        _plain_object(
+                            {
+                                "max_velocity": {
+                                    "oneOf": [
+                                        {"type": "number", "exclusiveMinimum": 0},
+                                        {"$ref": "#/$defs/vector"},
+                                    ]
+                                }
+                            }
+                        ),
+                    ]
+                },
+                "acceleration": _plain_object(
+                    {
+                        "max_acceleration": {
+                            "oneOf": [
+                                {"type": "number", "exclusiveMinimum": 0},
+                                {"$ref": "#/$defs/vector"},
+                            ]
+                        }
+                    },
+                    ("max_acceleration",),
+                ),
+            },
+            "additionalProperties": False,
+        },
+        "damping": {
+            "oneOf": [
+                {"type": "number", "minimum": 0},
+                _plain_object(
+                    {"type": {"const": "constant"}, "value": {"type": "number", "minimum": 0}},
+                    ("type", "value"),
+                ),
+                _plain_object(
+                    {
+                        "type": {"const": "error_adaptive"},
+                        "scale": {"type": "number", "minimum": 0},
+                        "base": {"type": "number", "minimum": 0},
+                    },
+                    ("type",),
+                ),
+                _plain_object(
+                    {
+                        "type": {"const": "singular_value"},
+                        "epsilon": {"type": "number", "exclusiveMinimum": 0},
+                        "lambda_max": {"type": "number", "minimum": 0},
+                    },
+                    ("type",),
+                ),
+            ]
+        },
+        "named_bound": _plain_object(
+            {
+                "joint": _STRING,
+                "limit": _STRING,
+                "side": {"enum": ["lower", "upper"]},
+                "bound": _NUMBER,
+            },
+            ("joint", "limit", "side", "bound"),
+        ),
+        "relaxed_limit": _plain_object(
+            {
+                "joint": _STRING,
+                "limit": _STRING,
+                "side": {"enum": ["lower", "upper"]},
+                "requested": _NUMBER,
+                "applied": _NUMBER,
+                "amount": _NUMBER,
+            },
+            ("joint", "limit", "side", "requested", "applied", "amount"),
+        ),
+        "limit_violation": _plain_object(
+            {
+                "joint": _STRING,
+                "limit": {"enum": ["position", "velocity"]},
+                "side": {"enum": ["lower", "upper"]},
+                "value": _NUMBER,
+                "bound": _NUMBER,
+                "amount": _NUMBER,
+            },
+            ("joint", "limit", "side", "value", "bound", "amount"),
+        ),
+        "ik_result": _plain_object(_IK_RESULT_PROPERTIES, _IK_RESULT_REQUIRED),
         "joint": {
             "type": "object",
             "properties": {
@@ -171,6 +355,126 @@ SCHEMAS: dict[str, Schema] = {
         ("q", "wrench"),
     ),
     "statics.reply": _object({"tau": _ref("vector")}, ("tau",)),
+    "step.request": _object(
+        {
+            "q": _ref("vector"),
+            "dt": {"type": "number", "exclusiveMinimum": 0},
+            "tasks": {"type": "array", "items": _ref("task"), "minItems": 1},
+            "limits": _ref("limits"),
+            "velocity_previous": _ref("vector"),
+            "damping": _ref("damping"),
+            "priorities": {"enum": ["weighted", "strict"]},
+            "solver": _STRING,
+            "compare": _BOOLEAN,
+        },
+        ("q", "dt", "tasks"),
+    ),
+    "step.reply": _object(
+        {
+            "velocity": _ref("vector"),
+            "q_next": _ref("vector"),
+            "status": {"enum": ["ok", "recovered"]},
+            "solver": _STRING,
+            "solve_time_us": _NUMBER,
+            "active_limits": {"type": "array", "items": _ref("named_bound")},
+            "relaxed_limits": {"type": "array", "items": _ref("relaxed_limit")},
+            "outside_limits": {"type": "array", "items": _STRING},
+            "tasks": {
+                "type": "array",
+                "items": _object(
+                    {
+                        "name": _STRING,
+                        "kind": _STRING,
+                        "priority": _INTEGER,
+                        "error_before": _NUMBER,
+                        "error_after": _NUMBER,
+                    },
+                    ("name", "kind", "priority", "error_before", "error_after"),
+                    id_field=False,
+                ),
+            },
+            "singularity": _object(
+                {
+                    "manipulability": _NUMBER,
+                    "condition_number": _ref("nullable_number"),
+                    "sigma_min": _NUMBER,
+                    "damping": _NUMBER,
+                },
+                ("manipulability", "condition_number", "sigma_min", "damping"),
+                id_field=False,
+            ),
+            "comparison": {
+                "oneOf": [
+                    {"type": "null"},
+                    _object(
+                        {
+                            "pinv": _object(
+                                {
+                                    "velocity": _ref("vector"),
+                                    "q_next": _ref("vector"),
+                                    "limit_violations": {
+                                        "type": "array",
+                                        "items": _ref("limit_violation"),
+                                    },
+                                    "task_errors": _ref("vector"),
+                                },
+                                ("velocity", "q_next", "limit_violations", "task_errors"),
+                                id_field=False,
+                            ),
+                            "velocity_difference": _NUMBER,
+                        },
+                        ("pinv", "velocity_difference"),
+                        id_field=False,
+                    ),
+                ]
+            },
+        },
+        (
+            "velocity",
+            "q_next",
+            "status",
+            "solver",
+            "solve_time_us",
+            "active_limits",
+            "relaxed_limits",
+            "outside_limits",
+            "tasks",
+            "singularity",
+            "comparison",
+        ),
+    ),
+    "ik.request": {
+        **_object(
+            {
+                "target": _ref("pose"),
+                "targets": {
+                    "type": "array",
+                    "items": _ref("pose"),
+                    "minItems": 1,
+                    "maxItems": 1000,
+                },
+                "frame": _STRING,
+                "seed": _ref("vector"),
+                "tolerance": _object(
+                    {
+                        "position": {"type": "number", "exclusiveMinimum": 0},
+                        "orientation": {"type": "number", "exclusiveMinimum": 0},
+                    },
+                    id_field=False,
+                ),
+                "timeout_ms": {"type": "number", "exclusiveMinimum": 0},
+                "method": {"enum": ["qp", "pinv", "dls"]},
+                "solver": _STRING,
+            }
+        ),
+        "oneOf": [{"required": ["target"]}, {"required": ["targets"]}],
+    },
+    "ik.reply": {
+        "oneOf": [
+            _object(_IK_RESULT_PROPERTIES, _IK_RESULT_REQUIRED),
+            _object({"results": {"type": "array", "items": _ref("ik_result")}}, ("results",)),
+        ]
+    },
     "error": _object(
         {
             "error": _object(

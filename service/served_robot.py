@@ -6,6 +6,7 @@ import threading
 from dataclasses import dataclass, field
 
 from qpik.robots import Robot
+from qpik.solvers import DiffIK
 
 
 @dataclass
@@ -26,7 +27,19 @@ class ServedRobot:
 
     robot: Robot
     lock: threading.Lock = field(default_factory=threading.Lock)
-    solvers: dict[str, object] = field(default_factory=dict)
+    solvers: dict[str, DiffIK] = field(default_factory=dict)
+
+    def diff_ik(self, solver: str) -> DiffIK:
+        """Return this robot's :class:`~qpik.solvers.DiffIK` for ``solver`` (made once).
+
+        Raises:
+            UnknownSolver: No such solver, or not installed.
+        """
+        ik = self.solvers.get(solver)
+        if ik is None:
+            ik = DiffIK(self.robot, solver)
+            self.solvers[solver] = ik
+        return ik
 
     @property
     def name(self) -> str:

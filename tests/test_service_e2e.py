@@ -26,13 +26,31 @@ from jsonschema import Draft202012Validator
 from qpik.robots import InvalidInput, QpikError, UnknownFrame, UnknownRobot, analyze, load
 from qpik.robots.statics import joint_torques
 from qpik.service import Client
+from qpik.service.codec import pose_from_json, pose_to_json
 from qpik.service.schemas import COMMON, SCHEMAS
-from qpik.solvers import DeadlineExceeded
+from qpik.solvers import (
+    AccelerationLimit,
+    ConfigurationLimit,
+    DeadlineExceeded,
+    DiffIK,
+    FrameTask,
+    JointLimitTask,
+    ManipulabilityTask,
+    NoSolution,
+    PostureTask,
+    RelativeFrameTask,
+    SingularValueDamping,
+    UnknownSolver,
+    VelocityLimit,
+    iterative_ik,
+    solve_ik,
+)
 from referencing import Registry, Resource
 
 QPIK = Path(sys.executable).with_name("qpik")
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 START_TIMEOUT = 60.0
+POSTURE7 = {"type": "posture", "target": [0.0] * 7}
 
 
 def validate(schema: str, body: dict) -> None:
@@ -233,6 +251,182 @@ def test_singular_jacobian_sends_null_condition_number(client, session):
         assert reply["condition_number"] == pytest.approx(analysis.condition_number, rel=1e-9)
 
 
+def far_target(robot, q, rng) -> np.ndarray:
+    target = robot.fk(q)
+    target[:3, 3] += rng.uniform(-0.03, 0.03, 3)
+    return target
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_step_equals_the_library(client, session, name, rng):
+    robot = load(name)
+    ik = DiffIK(robot)
+    for mode in ("weighted", "strict"):
+        for _ in range(3):
+            q = robot.random(rng)
+            target = far_target(robot, q, rng)
+            tasks = [
+                {
+                    "type": "frame",
+                    "frame": robot.tip_frame,
+                    "target": target,
+                    "position_cost": 1.0,
+                    "orientation_cost": 0.5,
+                },
+                {"type": "posture", "target": robot.middle(), "cost": 1e-2, "priority": 1},
+            ]
+            reply = client.step(name, q, tasks, 0.01, priorities=mode)
+            result = ik.step(
+                q,
+                [
+                    FrameTask(robot.tip_frame, target, position_cost=1.0, orientation_cost=0.5),
+                    PostureTask(robot.middle(), cost=1e-2, priority=1),
+                ],
+                0.01,
+                mode=mode,
+            )
+            np.testing.assert_allclose(reply.velocity, result.velocity, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(reply.q_next, result.q_next, rtol=0, atol=1e-12)
+            assert reply.status == result.status and reply.solver == result.solver == "daqp"
+            assert [(a["joint"], a["limit"], a["side"]) for a in reply.active_limits] == [
+                (a.joint, a.limit, a.side) for a in result.active_limits
+            ]
+            for got, expected in zip(reply.tasks, result.tasks, strict=True):
+                assert got["error_before"] == pytest.approx(expected.error_before, abs=1e-12)
+                assert got["error_after"] == pytest.approx(expected.error_after, abs=1e-12)
+            assert reply.manipulability == pytest.approx(
+                result.singularity.manipulability, abs=1e-12
+            )
+            assert reply.condition_number == pytest.approx(
+                result.singularity.condition_number, rel=1e-9
+            )
+            assert reply.damping == result.singularity.damping
+            pinv = result.comparison.pinv
+            np.testing.assert_allclose(reply.pinv.velocity, pinv.velocity, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(reply.pinv.q_next, pinv.q_next, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(reply.pinv.task_errors, pinv.task_errors, atol=1e-12)
+            assert len(reply.pinv.limit_violations) == len(pinv.limit_violations)
+            assert reply.velocity_difference == pytest.approx(
+                result.comparison.velocity_difference, abs=1e-12
+            )
+    body = {
+        "q": q.tolist(),
+        "dt": 0.01,
+        "tasks": [
+            {"type": "frame", "frame": robot.tip_frame, "target": {"matrix": target.tolist()}}
+        ],
+        "compare": False,
+    }
+    ok, raw = only_reply(session, f"qpik/{name}/step", body)
+    assert ok and raw["comparison"] is None
+    validate("step.request", body)
+    validate("step.reply", raw)
+
+
+def test_step_options_reach_the_library(client, panda, rng):
+    q = panda.random(rng)
+    target = far_target(panda, q, rng)
+    v_prev = rng.uniform(-0.5, 0.5, panda.dof)
+    tasks = [
+        {"type": "frame", "frame": panda.tip_frame, "target": target},
+        {"type": "joint_limit", "cost": 0.1, "margin": 0.1},
+        {"type": "manipulability", "frame": panda.tip_frame, "target": 0.2, "cost": 0.01},
+        {
+            "type": "relative_frame",
+            "frame": panda.tip_frame,
+            "root": "panda_link0",
+            "target": panda.fk(q),
+            "position_cost": 0.1,
+            "priority": 1,
+        },
+    ]
+    reply = client.step(
+        "panda",
+        q,
+        tasks,
+        0.02,
+        limits={
+            "position": {"gain": 0.5},
+            "velocity": {"max_velocity": 1.0},
+            "acceleration": {"max_acceleration": 20.0},
+        },
+        velocity_previous=v_prev,
+        damping={"type": "singular_value", "epsilon": 0.1, "lambda_max": 0.1},
+    )
+    limits = [
+        ConfigurationLimit(panda, gain=0.5),
+        VelocityLimit(panda, 1.0),
+        AccelerationLimit(panda, 20.0),
+    ]
+    result = DiffIK(panda, damping=SingularValueDamping(0.1, 0.1)).step(
+        q,
+        [
+            FrameTask(panda.tip_frame, target),
+            JointLimitTask(cost=0.1, margin=0.1),
+            ManipulabilityTask(panda.tip_frame, 0.2, cost=0.01),
+            RelativeFrameTask(
+                panda.tip_frame, "panda_link0", panda.fk(q), position_cost=0.1, priority=1
+            ),
+        ],
+        0.02,
+        limits=limits,
+        velocity_previous=v_prev,
+    )
+    np.testing.assert_allclose(reply.velocity, result.velocity, rtol=0, atol=1e-12)
+    kinds = [t["kind"] for t in reply.tasks]
+    assert kinds == ["frame", "joint_limit", "manipulability", "relative_frame"]
+    assert reply.damping == pytest.approx(result.damping, abs=1e-15)
+    other = client.step("panda", q, tasks[:1], 0.01, solver="proxqp", damping=0.0)
+    assert other.solver == "proxqp"
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_ik_equals_the_library(client, session, name, rng):
+    robot = load(name)
+    for method in ("qp", "pinv", "dls"):
+        q = robot.random(rng)
+        target = robot.fk(q)
+        seed = np.clip(q + rng.uniform(-0.05, 0.05, robot.dof), robot.lower, robot.upper)
+        reply = client.ik(name, target, seed=seed, method=method, timeout_ms=200.0)
+        if method == "qp":
+            expected = solve_ik(robot, target, seed=seed, tolerance=1e-5, timeout_ms=200.0)
+        else:
+            expected = iterative_ik(
+                robot,
+                target,
+                seed=seed,
+                method=method,
+                tolerance=(1e-5, 1e-5),
+                timeout_ms=200.0,
+                restarts=None,
+            )
+        assert reply.success and expected.success and expected.restarts == 0
+        np.testing.assert_allclose(reply.q, expected.q, rtol=0, atol=1e-12)
+        assert reply.iterations == expected.iterations
+        assert reply.position_error == pytest.approx(expected.position_error, abs=1e-12)
+        assert reply.orientation_error == pytest.approx(expected.orientation_error, abs=1e-12)
+        np.testing.assert_allclose(client.fk(name, reply.q), target, atol=2e-5)
+    targets = [robot.fk(robot.random(rng)) for _ in range(4)]
+    results = client.ik_many(name, targets, tolerance=(1e-4, 1e-3), timeout_ms=400.0)
+    assert len(results) == 4
+    for result, target in zip(results, targets, strict=True):
+        assert result.success == (
+            result.position_error <= 1e-4 and result.orientation_error <= 1e-3
+        )
+        if result.success:
+            pose = robot.fk(result.q)
+            assert np.linalg.norm(pose[:3, 3] - target[:3, 3]) <= 1e-4 + 1e-12
+    body = {"targets": [{"matrix": t.tolist()} for t in targets[:2]], "timeout_ms": 100.0}
+    ok, raw = only_reply(session, f"qpik/{name}/ik", body)
+    assert ok and len(raw["results"]) == 2
+    validate("ik.request", body)
+    validate("ik.reply", raw)
+    body = {"target": {"matrix": targets[0].tolist()}, "id": 3}
+    ok, raw = only_reply(session, f"qpik/{name}/ik", body)
+    assert ok and raw["id"] == "3"
+    validate("ik.reply", raw)
+
+
 # -- errors ----------------------------------------------------------------------------------
 
 
@@ -272,7 +466,28 @@ def test_singular_jacobian_sends_null_condition_number(client, session):
             {},
             "invalid_request",
             "key",
-            "key: expected an endpoint in ['info', 'fk', 'jacobian', 'statics'",
+            "key: expected an endpoint in ['info', 'fk', 'jacobian', 'statics', 'step', 'ik'",
+        ),
+        (
+            "qpik/panda/step",
+            {"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE7], "solver": "gurobi"},
+            "unknown_solver",
+            "solver",
+            "solver: unknown or unavailable solver 'gurobi'",
+        ),
+        (
+            "qpik/panda/step",
+            {"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE7], "damping": 1e200},
+            "infeasible",
+            None,
+            "daqp found no solution to the weighted QP",
+        ),
+        (
+            "qpik/panda/ik",
+            {"targets": [{"matrix": np.eye(4).tolist()}] * 20, "timeout_ms": 0.001},
+            "timeout",
+            "timeout_ms",
+            "timeout_ms: the budget of 0.001 ms ran out after 0 of 20 targets",
         ),
     ],
 )
@@ -281,7 +496,7 @@ def test_bad_requests_get_exactly_one_typed_error(session, key, body, code, fiel
     assert not ok
     validate("error", reply)
     assert reply["error"]["code"] == code
-    assert reply["error"]["field"] == field
+    assert reply["error"].get("field") == field
     assert reply["error"]["message"].startswith(message)
     assert reply["id"]
 
@@ -294,6 +509,15 @@ def test_client_raises_the_library_classes(client):
         client.fk("ur5", [0.0] * 6, "x")
     with pytest.raises(UnknownRobot, match="^robot: unknown robot 'kuka'"):
         client.info("kuka")
+    posture = [POSTURE7]
+    with pytest.raises(UnknownSolver, match="^solver: unknown or unavailable solver 'gurobi'"):
+        client.step("panda", np.zeros(7), posture, 0.01, solver="gurobi")
+    # DiffIK relaxes contradictory limits, so only a solver failure is infeasible: here DAQP
+    # breaks down on an absurd damping with panda's joint 4 outside its range at q = 0.
+    with pytest.raises(NoSolution, match="^daqp found no solution"):
+        client.step("panda", np.zeros(7), posture, 0.01, damping=1e200)
+    with pytest.raises(DeadlineExceeded, match="^timeout_ms: the budget of 0.001 ms ran out"):
+        client.ik_many("ur5", [np.eye(4)] * 10, timeout_ms=0.001)
 
 
 def test_handler_exception_is_internal_and_the_worker_goes_on(worker, client, session):
@@ -437,8 +661,6 @@ def test_cli_queries_print_json_and_errors_exit_non_zero(worker):
     result = run_cli("fk", "panda", "--q", *map(str, q), *connect)
     assert result.returncode == 0, result.stderr
     pose = json.loads(result.stdout)["poses"]["panda_hand_tcp"]
-    from qpik.service.codec import pose_from_json
-
     np.testing.assert_allclose(pose_from_json(pose, "pose"), load("panda").fk(q), atol=1e-12)
     result = run_cli("robots", *connect)
     assert result.returncode == 0 and [r["name"] for r in json.loads(result.stdout)["robots"]] == [
@@ -454,3 +676,53 @@ def test_cli_queries_print_json_and_errors_exit_non_zero(worker):
     result = run_cli("info", "kuka", *connect)
     assert result.returncode == 1
     assert result.stderr.startswith("qpik info: unknown_robot: robot: unknown robot 'kuka'")
+
+
+def test_cli_step_and_ik(worker, tmp_path):
+    connect = ["--connect", worker.endpoint]
+    robot = load("ur5")
+    q = robot.middle()
+    target = robot.fk(q)
+    target[:3, 3] += [0.02, 0.0, -0.01]
+    request = {
+        "q": q.tolist(),
+        "dt": 0.01,
+        "tasks": [{"type": "frame", "frame": "tool0", "target": {"matrix": target.tolist()}}],
+    }
+    expected = DiffIK(robot).step(q, [FrameTask("tool0", target)], 0.01)
+    result = run_cli("step", "ur5", "--request", "-", *connect, stdin=json.dumps(request))
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_allclose(json.loads(result.stdout)["velocity"], expected.velocity, atol=1e-12)
+    path = tmp_path / "step.json"
+    path.write_text(json.dumps(request))
+    result = run_cli("step", "ur5", "--request", str(path), *connect)
+    assert result.returncode == 0 and json.loads(result.stdout)["solver"] == "daqp"
+    result = run_cli("step", "ur5", "--request", "-", *connect, stdin="[1, 2]")
+    assert result.returncode == 1
+    assert result.stderr.strip() == (
+        "qpik step: invalid_request: request: expected a JSON object (the step request body), "
+        "got list"
+    )
+    x, y, z = target[:3, 3]
+    w, qx, qy, qz = json.loads(json.dumps(pose_to_json(target)))["orientation"].values()
+    result = run_cli(
+        "ik",
+        "ur5",
+        "--target",
+        *map(str, [x, y, z, w, qx, qy, qz]),
+        "--timeout-ms",
+        "200",
+        "--seed",
+        *map(str, q),
+        *connect,
+    )
+    assert result.returncode == 0, result.stderr
+    reply = json.loads(result.stdout)
+    assert reply["success"] is True
+    np.testing.assert_allclose(robot.fk(reply["q"])[:3, 3], target[:3, 3], atol=1e-5)
+    result = run_cli("ik", "ur5", "--target", "1", "2", *connect)
+    assert result.returncode == 1
+    assert (
+        result.stderr.strip()
+        == "qpik ik: invalid_request: target: expected 3 or 7 numbers (X Y Z [W QX QY QZ]), got 2"
+    )

@@ -17,6 +17,7 @@ import pinocchio as pin
 import pytest
 from jsonschema import Draft202012Validator
 from qpik.robots import InvalidInput, QpikError, UnknownFrame, UnknownRobot, load
+from qpik.robots.orientation_rates import matrix_to_quaternion, quaternion_to_matrix
 from qpik.service import protocol
 from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
 from qpik.service.config import DEFAULT_CONFIG, build_config, client_config
@@ -53,18 +54,18 @@ def call(dispatcher: Dispatcher, robot: str | None, endpoint: str, body) -> tupl
 # -- codec -----------------------------------------------------------------------------------
 
 
-def test_pose_round_trip_matches_pinocchio_quaternion(rng):
-    for _ in range(20):
+def test_pose_round_trip_matches_the_robots_quaternion_maths(rng):
+    for _ in range(50):
         transform = pin.SE3.Random().homogeneous
         wire = pose_to_json(transform)
-        quaternion = pin.Quaternion(transform[:3, :3])  # (x, y, z, w) in coeffs()
-        x, y, z, w = quaternion.coeffs() * (1 if quaternion.w >= 0 else -1)
         got = wire["orientation"]
-        np.testing.assert_allclose(
-            [got["w"], got["x"], got["y"], got["z"]], [w, x, y, z], atol=1e-12
-        )
+        quaternion = np.array([got["w"], got["x"], got["y"], got["z"]])
+        np.testing.assert_allclose(quaternion, matrix_to_quaternion(transform[:3, :3]), atol=1e-14)
         assert got["w"] >= 0.0
-        np.testing.assert_allclose(pose_from_json(wire, "target"), transform, atol=1e-12)
+        np.testing.assert_array_equal(wire["position"], transform[:3, 3])
+        back = pose_from_json(wire, "target")
+        np.testing.assert_allclose(back[:3, :3], quaternion_to_matrix(quaternion), atol=1e-15)
+        np.testing.assert_allclose(back, transform, atol=1e-12)
         np.testing.assert_array_equal(
             pose_from_json({"matrix": transform.tolist()}, "t"), transform
         )
@@ -375,3 +376,251 @@ def test_every_schema_is_documented_verbatim():
     assert documented == SCHEMAS
     for schema in [COMMON, *SCHEMAS.values()]:
         Draft202012Validator.check_schema(schema)
+
+
+# -- step and ik requests --------------------------------------------------------------------
+
+
+def frame_task(robot, q, **extra) -> dict:
+    target = robot.fk(q)
+    target[:3, 3] += [0.03, -0.02, 0.01]
+    return {"type": "frame", "frame": robot.tip_frame, "target": pose_to_json(target), **extra}
+
+
+def step_body(robot, q, **extra) -> dict:
+    return {"q": q.tolist(), "dt": 0.01, "tasks": [frame_task(robot, q)], **extra}
+
+
+@pytest.mark.parametrize(
+    ("change", "code", "field", "message"),
+    [
+        ({"dt": 0.0}, "invalid_request", "dt", "dt: expected"),
+        (
+            {"tasks": []},
+            "invalid_request",
+            "tasks",
+            "tasks: expected a non-empty list of task objects",
+        ),
+        (
+            {"tasks": [{"type": "orbit"}]},
+            "invalid_request",
+            "tasks[0].type",
+            "tasks[0].type: expected one of ['frame', 'posture', 'relative_frame', "
+            "'joint_limit', 'manipulability'], got 'orbit'",
+        ),
+        (
+            {"tasks": [{"type": "frame"}]},
+            "invalid_request",
+            "tasks[0].target",
+            "tasks[0].target: expected this required field",
+        ),
+        (
+            {"tasks": [{"type": "frame", "target": {"position": [0, 0, 0]}}]},
+            "invalid_request",
+            "tasks[0].target",
+            "tasks[0].target: expected a pose",
+        ),
+        (
+            {
+                "tasks": [
+                    {"type": "frame", "frame": "hand", "target": {"matrix": np.eye(4).tolist()}}
+                ]
+            },
+            "unknown_frame",
+            "tasks[0].frame",
+            "tasks[0].frame: robot 'panda' has no frame 'hand'",
+        ),
+        (
+            {"tasks": [{"type": "posture", "target": [0.0] * 7, "cost": -1}]},
+            "invalid_request",
+            "tasks[0].cost",
+            "tasks[0].cost: expected",
+        ),
+        (
+            {"tasks": [{"type": "posture", "target": [0.0] * 3}]},
+            "invalid_request",
+            "tasks[0].target",
+            "tasks[0].target: expected 7 finite floats",
+        ),
+        (
+            {"tasks": [{"type": "joint_limit", "margin": 0.9}]},
+            "invalid_request",
+            "tasks[0].margin",
+            "tasks[0].margin: expected",
+        ),
+        (
+            {"tasks": [{"type": "manipulability", "target": 0.1, "part": "wrist"}]},
+            "invalid_request",
+            "tasks[0].part",
+            "tasks[0].part: expected one of",
+        ),
+        (
+            {"tasks": [{"type": "posture", "target": [0.0] * 7, "weight": 1}]},
+            "invalid_request",
+            "tasks[0].weight",
+            "tasks[0].weight: expected no such field",
+        ),
+        (
+            {"priorities": "lexicographic"},
+            "invalid_request",
+            "priorities",
+            "priorities: expected one of ['weighted', 'strict']",
+        ),
+        (
+            {"solver": "gurobi"},
+            "unknown_solver",
+            "solver",
+            "solver: unknown or unavailable solver 'gurobi'",
+        ),
+        ({"compare": "yes"}, "invalid_request", "compare", "compare: expected true or false"),
+        (
+            {"damping": {"type": "magic"}},
+            "invalid_request",
+            "damping.type",
+            "damping.type: expected one of ['constant', 'error_adaptive', 'singular_value']",
+        ),
+        ({"damping": -1.0}, "invalid_request", "damping", "damping: expected"),
+        (
+            {"limits": {"position": {"gain": 2.0}}},
+            "invalid_request",
+            "limits.position.gain",
+            "limits.position.gain: expected",
+        ),
+        (
+            {"limits": {"velocity": {"max_velocity": [1.0] * 3}}},
+            "invalid_request",
+            "limits.velocity.max_velocity",
+            "limits.velocity.max_velocity: expected",
+        ),
+        (
+            {"limits": {"acceleration": {}}},
+            "invalid_request",
+            "limits.acceleration.max_acceleration",
+            "limits.acceleration.max_acceleration: expected this required field",
+        ),
+        (
+            {"limits": {"torque": True}},
+            "invalid_request",
+            "limits.torque",
+            "limits.torque: expected no such field",
+        ),
+        (
+            {"velocity_previous": [0.0]},
+            "invalid_request",
+            "velocity_previous",
+            "velocity_previous: expected 7 finite floats",
+        ),
+        ({"damping": 1e200}, "infeasible", None, "daqp found no solution to the weighted QP"),
+    ],
+)
+def test_bad_step_requests(dispatcher, panda, change, code, field, message):
+    body = {**step_body(panda, panda.middle()), **change}
+    ok, reply = call(dispatcher, "panda", "step", body)
+    assert not ok
+    validate("error", reply)
+    assert reply["error"]["code"] == code
+    assert reply["error"].get("field") == field
+    assert reply["error"]["message"].startswith(message), reply["error"]["message"]
+
+
+def test_step_equals_the_library_and_matches_its_schema(dispatcher, panda, rng):
+    from qpik.solvers import DiffIK, FrameTask, PostureTask
+
+    ik = DiffIK(panda)
+    for _ in range(5):
+        q = panda.random(rng)
+        body = step_body(panda, q)
+        body["tasks"].append(
+            {"type": "posture", "target": panda.middle().tolist(), "cost": 0.01, "priority": 1}
+        )
+        validate("step.request", body)
+        ok, reply = call(dispatcher, "panda", "step", body)
+        assert ok, reply
+        validate("step.reply", reply)
+        tasks = [
+            FrameTask(panda.tip_frame, pose_from_json(body["tasks"][0]["target"], "t")),
+            PostureTask(panda.middle(), cost=0.01, priority=1),
+        ]
+        result = ik.step(q, tasks, 0.01)
+        np.testing.assert_allclose(reply["velocity"], result.velocity, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(reply["q_next"], result.q_next, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            reply["comparison"]["pinv"]["velocity"], result.comparison.pinv.velocity, atol=1e-12
+        )
+        assert [t["error_before"] for t in reply["tasks"]] == pytest.approx(
+            [t.error_before for t in result.tasks], abs=1e-12
+        )
+
+
+@pytest.mark.parametrize(
+    ("change", "code", "field", "message"),
+    [
+        (
+            {},
+            "invalid_request",
+            "target",
+            'target: expected exactly one of "target" (a pose) and "targets"',
+        ),
+        (
+            {"targets": []},
+            "invalid_request",
+            "targets",
+            "targets: expected a list of 1 to 1000 poses",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "method": "newton"},
+            "invalid_request",
+            "method",
+            "method: expected one of ['qp', 'pinv', 'dls']",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "method": "dls", "solver": "daqp"},
+            "invalid_request",
+            "solver",
+            "solver: expected no solver with method 'dls'",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "solver": "gurobi"},
+            "unknown_solver",
+            "solver",
+            "solver: unknown or unavailable solver 'gurobi'",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "tolerance": {"position": 0}},
+            "invalid_request",
+            "tolerance.position",
+            "tolerance.position: expected a finite number > 0",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "timeout_ms": -1},
+            "invalid_request",
+            "timeout_ms",
+            "timeout_ms: expected a finite number > 0",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "frame": "hand"},
+            "unknown_frame",
+            "frame",
+            "frame: robot 'panda' has no frame 'hand'",
+        ),
+        (
+            {"target": {"matrix": np.eye(4).tolist()}, "seed": [0.0]},
+            "invalid_request",
+            "seed",
+            "seed: expected 7 finite floats",
+        ),
+        (
+            {"targets": [{"matrix": np.eye(4).tolist()}] * 50, "timeout_ms": 0.001},
+            "timeout",
+            "timeout_ms",
+            "timeout_ms: the budget of 0.001 ms ran out after 0 of 50 targets",
+        ),
+    ],
+)
+def test_bad_ik_requests(dispatcher, change, code, field, message):
+    ok, reply = call(dispatcher, "panda", "ik", change)
+    assert not ok
+    validate("error", reply)
+    assert reply["error"]["code"] == code
+    assert reply["error"].get("field") == field
+    assert reply["error"]["message"].startswith(message), reply["error"]["message"]

@@ -1,0 +1,266 @@
+"""Reply bodies both ways: the library's results to JSON (worker), JSON to numpy (client).
+
+The worker side (:func:`step_to_json`, :func:`ik_to_json`) writes exactly the
+fields of ``docs/protocol.md``; the client side (:class:`StepReply`,
+:class:`IkReply`, :class:`JacobianReply`) reads them back into numpy arrays,
+``null`` becoming ``inf`` where the protocol says a value may be infinite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from qpik.solvers import IKResult, IKSolution, StepResult
+
+from .codec import finite_or_none
+
+# -- worker side -----------------------------------------------------------------------------
+
+
+def step_to_json(result: StepResult) -> dict[str, Any]:
+    """Return the ``step`` reply of a :class:`~qpik.solvers.StepResult`."""
+    singularity = result.singularity
+    body: dict[str, Any] = {
+        "velocity": result.velocity.tolist(),
+        "q_next": result.q_next.tolist(),
+        "status": result.status,
+        "solver": result.solver,
+        "solve_time_us": result.solve_time_us,
+        "active_limits": [
+            {"joint": a.joint, "limit": a.limit, "side": a.side, "bound": a.bound}
+            for a in result.active_limits
+        ],
+        "relaxed_limits": [
+            {
+                "joint": r.joint,
+                "limit": r.limit,
+                "side": r.side,
+                "requested": r.requested,
+                "applied": r.applied,
+                "amount": r.amount,
+            }
+            for r in result.relaxed_limits
+        ],
+        "outside_limits": list(result.outside_limits),
+        "tasks": [
+            {
+                "name": t.name,
+                "kind": t.kind,
+                "priority": t.priority,
+                "error_before": t.error_before,
+                "error_after": t.error_after,
+            }
+            for t in result.tasks
+        ],
+        "singularity": {
+            "manipulability": singularity.manipulability,
+            "condition_number": finite_or_none(singularity.condition_number),
+            "sigma_min": singularity.sigma_min,
+            "damping": singularity.damping,
+        },
+        "comparison": None,
+    }
+    comparison = result.comparison
+    if comparison is not None:
+        pinv = comparison.pinv
+        body["comparison"] = {
+            "pinv": {
+                "velocity": pinv.velocity.tolist(),
+                "q_next": pinv.q_next.tolist(),
+                "limit_violations": [
+                    {
+                        "joint": v.joint,
+                        "limit": v.limit,
+                        "side": v.side,
+                        "value": v.value,
+                        "bound": v.bound,
+                        "amount": v.amount,
+                    }
+                    for v in pinv.limit_violations
+                ],
+                "task_errors": list(pinv.task_errors),
+            },
+            "velocity_difference": comparison.velocity_difference,
+        }
+    return body
+
+
+def ik_to_json(solution: IKSolution | IKResult, success: bool) -> dict[str, Any]:
+    """Return one ``ik`` result (``success`` judged against the request's tolerances)."""
+    return {
+        "success": success,
+        "q": solution.q.tolist(),
+        "iterations": solution.iterations,
+        "position_error": solution.position_error,
+        "orientation_error": solution.orientation_error,
+        "time_ms": solution.time_ms,
+        "restarts": solution.restarts,
+        "status": solution.status,
+    }
+
+
+# -- client side -----------------------------------------------------------------------------
+
+
+def _inf(value: float | None) -> float:
+    return math.inf if value is None else float(value)
+
+
+@dataclass(frozen=True)
+class JacobianReply:
+    """A ``jacobian`` reply.
+
+    Attributes:
+        jacobian: 6 x dof, rows linear [m/s] then angular [rad/s] per joint rate.
+        singular_values: Descending.
+        rank: Numerical rank.
+        manipulability: Product of the singular values.
+        condition_number: ``sigma_max / sigma_min`` (``inf`` at a singularity).
+    """
+
+    jacobian: np.ndarray
+    singular_values: np.ndarray
+    rank: int
+    manipulability: float
+    condition_number: float
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> JacobianReply:
+        """Read a ``jacobian`` reply body."""
+        return cls(
+            jacobian=np.array(body["jacobian"], dtype=float),
+            singular_values=np.array(body["singular_values"], dtype=float),
+            rank=int(body["rank"]),
+            manipulability=float(body["manipulability"]),
+            condition_number=_inf(body["condition_number"]),
+        )
+
+
+@dataclass(frozen=True)
+class PinvReply:
+    """The pseudo-inverse answer of a ``step`` reply's comparison.
+
+    Attributes:
+        velocity: Joint velocity [rad/s].
+        q_next: ``q + velocity dt``.
+        limit_violations: ``{"joint", "limit", "side", "value", "bound", "amount"}`` each.
+        task_errors: Per task, the predicted error after the step.
+    """
+
+    velocity: np.ndarray
+    q_next: np.ndarray
+    limit_violations: tuple[dict[str, Any], ...]
+    task_errors: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepReply:
+    """A ``step`` reply, arrays as numpy arrays.
+
+    Attributes:
+        velocity: Joint velocity [rad/s or m/s].
+        q_next: ``q + velocity dt``.
+        status: ``"ok"`` or ``"recovered"``.
+        solver: QP backend that solved it.
+        solve_time_us: Backend time [us].
+        active_limits: ``{"joint", "limit", "side", "bound"}`` each.
+        relaxed_limits: ``{"joint", "limit", "side", "requested", "applied", "amount"}`` each.
+        outside_limits: Joints that started outside their position range.
+        tasks: ``{"name", "kind", "priority", "error_before", "error_after"}`` per task.
+        manipulability, condition_number, sigma_min, damping: The singularity report
+            (``condition_number`` is ``inf`` at a singularity).
+        pinv: The pseudo-inverse answer, or None when ``compare`` was false.
+        velocity_difference: ``||v_qp - v_pinv||`` [rad/s], or None.
+    """
+
+    velocity: np.ndarray
+    q_next: np.ndarray
+    status: str
+    solver: str
+    solve_time_us: float
+    active_limits: tuple[dict[str, Any], ...]
+    relaxed_limits: tuple[dict[str, Any], ...]
+    outside_limits: tuple[str, ...]
+    tasks: tuple[dict[str, Any], ...]
+    manipulability: float
+    condition_number: float
+    sigma_min: float
+    damping: float
+    pinv: PinvReply | None
+    velocity_difference: float | None
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> StepReply:
+        """Read a ``step`` reply body."""
+        singularity = body["singularity"]
+        comparison = body.get("comparison")
+        pinv = None
+        if comparison is not None:
+            answer = comparison["pinv"]
+            pinv = PinvReply(
+                velocity=np.array(answer["velocity"], dtype=float),
+                q_next=np.array(answer["q_next"], dtype=float),
+                limit_violations=tuple(answer["limit_violations"]),
+                task_errors=np.array(answer["task_errors"], dtype=float),
+            )
+        return cls(
+            velocity=np.array(body["velocity"], dtype=float),
+            q_next=np.array(body["q_next"], dtype=float),
+            status=body["status"],
+            solver=body["solver"],
+            solve_time_us=float(body["solve_time_us"]),
+            active_limits=tuple(body["active_limits"]),
+            relaxed_limits=tuple(body["relaxed_limits"]),
+            outside_limits=tuple(body["outside_limits"]),
+            tasks=tuple(body["tasks"]),
+            manipulability=float(singularity["manipulability"]),
+            condition_number=_inf(singularity["condition_number"]),
+            sigma_min=float(singularity["sigma_min"]),
+            damping=float(singularity["damping"]),
+            pinv=pinv,
+            velocity_difference=None
+            if comparison is None
+            else float(comparison["velocity_difference"]),
+        )
+
+
+@dataclass(frozen=True)
+class IkReply:
+    """One ``ik`` result.
+
+    Attributes:
+        success: Whether both errors are within the request's tolerances.
+        q: The configuration found (the best iterate when unsuccessful) [rad or m].
+        iterations: Iterations over all attempts.
+        position_error: [m].
+        orientation_error: [rad].
+        time_ms: Worker time spent on this target [ms].
+        restarts: Random restarts used.
+        status: Why the solver stopped (``"converged"``, ``"timeout"``, ...).
+    """
+
+    success: bool
+    q: np.ndarray
+    iterations: int
+    position_error: float
+    orientation_error: float
+    time_ms: float
+    restarts: int
+    status: str
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> IkReply:
+        """Read one ``ik`` result."""
+        return cls(
+            success=bool(body["success"]),
+            q=np.array(body["q"], dtype=float),
+            iterations=int(body["iterations"]),
+            position_error=float(body["position_error"]),
+            orientation_error=float(body["orientation_error"]),
+            time_ms=float(body["time_ms"]),
+            restarts=int(body["restarts"]),
+            status=body["status"],
+        )
