@@ -1,0 +1,265 @@
+"""Round-trip time of a ``step`` query against a bare zenoh echo queryable, in the same run.
+
+Three processes on loopback TCP: this one (the client), a ``qpik serve``
+worker, and a bare zenoh-python peer whose queryable replies with the query's
+own payload, the same JSON request bytes the worker gets (the echo: what zenoh
+and Python cost with no qpik in the way). Every round sends each system the
+same case, in an order rotated each round (:func:`bench.common.interleave`).
+
+Systems:
+
+* ``zenoh echo``: a declared querier (no consolidation) on the echo key, the
+  payload the step request's JSON.
+* ``qpik step``: :meth:`qpik.service.Client.request` of that step request
+  (client JSON encoding, the worker's parsing, ``DiffIK.step`` with its
+  diagnostics and pseudo-inverse comparison, the reply's JSON, and decoding).
+* ``qpik fk``: the same for an ``fk`` request: the service's cost around a
+  trivial computation.
+* ``library step``: ``DiffIK.step`` and the same diagnostics in this process,
+  no network: how much of ``qpik step`` is the step itself.
+
+What qpik adds is the difference of the medians, ``qpik step`` minus ``zenoh
+echo`` (rows ``added_over_echo_median``); the issue's goal is under 100 us.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from qpik.robots import load
+from qpik.service import Client
+from qpik.service.codec import pose_from_json, pose_to_json
+from qpik.solvers import DiffIK, FrameTask, PostureTask
+
+from . import common, processes, report
+from .common import Row
+
+SUITE = "service"
+
+SAMPLES, QUICK_SAMPLES = 2000, 40
+WARMUP, QUICK_WARMUP = 200, 10
+DT = 0.01  # [s]
+OFFSET = 0.02  # [m]: the frame target is the current pose moved this far
+POSTURE_COST = 1e-2
+PREFIX = "bench-service"
+ECHO_KEY = "bench/echo"
+ECHO_TOKEN = "bench/@echo"
+
+ECHO = "zenoh echo"
+STEP = "qpik step"
+FK = "qpik fk"
+LIBRARY = "library step"
+
+
+# -- the echo process ------------------------------------------------------------------------
+
+
+def echo_server(endpoint: str) -> None:
+    """Serve ``bench/echo`` (reply = the query's payload) until SIGTERM or SIGINT."""
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))
+
+    def on_query(query: zenoh.Query) -> None:
+        with query:
+            payload = query.payload
+            body = payload.to_bytes() if payload is not None else b""
+            query.reply(ECHO_KEY, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    with zenoh.open(processes.peer_config(listen=[endpoint])) as session:
+        queryable = session.declare_queryable(ECHO_KEY, on_query, complete=True)
+        token = session.liveliness().declare_token(ECHO_TOKEN)
+        while not stop:
+            time.sleep(0.05)
+        token.undeclare()
+        queryable.undeclare()
+
+
+def start_echo(endpoint: str) -> subprocess.Popen:
+    """Start :func:`echo_server` in its own process."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "bench.service", endpoint],
+        cwd=common.REPO,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+# -- the cases -------------------------------------------------------------------------------
+
+
+def cases(robot_name: str, count: int, seed: int) -> list[dict[str, Any]]:
+    """Return ``count`` step requests: a random start, the tip 2 cm away, a posture task."""
+    robot = load(robot_name)
+    rng = np.random.default_rng(seed)
+    requests = []
+    for _ in range(count):
+        q = robot.random(rng)
+        target = robot.fk(q)
+        direction = rng.normal(size=3)
+        target[:3, 3] += OFFSET * direction / np.linalg.norm(direction)
+        requests.append(
+            {
+                "q": q.tolist(),
+                "dt": DT,
+                "tasks": [
+                    {"type": "frame", "frame": robot.tip_frame, "target": pose_to_json(target)},
+                    {
+                        "type": "posture",
+                        "target": robot.middle().tolist(),
+                        "cost": POSTURE_COST,
+                        "priority": 1,
+                    },
+                ],
+            }
+        )
+    return requests
+
+
+def library_step(robot_name: str) -> Any:
+    """Return a callable doing, in process, what the worker does for one step request."""
+    robot = load(robot_name)
+    ik = DiffIK(robot)
+    middle = robot.middle()
+
+    def call(request: dict[str, Any]) -> Any:
+        tasks = [
+            FrameTask(robot.tip_frame, pose_from_json(request["tasks"][0]["target"], "target")),
+            PostureTask(middle, cost=POSTURE_COST, priority=1),
+        ]
+        result = ik.step(np.array(request["q"]), tasks, DT)
+        return result.tasks, result.singularity, result.active_limits
+
+    return call
+
+
+# -- measuring -------------------------------------------------------------------------------
+
+
+def measure(
+    robot_name: str,
+    client: Client,
+    echo: zenoh.Querier,
+    count: int,
+    warmup: int,
+    seed: int,
+) -> tuple[list[Row], dict[str, Any]]:
+    """Time every system on ``count`` cases of one robot; return rows and raw samples [us]."""
+    requests = cases(robot_name, count + warmup, seed)
+    payloads = [json.dumps(r).encode() for r in requests]
+    bodies = {id(r): p for r, p in zip(requests, payloads, strict=True)}
+
+    def query_echo(request: dict[str, Any]) -> None:
+        for reply in echo.get(payload=bodies[id(request)], encoding="application/json"):
+            if reply.ok is None:
+                raise RuntimeError("the echo replied with an error")
+            reply.ok.payload.to_bytes()
+            return
+        raise RuntimeError("the echo did not reply")
+
+    systems = {
+        ECHO: query_echo,
+        STEP: lambda request: client.request(f"{robot_name}/step", request),
+        FK: lambda request: client.request(f"{robot_name}/fk", {"q": request["q"]}),
+        LIBRARY: library_step(robot_name),
+    }
+    # Warm-up on its own cases, then the timed ones.
+    common.interleave(requests[:warmup], systems, desc=f"{robot_name} warm-up")
+    timed = common.interleave(requests[warmup:], systems, desc=f"service {robot_name}")
+    samples = {name: seconds * 1e6 for name, (seconds, _) in timed.items()}
+    rows: list[Row] = []
+    for name, values in samples.items():
+        rows += common.summary_rows(
+            SUITE, name, robot_name, "round_trip", values, "us", ("median", "p90", "p99")
+        )
+    echo_median = float(np.median(samples[ECHO]))
+    for name in (STEP, FK):
+        added = float(np.median(samples[name])) - echo_median
+        rows.append(common.row(SUITE, name, robot_name, "added_over_echo_median", added, "us"))
+    series: dict[str, Any] = {name: values.tolist() for name, values in samples.items()}
+    solve_times = [reply["solve_time_us"] for reply in timed[STEP][1]]
+    series["worker_solve_time_us"] = solve_times
+    rows += common.summary_rows(
+        SUITE, STEP, robot_name, "worker_solve_time", solve_times, "us", ("median",)
+    )
+    return rows, series
+
+
+def plot(figure: Any, rows: Sequence[Row], series: Any) -> None:
+    """Round-trip medians and p99 per system and robot, and what qpik adds over the echo."""
+    axes = figure.subplots(1, 3)
+    for ax, metric in zip(
+        axes, ("round_trip_median", "round_trip_p99", "added_over_echo_median"), strict=True
+    ):
+        selected = [r for r in rows if r["metric"] == metric]
+        report.grouped_bars(ax, selected)
+        ax.set_title(metric, fontsize=9)
+        ax.set_ylabel("us")
+    axes[2].axhline(100.0, color="k", lw=0.8, ls="--", label="goal: 100 us")
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+
+
+def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Row]:
+    """Measure every robot; write ``service.json``, ``service.png`` and the report."""
+    count = QUICK_SAMPLES if quick else SAMPLES
+    warmup = QUICK_WARMUP if quick else WARMUP
+    echo_endpoint = f"tcp/127.0.0.1:{processes.free_port()}"
+    echo_process = start_echo(echo_endpoint)
+    rows: list[Row] = []
+    series: dict[str, Any] = {}
+    try:
+        with processes.workers(robots, [PREFIX]) as (worker_endpoint,):
+            with zenoh.open(processes.peer_config(connect=[echo_endpoint])) as session:
+                processes.wait_for_token(session, ECHO_TOKEN, echo_process)
+                echo = session.declare_querier(
+                    ECHO_KEY, consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0
+                )
+                with Client(connect=worker_endpoint, prefix=PREFIX, timeout=10.0) as client:
+                    for offset, name in enumerate(robots):
+                        robot_rows, series[name] = measure(
+                            name, client, echo, count, warmup, seed + offset
+                        )
+                        rows += robot_rows
+                echo.undeclare()
+    finally:
+        processes.stop([echo_process])
+    meta = common.meta(
+        SUITE,
+        {
+            "robots": list(robots),
+            "quick": quick,
+            "samples": count,
+            "warmup": warmup,
+            "dt_s": DT,
+            "target_offset_m": OFFSET,
+            "posture_cost": POSTURE_COST,
+            "solver": "qpik default (daqp)",
+            "compare": "qpik default (on)",
+            "transport": "zenoh peer, loopback TCP, no multicast scouting, no consolidation",
+            "rng_seed": seed,
+        },
+        notes=[
+            "Client, worker and echo are three processes on the same two-core machine; "
+            "a round trip includes each side waking up.",
+            "added_over_echo_median = median(qpik) - median(zenoh echo), from the same run; "
+            "the issue's goal is under 100 us for qpik step.",
+            "library step is DiffIK.step plus the diagnostics the reply carries, in the client "
+            "process: the part of qpik step that is the step itself.",
+        ],
+    )
+    report.write_suite(out, SUITE, rows, meta, series=series, plot=plot, figsize=(13.0, 4.5))
+    return rows
+
+
+if __name__ == "__main__":
+    # ``python -m bench.service ENDPOINT``: the echo process of this suite.
+    echo_server(sys.argv[1])
