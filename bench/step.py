@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -297,8 +298,8 @@ def agreement_rows(
     for system, (gap, _) in gaps(timed).items():
         if system == "closed form":
             gap = gap[~limited] if (~limited).any() else np.array([math.nan])
-        rows.append(
-            common.row(SUITE, system, robot, "velocity_difference_max", float(np.max(gap)), "rad/s")
+        rows += common.summary_rows(
+            SUITE, system, robot, "velocity_difference", gap, "rad/s", ("median", "max")
         )
     for index, (offset, answers) in enumerate(zip(AGREEMENT_OFFSETS, near, strict=True)):
         for system, (_, relative) in gaps(answers).items():
@@ -314,6 +315,29 @@ def agreement_rows(
     return rows
 
 
+def run_alone(
+    ticks: Sequence[Case], found: dict[str, Callable[[Case], np.ndarray]], rounds: int = 3
+) -> dict[str, np.ndarray]:
+    """Time each system alone over every tick, as a control loop calls only its solver.
+
+    The interleaved timing shares the caches between systems; here each system
+    runs the whole trajectory in a row, systems in turn (order rotated every
+    round), and each tick's time is its median over the rounds.
+    """
+    names = list(found)
+    samples: dict[str, list[np.ndarray]] = {system: [] for system in names}
+    for k in range(rounds):
+        for system in names[k % len(names) :] + names[: k % len(names)]:
+            call = found[system]
+            seconds = np.empty(len(ticks))
+            for i, case in enumerate(ticks):
+                start = time.perf_counter_ns()
+                call(case)
+                seconds[i] = (time.perf_counter_ns() - start) * 1e-9
+            samples[system].append(seconds)
+    return {system: np.median(np.array(runs), axis=0) for system, runs in samples.items()}
+
+
 def measure(name: str, count: int, warmup: int, quick: bool, seed: int) -> tuple[list[Row], dict]:
     """Time every system on the same cases of one robot; return rows and plot series."""
     robot = load(name)
@@ -323,12 +347,16 @@ def measure(name: str, count: int, warmup: int, quick: bool, seed: int) -> tuple
         for system in found.values():
             system(case)
     timed = common.interleave(ticks[warmup:], found, desc=f"step {name}")
+    alone = run_alone(ticks[warmup:], found)
     rows: list[Row] = []
     series: dict[str, Any] = {}
     for system, (seconds, _) in timed.items():
         us = seconds * 1e6
         rows += common.summary_rows(SUITE, system, name, "step_time", us, "us", ("median", "p90"))
         rows.append(common.row(SUITE, system, name, "step_time_min", float(np.min(us)), "us"))
+        rows += common.summary_rows(
+            SUITE, system, name, "step_time_alone", alone[system] * 1e6, "us", ("median", "p90")
+        )
         series[f"{name}/{system}"] = np.percentile(us, np.arange(0, 101, 2)).round(3).tolist()
     velocities = {system: answers for system, (_, answers) in timed.items()}
     reference = np.array(velocities[REFERENCE])
@@ -373,11 +401,16 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Ro
         rows += robot_rows
         series.update(robot_series)
     for reference in RATIO_REFERENCES:
-        rows += common.ratio_rows(rows, reference, ["step_time_median", "step_time_p90"])
+        rows += common.ratio_rows(
+            rows, reference, ["step_time_median", "step_time_p90", "step_time_alone_median"]
+        )
     notes = [
-        "A step includes setting the new target, the kinematics at q, building and "
+        "A step includes setting the new targets, the kinematics at q, building and "
         "solving the QP; qpik daqp + pinv also computes the pseudo-inverse comparison.",
-        "velocity_difference_max: largest |v - v(qpik daqp)| over the cases; mink and pink "
+        "step_time: all systems interleaved tick by tick (they share the caches); "
+        "step_time_alone: each system alone over the whole trajectory, as a control loop "
+        "that calls only its solver, three rounds, median per tick.",
+        "velocity_difference: max_j |v_j - v_j(qpik daqp)| per tick; mink and pink "
         "use the SE(3) log error in the tip frame, qpik [p_t - p; log3(R_t R^T)] in the base, "
         "equal to first order, so they differ by second-order terms of the error.",
         "closed form: damped least squares of the same weighted tasks without limits, "

@@ -348,7 +348,7 @@ class DiffIK:
             lower, upper = np.full(n, -np.inf), np.full(n, np.inf)
             boxes: tuple[Bounds, ...] = ()
         else:
-            boxes = tuple(limit.compute_bounds(q, dt, velocity_previous) for limit in limits)
+            boxes = tuple([limit.compute_bounds(q, dt, velocity_previous) for limit in limits])
             lower, upper = boxes[0]
             for box in boxes[1:]:
                 lower = np.maximum(lower, box.lower)

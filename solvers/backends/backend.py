@@ -42,12 +42,15 @@ class Backend(abc.ABC):
 
     Attributes:
         name: Registry name of the backend.
-        tolerance: Primal feasibility the backend achieves [units of x]; a bound
-            within ``10 * tolerance`` of the answer counts as active.
+        tolerance: Accuracy the backend achieves [units of x]; a bound within
+            ``tolerance`` of the answer counts as active.
     """
 
     name: str = "backend"
     tolerance: float = 1e-9
+    #: Whether :meth:`solve` checks the answer for NaN/Inf (an exact active-set
+    #: solver fed finite data returns finite numbers or fails).
+    checks_finite: bool = True
 
     def __init__(self, **options: Any) -> None:
         self.options = options
@@ -57,7 +60,7 @@ class Backend(abc.ABC):
         start = time.perf_counter_ns()
         x, found, status, iterations = self._solve(problem)
         elapsed = (time.perf_counter_ns() - start) * 1e-3
-        if found and (x is None or not math.isfinite(float(x @ x))):
+        if found and (x is None or (self.checks_finite and not math.isfinite(float(x @ x)))):
             found, status = False, f"{status} (non-finite solution)"
         return BackendResult(x if found else None, found, status, iterations, elapsed, self.name)
 

@@ -42,6 +42,7 @@ class DaqpBackend(Backend):
     """
 
     name = "daqp"
+    checks_finite = False
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
