@@ -311,27 +311,25 @@ def _without_none(body: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in body.items() if v is not None}
 
 
-def _jsonable(value: Any) -> Any:
+def _numpy_value(value: Any) -> Any:
+    """``json.dumps`` hook: numpy arrays and scalars as plain lists and numbers."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
+    raise TypeError(f"{type(value).__name__} is not JSON")
 
 
 def _payload(body: dict[str, Any] | None) -> bytes | None:
     if body is None:
         return None
     try:
-        return json.dumps(_jsonable(body), allow_nan=False, separators=(",", ":")).encode()
+        text = json.dumps(body, allow_nan=False, separators=(",", ":"), default=_numpy_value)
     except (TypeError, ValueError) as exc:
         raise InvalidInput(
             "request", "JSON-ready values (finite numbers, lists, dicts, strings)", str(exc)
         ) from exc
+    return text.encode()
 
 
 def _body(reply: zenoh.Reply, key: str) -> dict[str, Any]:

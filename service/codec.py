@@ -103,7 +103,10 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
         return as_transform(value["matrix"], f"{field}.matrix")
     if set(value) != {"position", "orientation"}:
         raise InvalidInput(field, expected, f"keys {sorted(value)}")
-    position = as_vector(value["position"], 3, f"{field}.position")
+    position = (
+        _floats(value["position"], 3)
+        or as_vector(value["position"], 3, f"{field}.position").tolist()
+    )
     orientation = value["orientation"]
     if not isinstance(orientation, dict) or set(orientation) != set(_QUATERNION_KEYS):
         raise InvalidInput(
@@ -111,8 +114,9 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
             'a unit quaternion {"w", "x", "y", "z"}',
             f"keys {sorted(orientation)}" if isinstance(orientation, dict) else None,
         )
-    quaternion = as_vector([orientation[k] for k in _QUATERNION_KEYS], 4, f"{field}.orientation")
-    norm = float(np.linalg.norm(quaternion))
+    values = [orientation[k] for k in _QUATERNION_KEYS]
+    w, x, y, z = _floats(values, 4) or as_vector(values, 4, f"{field}.orientation").tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise InvalidInput(
             f"{field}.orientation",
@@ -120,7 +124,22 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
             f"norm {norm:.6g}",
         )
     transform = np.eye(4)
-    w, x, y, z = (quaternion / norm).tolist()
-    transform[:3, :3] = pin.Quaternion(w, x, y, z).toRotationMatrix()
+    transform[:3, :3] = pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix()
     transform[:3, 3] = position
     return transform
+
+
+def _floats(value: Any, size: int) -> list[float] | None:
+    """Return ``value`` as ``size`` finite floats if it is a plain JSON list of them, else None.
+
+    The hot path of request parsing, in plain Python (numpy's checks cost more than the
+    work on three numbers); anything else goes to :func:`as_vector` for its error message.
+    """
+    if type(value) is not list or len(value) != size:
+        return None
+    for v in value:
+        if type(v) is not float and (type(v) is not int):
+            return None
+        if not math.isfinite(v):
+            return None
+    return [float(v) for v in value]

@@ -118,8 +118,9 @@ def _relative_frame_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
 
 def _posture_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
     check_fields(task, (*_COMMON_TASK_FIELDS, "target", "cost"), ("target",), at)
-    target = as_vector(task["target"], robot.dof, f"{at}.target")
-    return PostureTask(target, **{k: task[k] for k in ("cost",) if k in task}, **_common(task))
+    # PostureTask checks the values, and the step their number (as tasks[i].target).
+    options = {k: task[k] for k in ("cost",) if k in task}
+    return PostureTask(task["target"], **options, **_common(task))
 
 
 def _joint_limit_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
