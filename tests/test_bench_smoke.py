@@ -1,0 +1,97 @@
+"""Smoke test of the benchmark suite: ``python -m bench all --quick`` writes every file.
+
+The one bench test. It runs the real suites at their quick sizes in a
+subprocess (real solvers, real ``qpik serve`` workers on loopback) and checks
+the files' form and the sanity of what they say, never a speed: timing is
+what ``bench/`` measures, not what tests assert.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+# The contract of issue 6, spelled out here rather than imported from bench/: the suites in
+# report order, the keys of a result row, and packages whose versions every meta must give.
+SUITES = ("step", "ik", "agreement", "service", "scale")
+ROW_KEYS = ("suite", "system", "robot", "metric", "value", "unit")
+COMPARED = ("qpik", "mink", "pin-pink", "pin", "mujoco", "qpsolvers", "eclipse-zenoh")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("bench")
+    done = subprocess.run(
+        [sys.executable, "-m", "bench", "all", "--quick", "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return out, done
+
+
+def test_quick_run_succeeds(quick_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+    out, done = quick_run
+    assert done.returncode == 0, done.stderr[-4000:]
+    for suite in SUITES:
+        assert f"{suite}: " in done.stdout
+    assert f"report: {out / 'report.md'}" in done.stdout
+
+
+@pytest.mark.parametrize("suite", SUITES)
+def test_suite_json_has_rows_and_meta(
+    quick_run: tuple[Path, subprocess.CompletedProcess], suite: str
+) -> None:
+    out, _ = quick_run
+    document = json.loads((out / f"{suite}.json").read_text())
+    rows = document["results"]
+    assert rows, f"{suite}.json has no results"
+    for row in rows:
+        assert tuple(row) == ROW_KEYS
+        assert row["suite"] == suite
+        assert isinstance(row["system"], str) and row["system"]
+        assert isinstance(row["metric"], str) and row["metric"]
+        assert row["value"] is None or (
+            isinstance(row["value"], (int, float)) and math.isfinite(row["value"])
+        )
+    assert any(row["value"] is not None for row in rows)
+    for row in rows:
+        if row["unit"] == "%" and row["value"] is not None:
+            assert 0.0 <= row["value"] <= 100.0, row
+    meta = document["meta"]
+    assert meta["suite"] == suite
+    assert meta["settings"]["quick"] is True
+    for package in COMPARED:
+        assert meta["versions"][package], f"{suite}.json: no version of {package}"
+    assert meta["cpu"] and meta["date"]
+
+
+@pytest.mark.parametrize("suite", SUITES)
+def test_suite_png_is_an_image(
+    quick_run: tuple[Path, subprocess.CompletedProcess], suite: str
+) -> None:
+    out, _ = quick_run
+    data = (out / f"{suite}.png").read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    width, height = struct.unpack(">II", data[16:24])  # the IHDR chunk comes first
+    assert width > 200 and height > 200
+
+
+def test_report_gathers_every_suite(quick_run: tuple[Path, subprocess.CompletedProcess]) -> None:
+    out, _ = quick_run
+    text = (out / "report.md").read_text()
+    positions = [text.index(f"## {suite}\n") for suite in SUITES]
+    assert positions == sorted(positions)
+    for suite in SUITES:
+        assert f"![{suite}]({suite}.png)" in text
+    assert "published (TRAC-IK README v1.5.1), not measured" in text
+    assert text.count("| robot | metric | unit |") >= len(SUITES)
