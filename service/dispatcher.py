@@ -101,6 +101,29 @@ class Dispatcher:
         """Whether ``<prefix>/<robot>/<endpoint>`` is one of this dispatcher's keys."""
         return robot in self._served and endpoint in self._handlers
 
+    def warm_up(self) -> None:
+        """Answer one real request per endpoint and robot, in process, and drop the replies.
+
+        The first step or IK of a process pays for lazy imports and the QP
+        workspaces' set-up (milliseconds: the first 5 ms IK of a cold worker
+        ran out of budget after two iterations). A worker calls this before it
+        declares anything, so its first client gets warm answers.
+        """
+        for name in self.robot_names:
+            robot = self._served[name].robot
+            q = robot.middle()
+            pose = {"matrix": robot.fk(q).tolist()}
+            frame = {"type": "frame", "frame": robot.tip_frame, "target": pose}
+            requests = {
+                "fk": {"q": q.tolist()},
+                "jacobian": {"q": q.tolist()},
+                "step": {"q": q.tolist(), "dt": 0.01, "tasks": [frame]},
+                "ik": {"target": pose, "timeout_ms": 100.0},
+            }
+            for endpoint, body in requests.items():
+                reply = self._route(name, endpoint, body)
+                logger.debug("warm-up %s/%s: %d fields", name, endpoint, len(reply))
+
     def handle(self, robot: str | None, endpoint: str, payload: bytes | None) -> Reply:
         """Answer one request: ``robot`` None for ``<prefix>/robots``."""
         key = endpoint if robot is None else f"{robot}/{endpoint}"

@@ -106,6 +106,7 @@ class Worker:
         self.zid = str(session.zid())
         self._dispatcher = Dispatcher(self._robots, debug_fault=self._debug_fault, tag=self.zid[:8])
         dispatcher = self._dispatcher
+        dispatcher.warm_up()
         robots_key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
         self._declare(session, robots_key, None, protocol.ROBOTS_ENDPOINT)
         for robot in dispatcher.robot_names:
