@@ -25,7 +25,7 @@ against it where no limit is active (they must then coincide).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -218,13 +218,13 @@ def measure(
             singular_samples.append(Sample(robot, ik, q, twist_target(robot, q, direction)))
     rows = random_rows(name, random_samples) + singular_rows(name, singular_samples)
     series = {
-        "velocity_difference": [s.velocity_difference for s in random_samples],
+        "velocity_difference": _rounded(s.velocity_difference for s in random_samples),
         "singular": {
-            "manipulability": [s.manipulability for s in singular_samples],
-            "sigma_min": [s.sigma_min for s in singular_samples],
-            QP: [s.qp_velocity for s in singular_samples],
-            PINV: [s.pinv_velocity for s in singular_samples],
-            PINV_UNDAMPED: [s.pinv_undamped_velocity for s in singular_samples],
+            "manipulability": _rounded(s.manipulability for s in singular_samples),
+            "sigma_min": _rounded(s.sigma_min for s in singular_samples),
+            QP: _rounded(s.qp_velocity for s in singular_samples),
+            PINV: _rounded(s.pinv_velocity for s in singular_samples),
+            PINV_UNDAMPED: _rounded(s.pinv_undamped_velocity for s in singular_samples),
         },
     }
     return rows, series
@@ -346,6 +346,11 @@ def singular_rows(robot: str, samples: Sequence[Sample]) -> list[Row]:
         )
     )
     return rows
+
+
+def _rounded(values: Iterable[float]) -> list[float]:
+    """Return the values to 4 significant digits (what a plot shows; keeps the JSON small)."""
+    return [float(f"{v:.4g}") for v in values]
 
 
 def _bin(low: float, high: float) -> str:

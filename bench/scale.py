@@ -6,9 +6,10 @@ worker and ``IN_FLIGHT`` threads per worker used; the threads take targets
 from one shared queue (whoever is free takes the next), so the work spreads
 over the workers in use as fast as each one answers. "1 worker" and
 "2 workers" run the same batch against the same two processes (with one, the
-other idles), alternating over the rounds; the figure is the median over the
-rounds. For reference, the same batch solved by :func:`qpik.solvers.solve_ik`
-in this process, without the network.
+other idles); for reference, "in process" solves the same batch with
+:func:`qpik.solvers.solve_ik` in the bench process, without the network. Each
+round runs the batch on all three, the order rotated per round; the figure is
+the median over the rounds.
 
 The targets follow the ``ik`` suite's protocol (FK poses of random
 configurations within the limits, 1e-5, 5 ms budget), and each answer is
@@ -25,7 +26,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from qpik.robots import QpikError, load
 from qpik.service import Client
+from qpik.solvers import DeadlineExceeded, solve_ik
 
 from . import common, processes, report
 from .common import Row
@@ -58,12 +60,15 @@ def system_name(count: int) -> str:
 
 def spread(
     clients: Sequence[Client], robot: str, cases: Sequence[Case]
-) -> tuple[float, np.ndarray, list[Answer | None]]:
+) -> tuple[np.ndarray, list[Answer | None]]:
     """Solve ``cases`` over ``clients`` with ``IN_FLIGHT`` threads each.
 
     Returns:
-        Wall time of the batch [s], each target's round-trip time [s], and the
-        answers in target order (None where the request failed).
+        Each target's round-trip time [s], and the answers in target order (None
+        where the worker replied ``timeout``: its budget ran out before it started).
+
+    Raises:
+        RuntimeError: Some request failed (the count and the first error are given).
     """
     answers: list[Answer | None] = [None] * len(cases)
     latency = np.full(len(cases), np.nan)
@@ -85,6 +90,11 @@ def spread(
                     tolerance=TOLERANCE,
                     timeout_ms=BUDGET_MS,
                 )
+            except DeadlineExceeded:
+                # The worker's budget ran out before it could start (the request waited
+                # behind another): a failed target, not a failed run.
+                latency[index] = time.perf_counter() - start
+                continue
             except QpikError as exc:  # reported below, with the count
                 errors.append(exc)
                 continue
@@ -96,39 +106,42 @@ def spread(
         for client in clients
         for _ in range(IN_FLIGHT)
     ]
-    start = time.perf_counter()
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    wall = time.perf_counter() - start
     if errors:
         raise RuntimeError(
             f"{len(errors)} of {len(cases)} ik requests failed; first: {errors[0]!r}"
         ) from errors[0]
-    return wall, latency, answers
+    return latency, answers
 
 
-def in_process(robot_name: str, cases: Sequence[Case]) -> tuple[float, list[Answer]]:
-    """Solve ``cases`` one after the other in this process; return wall time [s] and answers."""
-    from qpik.solvers import solve_ik
-
+def in_process(robot_name: str) -> Callable[[Sequence[Case]], tuple[None, list[Answer]]]:
+    """Return a batch runner that solves targets one after the other in this process."""
     robot = load(robot_name)
     rng = np.random.default_rng(0)
-    start = time.perf_counter()
-    answers = []
-    for case in cases:
-        result = solve_ik(
-            robot, case.transform_base_target, tolerance=TOLERANCE, timeout_ms=BUDGET_MS, rng=rng
-        )
-        answers.append(Answer(np.asarray(result.q), int(result.iterations)))
-    return time.perf_counter() - start, answers
+
+    def solve(cases: Sequence[Case]) -> tuple[None, list[Answer]]:
+        answers = []
+        for case in cases:
+            result = solve_ik(
+                robot,
+                case.transform_base_target,
+                tolerance=TOLERANCE,
+                timeout_ms=BUDGET_MS,
+                rng=rng,
+            )
+            answers.append(Answer(result.q, result.iterations))
+        return None, answers
+
+    return solve
 
 
 def measure(
     robots: Sequence[str], batch: int, rounds: int, seed: int
 ) -> tuple[list[Row], dict[str, Any]]:
-    """Run the batch over 1 and 2 workers (alternating) and in process, per robot."""
+    """Time the batch over 1 worker, 2 workers and in process, interleaved by round."""
     prefixes = [f"{PREFIX}-{i}" for i in range(WORKERS)]
     rows: list[Row] = []
     series: dict[str, Any] = {}
@@ -141,47 +154,53 @@ def measure(
             for offset, name in enumerate(robots):
                 robot = load(name)
                 cases = targets(robot, batch, seed + 100 * offset)
-                spread(clients, name, targets(robot, 4 * WORKERS * IN_FLIGHT, seed + 7))  # warm-up
-                rates: dict[str, list[float]] = {system_name(1): [], system_name(2): []}
-                latencies: dict[str, list[float]] = {system_name(1): [], system_name(2): []}
-                success: dict[str, list[float]] = {system_name(1): [], system_name(2): []}
-                order = [1, 2]
-                for _ in common.progress(range(rounds), desc=f"scale {name}"):
-                    for count in order:
-                        wall, latency, answers = spread(clients[:count], name, cases)
-                        system = system_name(count)
-                        rates[system].append(len(cases) / wall)
-                        latencies[system] += (latency * 1e3).tolist()
-                        success[system].append(rate_ok(robot, cases, answers))
-                    order.reverse()
-                wall, answers_local = in_process(name, cases)
-                rates[IN_PROCESS] = [len(cases) / wall]
-                success[IN_PROCESS] = [rate_ok(robot, cases, answers_local)]
-                for system, values in rates.items():
+                runners: dict[str, Callable[[Sequence[Case]], tuple[Any, list[Any]]]] = {
+                    system_name(count): (
+                        lambda batch, count=count, name=name: spread(clients[:count], name, batch)
+                    )
+                    for count in range(1, WORKERS + 1)
+                }
+                runners[IN_PROCESS] = in_process(name)
+                warm = targets(robot, 4 * WORKERS * IN_FLIGHT, seed + 7)
+                for runner in runners.values():
+                    runner(warm)
+                # Each round runs the whole batch on every system, the order rotated per round.
+                timed = common.interleave(
+                    [cases] * rounds, runners, desc=f"scale {name} ({rounds} rounds)"
+                )
+                rates = {}
+                for system, (seconds, outcomes) in timed.items():
+                    rates[system] = (len(cases) / seconds).tolist()
+                    passed = [rate_ok(robot, cases, answers) for _, answers in outcomes]
                     rows.append(
                         common.row(
                             SUITE,
                             system,
                             name,
                             "targets_per_second",
-                            float(np.median(values)),
+                            float(np.median(rates[system])),
                             "1/s",
                         )
                     )
                     rows.append(
-                        common.row(
-                            SUITE,
-                            system,
-                            name,
-                            "success_rate",
-                            float(np.mean(success[system])),
-                            "%",
+                        common.row(SUITE, system, name, "success_rate", float(np.mean(passed)), "%")
+                    )
+                    if system != IN_PROCESS:
+                        timeouts = [sum(a is None for a in answers) for _, answers in outcomes]
+                        rows.append(
+                            common.row(
+                                SUITE,
+                                system,
+                                name,
+                                "timeout_reply_rate",
+                                100.0 * float(np.sum(timeouts)) / (len(cases) * rounds),
+                                "%",
+                            )
                         )
-                    )
-                for system, values in latencies.items():
-                    rows += common.summary_rows(
-                        SUITE, system, name, "round_trip", values, "ms", ("median", "p90", "p99")
-                    )
+                        trips = np.concatenate([latency for latency, _ in outcomes]) * 1e3
+                        rows += common.summary_rows(
+                            SUITE, system, name, "round_trip", trips, "ms", ("median", "p90", "p99")
+                        )
                 series[name] = {"rates": rates}
         finally:
             for client in clients:
@@ -228,8 +247,9 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
         notes=[
             "Workers are addressed explicitly, one key prefix each: the service has no "
             "worker discovery yet (issue 7), so this measures explicit spreading, not it.",
-            "targets_per_second is the median over the rounds; the in-process figure is one "
-            "pass of solve_ik in the bench process (no network).",
+            "targets_per_second is the median over the rounds; success is checked here by "
+            "Pinocchio FK. timeout_reply_rate: targets the worker refused with 'timeout' "
+            "because the 5 ms budget ran out while the request waited behind another.",
         ],
     )
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot)
