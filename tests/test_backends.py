@@ -17,6 +17,14 @@ from qpik.solvers.backends import (
 )
 from qpik.solvers.problem import Problem
 
+# qpsolvers converts dense matrices for the sparse solvers, and clarabel warns on infeasibility.
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::qpsolvers.warnings.SparseConversionWarning"),
+    pytest.mark.filterwarnings("ignore:Clarabel.rs terminated:UserWarning"),
+    # qpsolvers' own call of OSQP's solve(), not ours (ours passes raise_error=False)
+    pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning"),
+]
+
 DIRECT = ("daqp", "proxqp", "osqp")
 VIA_QPSOLVERS = tuple(f"qpsolvers:{name}" for name in qpsolvers.available_solvers)
 ALL = DIRECT + VIA_QPSOLVERS

@@ -22,6 +22,14 @@ from qpik.solvers import (
 from qpik.solvers.backends import available_solvers
 from qpik.solvers.kinematics import Kinematics
 
+# qpsolvers converts dense matrices for the sparse solvers, and clarabel warns on infeasibility.
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::qpsolvers.warnings.SparseConversionWarning"),
+    pytest.mark.filterwarnings("ignore:Clarabel.rs terminated:UserWarning"),
+    # qpsolvers' own call of OSQP's solve(), not ours (ours passes raise_error=False)
+    pytest.mark.filterwarnings("ignore:The default value of raise_error:PendingDeprecationWarning"),
+]
+
 DIRECT = ("daqp", "proxqp", "osqp")
 DT = 0.01
 

@@ -145,9 +145,9 @@ class OsqpBackend(Backend):
                 A = self._constraint_matrix(problem)
                 update["Ax"] = A[workspace.A_rows, workspace.A_cols]
             workspace.solver.update(**update)
-        result = workspace.solver.solve()
+        result = workspace.solver.solve(raise_error=False)  # failures are statuses, not raises
         status = str(result.info.status)
-        found = result.info.status_val in (osqp.constant("OSQP_SOLVED"),)
+        found = result.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         if not found:
             del self._workspaces[key]
         x = None if result.x is None else np.array(result.x, dtype=float)
