@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -35,6 +36,9 @@ logger = logging.getLogger(__name__)
 
 #: Default time a query waits for its reply [s].
 DEFAULT_TIMEOUT = 10.0
+
+#: How often a query waits for a worker to become known [s] (only while none is).
+MATCHING_POLL = 0.002
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -117,12 +121,33 @@ class Client:
             DeadlineExceeded: No reply within the timeout.
         """
         key = f"{self.prefix}/{path}"
-        replies = self._querier(key).get(payload=_payload(body), encoding=JSON)
-        for reply in replies:
+        payload = _payload(body)
+        querier = self._ready(key)
+        for reply in querier.get(payload=payload, encoding=JSON):
             return _body(reply, key)
         raise DeadlineExceeded(
             f"{key}: no worker replied (none reachable serves it, "
             f"or none answered within {self.timeout:g} s)"
+        )
+
+    def _ready(self, key: str, every_worker: bool = False) -> zenoh.Querier:
+        """Return the querier of ``key`` once this session knows a queryable for it.
+
+        A session that has just opened, or a worker that has just started, may
+        not have exchanged declarations yet; a query sent then finds no route
+        and ends at once without a reply. So wait, at most the timeout, for
+        zenoh's matching status (one cheap check when a worker is known).
+        """
+        querier = self._querier(key, every_worker)
+        if _matching(querier):
+            return querier
+        deadline = time.monotonic() + self.timeout
+        while time.monotonic() < deadline:
+            time.sleep(MATCHING_POLL)
+            if _matching(querier):
+                return querier
+        raise DeadlineExceeded(
+            f"{key}: no worker serves it (no matching queryable within {self.timeout:g} s)"
         )
 
     # -- endpoints ---------------------------------------------------------------------------
@@ -135,7 +160,7 @@ class Client:
         """
         key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
         merged: dict[str, dict[str, Any]] = {}
-        for reply in self._querier(key, every_worker=True).get():
+        for reply in self._ready(key, every_worker=True).get():
             for info in _body(reply, key).get("robots", []):
                 merged.setdefault(info["name"], info)
         return [merged[name] for name in sorted(merged)]
@@ -290,6 +315,13 @@ class Client:
             none_to_inf([j["upper"] for j in joints], 1.0),
             none_to_inf([j["max_velocity"] for j in joints], 1.0),
         )
+
+
+def _matching(querier: zenoh.Querier) -> bool:
+    """Whether zenoh knows a queryable for the querier's key and target."""
+    # zenoh-python 1.10 returns a MatchingStatus here, though its stub says bool.
+    status: Any = querier.matching_status
+    return bool(status.matching if isinstance(status, zenoh.MatchingStatus) else status)
 
 
 def _pose(value: Any) -> Any:

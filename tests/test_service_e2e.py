@@ -23,7 +23,16 @@ import numpy as np
 import pytest
 import zenoh
 from jsonschema import Draft202012Validator
-from qpik.robots import InvalidInput, QpikError, UnknownFrame, UnknownRobot, analyze, load
+from qpik.robots import (
+    InvalidInput,
+    QpikError,
+    UnknownFrame,
+    UnknownRobot,
+    analyze,
+    load,
+    load_urdf,
+)
+from qpik.robots.catalog import CATALOG, robots_folder
 from qpik.robots.statics import joint_torques
 from qpik.service import Client
 from qpik.service.codec import pose_from_json, pose_to_json
@@ -549,18 +558,23 @@ def test_handler_exception_is_internal_and_the_worker_goes_on(worker, client, se
 
 def test_no_worker_for_the_key_is_a_timeout(worker):
     with Client(connect=worker.endpoint, timeout=1.0, prefix="elsewhere") as client:
-        with pytest.raises(DeadlineExceeded, match="^elsewhere/panda/info: no worker replied"):
+        with pytest.raises(DeadlineExceeded, match="^elsewhere/panda/info: no worker serves it"):
             client.info("panda")
 
 
 # -- lifecycle -------------------------------------------------------------------------------
 
 
-def test_worker_logs_and_stops_cleanly_on_sigterm(tmp_path):
-    worker = start_worker(tmp_path, "--robot", "ur3", prefix="lab/qpik")
+def test_worker_logs_and_stops_cleanly_on_sigterm(tmp_path, rng):
+    urdf = robots_folder() / CATALOG["ur3"].urdf
+    worker = start_worker(tmp_path, "--robot", f"{urdf}:tool0", prefix="lab/qpik")
+    robot = load_urdf(urdf, "tool0")  # named after the URDF's <robot name="ur3">
     try:
         with Client(connect=worker.endpoint, prefix="lab/qpik", timeout=10.0) as client:
             assert [r["name"] for r in client.robots()] == ["ur3"]
+            assert client.info("ur3")["base_frame"] == robot.base_frame == "world"
+            q = robot.random(rng)
+            np.testing.assert_allclose(client.fk("ur3", q), robot.fk(q), rtol=0, atol=1e-12)
         with zenoh.open(session_config([worker.endpoint])) as session:
             tokens = [
                 str(r.ok.key_expr) for r in session.liveliness().get("lab/qpik/@workers/*") if r.ok
@@ -577,6 +591,24 @@ def test_worker_logs_and_stops_cleanly_on_sigterm(tmp_path):
     assert "received SIGTERM, shutting down" in log
     assert f"qpik worker {worker.zid} stopped" in log
     assert "Traceback" not in log
+
+
+def test_a_client_opened_before_the_worker_waits_for_it(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Client(connect=endpoint, timeout=START_TIMEOUT, prefix="early") as client:
+        log = tmp_path / "early.log"
+        with open(log, "w") as sink:
+            process = subprocess.Popen(
+                [str(QPIK), "serve", "--listen", endpoint, "--robot", "ur5", "--prefix", "early"],
+                stdout=sink,
+                stderr=subprocess.STDOUT,
+            )
+        worker = WorkerProcess(process, endpoint, log)
+        try:
+            # Sent before the worker is up: the client waits until zenoh knows its queryable.
+            assert client.info("ur5")["name"] == "ur5"
+        finally:
+            assert stop_worker(worker) == 0
 
 
 def test_bad_robot_spec_fails_at_start(tmp_path):
@@ -600,8 +632,14 @@ def test_bad_robot_spec_fails_at_start(tmp_path):
 def two_workers(tmp_path_factory) -> Iterator[tuple[WorkerProcess, WorkerProcess]]:
     tmp = tmp_path_factory.mktemp("two")
     first = start_worker(tmp, "--robot", "panda")
+    # The second worker's zenoh settings come from a config file, passed through as is.
+    config = tmp / "zenoh.json5"
+    config.write_text(
+        "{ mode: 'peer', scouting: { multicast: { enabled: false } },\n"
+        f"  connect: {{ endpoints: ['{first.endpoint}'] }} }}\n"
+    )
     try:
-        second = start_worker(tmp, "--robot", "panda", "--robot", "ur5", connect=first.endpoint)
+        second = start_worker(tmp, "--robot", "panda", "--robot", "ur5", "--config", str(config))
     except BaseException:
         stop_worker(first)
         raise

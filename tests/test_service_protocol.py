@@ -345,6 +345,19 @@ def test_handler_exception_becomes_internal_and_one_log_line(dispatcher, caplog,
     assert ok  # the lock was released
 
 
+def test_warm_up_answers_every_endpoint_in_process(caplog):
+    dispatcher = Dispatcher([load("ur5")])
+    with caplog.at_level(logging.DEBUG, logger="qpik.service.dispatcher"):
+        dispatcher.warm_up()
+    lines = [r.getMessage() for r in caplog.records]
+    assert [line.split(":")[0] for line in lines] == [
+        "warm-up ur5/fk",
+        "warm-up ur5/jacobian",
+        "warm-up ur5/step",
+        "warm-up ur5/ik",
+    ]
+
+
 def test_fault_endpoint_is_off_by_default():
     dispatcher = Dispatcher([load("ur5")])
     assert "fault" not in dispatcher.endpoints
