@@ -42,8 +42,8 @@ from .ik import BUDGET_MS, TOLERANCE, Answer, Case, targets, verify
 
 SUITE = "scale"
 
-BATCH, QUICK_BATCH = 2000, 30
-ROUNDS, QUICK_ROUNDS = 3, 1
+BATCH, QUICK_BATCH = 1000, 30
+ROUNDS, QUICK_ROUNDS = 5, 1
 #: Requests each worker has outstanding: one computing, one on the wire.
 IN_FLIGHT = 2
 WORKERS = 2
