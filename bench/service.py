@@ -13,6 +13,8 @@ Systems:
 * ``qpik step``: :meth:`qpik.service.Client.request` of that step request
   (client JSON encoding, the worker's parsing, ``DiffIK.step`` with its
   diagnostics and pseudo-inverse comparison, the reply's JSON, and decoding).
+* ``qpik step, no comparison``: the same request with ``"compare": false``
+  (the pseudo-inverse comparison is on by default and costs more than the QP).
 * ``qpik fk``: the same for an ``fk`` request: the service's cost around a
   trivial computation.
 * ``library step``: ``DiffIK.step`` and the same diagnostics in this process,
@@ -56,6 +58,7 @@ ECHO_TOKEN = "bench/@echo"
 
 ECHO = "zenoh echo"
 STEP = "qpik step"
+STEP_ALONE = "qpik step, no comparison"
 FK = "qpik fk"
 LIBRARY = "library step"
 
@@ -168,6 +171,9 @@ def measure(
     systems = {
         ECHO: query_echo,
         STEP: lambda request: client.request(f"{robot_name}/step", request),
+        STEP_ALONE: lambda request: client.request(
+            f"{robot_name}/step", {**request, "compare": False}
+        ),
         FK: lambda request: client.request(f"{robot_name}/fk", {"q": request["q"]}),
         LIBRARY: library_step(robot_name),
     }
@@ -181,7 +187,7 @@ def measure(
             SUITE, name, robot_name, "round_trip", values, "us", ("median", "p90", "p99")
         )
     echo_median = float(np.median(samples[ECHO]))
-    for name in (STEP, FK):
+    for name in (STEP, STEP_ALONE, FK):
         added = float(np.median(samples[name])) - echo_median
         rows.append(common.row(SUITE, name, robot_name, "added_over_echo_median", added, "us"))
     series: dict[str, Any] = {name: values.tolist() for name, values in samples.items()}
