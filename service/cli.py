@@ -171,8 +171,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 reply = client.request(path, body)
     except QpikError as exc:
         return _fail(args.command, exc)
-    json.dump(reply, sys.stdout, indent=2)
-    sys.stdout.write("\n")
+    try:
+        json.dump(reply, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        sys.stdout.flush()
+    except BrokenPipeError:  # e.g. piped into `head`: the reader has what it wanted
+        sys.stderr.close()
     return 0
 
 
