@@ -2,7 +2,8 @@
 
 ::
 
-    qpik serve [--robot NAME | --robot PATH.urdf:TIP_FRAME]... [--mode peer|client|router]
+    qpik serve [--robot NAME | PATH.urdf:TIP_FRAME | PATH.xml:TIP_FRAME]...
+               [--mode peer|client|router]
                [--listen ENDPOINT]... [--connect ENDPOINT]... [--config FILE.json5]
                [--prefix qpik] [--debug-fault] [--log-level INFO]
     qpik robots
@@ -32,7 +33,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from qpik.robots import Robot, available, load, load_urdf
+from qpik.robots import Robot, available, load, load_mjcf, load_urdf
 from qpik.robots.errors import InvalidInput, QpikError
 
 from .config import DEFAULT_PREFIX, MODES, build_config
@@ -45,15 +46,20 @@ DEFAULT_ROBOTS = ("panda", "ur5")
 
 
 def load_robot(spec: str) -> Robot:
-    """Return the robot of a ``--robot`` value: a bundled name or ``PATH.urdf:TIP_FRAME``.
+    """Return the robot of a ``--robot`` value.
+
+    A bundled name, ``PATH.urdf:TIP_FRAME`` (Pinocchio backend) or
+    ``PATH.xml:TIP_FRAME`` (an MJCF model, MuJoCo backend).
 
     Raises:
-        UnknownRobot: Not a bundled name (and not a URDF spec).
-        ModelError, UnknownFrame: The URDF cannot be loaded with that tip frame.
+        UnknownRobot: Not a bundled name (and not a model file spec).
+        ModelError, UnknownFrame: The model cannot be loaded with that tip frame.
     """
     path, colon, tip = spec.rpartition(":")
     if colon and path.lower().endswith(".urdf"):
         return load_urdf(Path(path), tip)
+    if colon and path.lower().endswith(".xml"):
+        return load_mjcf(Path(path), tip)
     return load(spec)
 
 
@@ -81,7 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument(
         "--robot",
         action="append",
-        metavar="NAME|PATH.urdf:TIP_FRAME",
+        metavar="NAME|PATH.urdf:TIP|PATH.xml:TIP",
         help=f"robot to serve, repeatable (default: {' '.join(DEFAULT_ROBOTS)}; "
         f"bundled: {', '.join(available())})",
     )
