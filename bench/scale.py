@@ -34,11 +34,11 @@ import numpy as np
 from matplotlib.figure import Figure
 from qpik.robots import QpikError, load
 from qpik.service import Client
-from qpik.solvers import DeadlineExceeded, solve_ik
+from qpik.solvers import DeadlineExceeded
 
 from . import common, processes, report
 from .common import Row
-from .ik import BUDGET_MS, TOLERANCE, Answer, Case, targets, verify
+from .ik import BUDGET_MS, TOLERANCE, Answer, Case, qpik_qp, targets, verify
 
 SUITE = "scale"
 
@@ -119,23 +119,12 @@ def spread(
 
 def in_process(robot_name: str) -> Callable[[Sequence[Case]], tuple[None, list[Answer]]]:
     """Return a batch runner that solves targets one after the other in this process."""
-    robot = load(robot_name)
-    rng = np.random.default_rng(0)
+    solve = qpik_qp(load(robot_name), seed=0)
 
-    def solve(cases: Sequence[Case]) -> tuple[None, list[Answer]]:
-        answers = []
-        for case in cases:
-            result = solve_ik(
-                robot,
-                case.transform_base_target,
-                tolerance=TOLERANCE,
-                timeout_ms=BUDGET_MS,
-                rng=rng,
-            )
-            answers.append(Answer(result.q, result.iterations))
-        return None, answers
+    def solve_all(cases: Sequence[Case]) -> tuple[None, list[Answer]]:
+        return None, [solve(case) for case in cases]
 
-    return solve
+    return solve_all
 
 
 def measure(
