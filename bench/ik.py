@@ -286,7 +286,7 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
     cases = targets(robot, count, seed)
     mink_ik = MinkIK(robot.copy(), seed + 2)
     check_frames(robot, mink_ik, cases[: min(len(cases), 50)])
-    systems = {
+    systems: dict[str, Callable[[Case], Answer]] = {
         QP: qpik_qp(robot.copy(), seed + 1),
         CLOSED_FORM: qpik_closed_form(robot.copy(), seed + 3),
         MINK: mink_ik,

@@ -44,7 +44,9 @@ def peer_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zeno
     return config
 
 
-def start_worker(robots: Sequence[str], endpoint: str, prefix: str = "qpik") -> subprocess.Popen:
+def start_worker(
+    robots: Sequence[str], endpoint: str, prefix: str = "qpik"
+) -> subprocess.Popen[bytes]:
     """Start ``qpik serve`` for ``robots`` listening on ``endpoint`` under ``prefix``."""
     command = [str(QPIK), "serve", "--listen", endpoint, "--prefix", prefix]
     for robot in robots:
@@ -54,20 +56,23 @@ def start_worker(robots: Sequence[str], endpoint: str, prefix: str = "qpik") -> 
 
 
 def wait_for_token(
-    session: zenoh.Session, key: str, process: subprocess.Popen, timeout: float = START_TIMEOUT
+    session: zenoh.Session,
+    key: str,
+    process: subprocess.Popen[bytes],
+    timeout: float = START_TIMEOUT,
 ) -> None:
     """Return once a liveliness token matches ``key``; raise if ``process`` dies or times out."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise RuntimeError(f"{process.args} exited with {process.returncode}")
+            raise RuntimeError(f"{process.args!r} exited with {process.returncode}")
         if any(reply.ok is not None for reply in session.liveliness().get(key, timeout=1.0)):
             return
         time.sleep(0.1)
     raise RuntimeError(f"no liveliness token {key} within {timeout:g} s")
 
 
-def stop(processes: Sequence[subprocess.Popen], timeout: float = 20.0) -> None:
+def stop(processes: Sequence[subprocess.Popen[bytes]], timeout: float = 20.0) -> None:
     """SIGTERM every process, then SIGKILL those still running after ``timeout`` [s]."""
     for process in processes:
         if process.poll() is None:

@@ -117,6 +117,17 @@ def spread(
     return latency, answers
 
 
+def over(
+    clients: Sequence[Client], robot: str
+) -> Callable[[Sequence[Case]], tuple[np.ndarray, list[Answer | None]]]:
+    """Return a batch runner that spreads targets over ``clients`` (:func:`spread`)."""
+
+    def solve_all(cases: Sequence[Case]) -> tuple[np.ndarray, list[Answer | None]]:
+        return spread(clients, robot, cases)
+
+    return solve_all
+
+
 def in_process(robot_name: str) -> Callable[[Sequence[Case]], tuple[None, list[Answer]]]:
     """Return a batch runner that solves targets one after the other in this process."""
     solve = qpik_qp(load(robot_name), seed=0)
@@ -144,9 +155,7 @@ def measure(
                 robot = load(name)
                 cases = targets(robot, batch, seed + 100 * offset)
                 runners: dict[str, Callable[[Sequence[Case]], tuple[Any, list[Any]]]] = {
-                    system_name(count): (
-                        lambda batch, count=count, name=name: spread(clients[:count], name, batch)
-                    )
+                    system_name(count): over(clients[:count], name)
                     for count in range(1, WORKERS + 1)
                 }
                 runners[IN_PROCESS] = in_process(name)
