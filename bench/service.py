@@ -17,8 +17,15 @@ Systems:
   (the pseudo-inverse comparison is on by default and costs more than the QP).
 * ``qpik fk``: the same for an ``fk`` request: the service's cost around a
   trivial computation.
+* ``qpik ik``: an ``ik`` request for a reachable target (position IK on the
+  worker, its 5 ms default budget), the third query kind clients make.
 * ``library step``: ``DiffIK.step`` and the same diagnostics in this process,
   no network: how much of ``qpik step`` is the step itself.
+
+Then throughput: 1, 2, 4 and 8 concurrent clients (threads, each with its own
+zenoh session and client) send ``step`` requests back to back for a fixed
+time; ``throughput`` is completed requests per second over all of them, and
+each level's latency median and p99 are reported too.
 
 What qpik adds is the difference of the medians, ``qpik step`` minus ``zenoh
 echo`` (rows ``added_over_echo_median``); the issue's goal is under 100 us.
@@ -30,6 +37,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -60,7 +68,11 @@ ECHO = "zenoh echo"
 STEP = "qpik step"
 STEP_ALONE = "qpik step, no comparison"
 FK = "qpik fk"
+IK = "qpik ik"
 LIBRARY = "library step"
+
+CLIENT_COUNTS = (1, 2, 4, 8)
+THROUGHPUT_SECONDS, QUICK_THROUGHPUT_SECONDS = 3.0, 0.3
 
 
 # -- the echo process ------------------------------------------------------------------------
@@ -113,6 +125,7 @@ def cases(robot_name: str, count: int, seed: int) -> list[dict[str, Any]]:
             {
                 "q": q.tolist(),
                 "dt": DT,
+                "ik_target": pose_to_json(robot.fk(robot.random(rng))),
                 "tasks": [
                     {"type": "frame", "frame": robot.tip_frame, "target": pose_to_json(target)},
                     {
@@ -156,7 +169,9 @@ def measure(
     seed: int,
 ) -> tuple[list[Row], dict[str, Any]]:
     """Time every system on ``count`` cases of one robot; return rows and raw samples [us]."""
-    requests = cases(robot_name, count + warmup, seed)
+    with_targets = cases(robot_name, count + warmup, seed)
+    ik_targets = {id(r): r.pop("ik_target") for r in with_targets}
+    requests = with_targets
     payloads = [json.dumps(r).encode() for r in requests]
     bodies = {id(r): p for r, p in zip(requests, payloads, strict=True)}
 
@@ -175,6 +190,7 @@ def measure(
             f"{robot_name}/step", {**request, "compare": False}
         ),
         FK: lambda request: client.request(f"{robot_name}/fk", {"q": request["q"]}),
+        IK: lambda request: client.request(f"{robot_name}/ik", {"target": ik_targets[id(request)]}),
         LIBRARY: library_step(robot_name),
     }
     # Warm-up on its own cases, then the timed ones.
@@ -187,7 +203,7 @@ def measure(
             SUITE, name, robot_name, "round_trip", values, "us", ("median", "p90", "p99")
         )
     echo_median = float(np.median(samples[ECHO]))
-    for name in (STEP, STEP_ALONE, FK):
+    for name in (STEP, STEP_ALONE, FK, IK):
         added = float(np.median(samples[name])) - echo_median
         rows.append(common.row(SUITE, name, robot_name, "added_over_echo_median", added, "us"))
     series: dict[str, Any] = {name: values.tolist() for name, values in samples.items()}
@@ -199,11 +215,58 @@ def measure(
     return rows, series
 
 
+def throughput(
+    robot_name: str, endpoint: str, clients: int, seconds: float, seed: int
+) -> list[Row]:
+    """Step requests per second with ``clients`` concurrent clients, each its own session."""
+    requests = cases(robot_name, 64, seed)
+    for request in requests:
+        request.pop("ik_target")
+    latencies: list[list[float]] = [[] for _ in range(clients)]
+    failures = [0] * clients
+    start = threading.Barrier(clients + 1)
+
+    def worker(index: int) -> None:
+        with Client(connect=endpoint, prefix=PREFIX, timeout=10.0) as client:
+            client.request(f"{robot_name}/step", requests[0])  # connected and warm
+            start.wait()
+            deadline = time.perf_counter() + seconds
+            k = index
+            while time.perf_counter() < deadline:
+                begin = time.perf_counter()
+                try:
+                    client.request(f"{robot_name}/step", requests[k % len(requests)])
+                except Exception:  # noqa: BLE001 - a failed request is counted, not fatal
+                    failures[index] += 1
+                    continue
+                latencies[index].append(time.perf_counter() - begin)
+                k += clients
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(clients)]
+    for thread in threads:
+        thread.start()
+    start.wait()
+    began = time.perf_counter()
+    for thread in threads:
+        thread.join()
+    elapsed = time.perf_counter() - began
+    done = np.concatenate([np.array(x) for x in latencies]) * 1e6
+    system = f"qpik step, {clients} client{'s' if clients > 1 else ''}"
+    rows = [
+        common.row(SUITE, system, robot_name, "throughput", done.size / elapsed, "req/s"),
+        common.row(SUITE, system, robot_name, "failed_requests", float(sum(failures)), "count"),
+    ]
+    rows += common.summary_rows(
+        SUITE, system, robot_name, "concurrent_latency", done, "us", ("median", "p99")
+    )
+    return rows
+
+
 def plot(figure: Any, rows: Sequence[Row], series: Any) -> None:
     """Round-trip medians and p99 per system and robot, and what qpik adds over the echo."""
-    axes = figure.subplots(1, 3)
+    axes = figure.subplots(1, 4)
     for ax, metric in zip(
-        axes, ("round_trip_median", "round_trip_p99", "added_over_echo_median"), strict=True
+        axes[:3], ("round_trip_median", "round_trip_p99", "added_over_echo_median"), strict=True
     ):
         selected = [r for r in rows if r["metric"] == metric]
         report.grouped_bars(ax, selected)
@@ -212,6 +275,19 @@ def plot(figure: Any, rows: Sequence[Row], series: Any) -> None:
     axes[2].axhline(100.0, color="k", lw=0.8, ls="--", label="goal: 100 us")
     axes[0].legend(fontsize=7)
     axes[2].legend(fontsize=7)
+    for robot in sorted({r["robot"] for r in rows if r["metric"] == "throughput"}):
+        points = [
+            (int(r["system"].split(", ")[1].split()[0]), r["value"])
+            for r in rows
+            if r["metric"] == "throughput" and r["robot"] == robot
+        ]
+        counts, values = zip(*sorted(points), strict=True)
+        axes[3].plot(counts, values, marker="o", label=robot)
+    axes[3].set_xscale("log", base=2)
+    axes[3].set_xlabel("concurrent clients")
+    axes[3].set_ylabel("req/s")
+    axes[3].set_title("step throughput", fontsize=9)
+    axes[3].legend(fontsize=7)
 
 
 def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Row]:
@@ -236,6 +312,10 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
                         )
                         rows += robot_rows
                 echo.undeclare()
+            seconds = QUICK_THROUGHPUT_SECONDS if quick else THROUGHPUT_SECONDS
+            for offset, name in enumerate(robots):
+                for clients in common.progress(CLIENT_COUNTS, desc=f"throughput {name}"):
+                    rows += throughput(name, worker_endpoint, clients, seconds, seed + offset)
     finally:
         processes.stop([echo_process])
     meta = common.meta(
@@ -252,6 +332,8 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "compare": "qpik default (on)",
             "transport": "zenoh peer, loopback TCP, no multicast scouting, no consolidation",
             "rng_seed": seed,
+            "throughput_clients": list(CLIENT_COUNTS),
+            "throughput_seconds": QUICK_THROUGHPUT_SECONDS if quick else THROUGHPUT_SECONDS,
         },
         notes=[
             "Client, worker and echo are three processes on the same two-core machine; "
@@ -262,7 +344,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "process: the part of qpik step that is the step itself.",
         ],
     )
-    report.write_suite(out, SUITE, rows, meta, series=series, plot=plot, figsize=(13.0, 4.5))
+    report.write_suite(out, SUITE, rows, meta, series=series, plot=plot, figsize=(17.0, 4.5))
     return rows
 
 
