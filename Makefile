@@ -21,6 +21,9 @@ test: setup
 serve: setup
 	$(BIN)/qpik serve
 
+bench: setup
+	$(BIN)/python -m bench all
+
 lint: setup
 	$(BIN)/ruff check robots solvers service bench tests
 	@# mypy needs the installed layout (qpik.robots, ...), which the repo folders only map to.
