@@ -53,9 +53,15 @@ class QpsolversBackend(Backend):
             problem.H, problem.c, problem.G, problem.h, None, None, problem.lower, problem.upper
         )
         initvals = None if self.solver in _NO_WARM_START else self._previous.get(key)
-        solution = qpsolvers.solve_problem(
-            qp, solver=self.solver, initvals=initvals, **self.options
-        )
+        try:
+            solution = qpsolvers.solve_problem(
+                qp, solver=self.solver, initvals=initvals, **self.options
+            )
+        except (qpsolvers.ProblemError, qpsolvers.SolverError) as exc:
+            # E.g. quadprog refusing an H that overflowed to a non-positive-definite
+            # matrix (costs of 1e150): no solution, like any other solver failure.
+            self._previous.pop(key, None)
+            return None, False, f"{type(exc).__name__}: {exc}", None
         x = solution.x
         found = bool(solution.found) and x is not None
         if found and x is not None:
