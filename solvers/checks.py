@@ -14,6 +14,32 @@ import numpy as np
 from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import ROTATION_TOLERANCE, as_transform, as_vector
 
+_FLOAT64 = np.dtype(np.float64)
+
+
+def is_float_vector(value: Any, size: int | None) -> bool:
+    """Whether ``value`` is already a finite float64 vector (of ``size``): the per-tick case.
+
+    A fast path in front of :func:`qpik.robots.validation.as_vector` (which
+    accepts the same values and returns them unchanged): when this is False the
+    caller falls back on the full check, which accepts or raises with its own
+    message. Finiteness is tested on the sum, which is finite only if every
+    entry is (an overflowing sum of finite entries just takes the full check);
+    for the handful of joints of an arm, summing Python floats is the cheapest test.
+    """
+    return (
+        type(value) is np.ndarray
+        and value.dtype is _FLOAT64
+        and value.ndim == 1
+        and (size is None or value.shape[0] == size)
+        and math.isfinite(sum(value.tolist()))
+    )
+
+
+def as_float_vector(value: Any, size: int | None, field: str) -> np.ndarray:
+    """Return ``value`` as :func:`~qpik.robots.validation.as_vector` does, fast for float64."""
+    return value if is_float_vector(value, size) else as_vector(value, size, field)
+
 
 def _is_real(value: Any) -> bool:
     if type(value) is float:  # the common case, first
@@ -130,23 +156,24 @@ def as_pose(value: Any, field: str) -> np.ndarray:
     """Return ``value`` as a 4x4 transform, as :func:`qpik.robots.validation.as_transform` does.
 
     A float64 (4, 4) array takes a fast path (a target arrives at every control
-    tick): finiteness, ``|R^T R - I| <= ROTATION_TOLERANCE``, ``|det R - 1|`` within
-    it and the last row ``[0, 0, 0, 1]``, in scalar arithmetic. Anything else, and
+    tick): ``|R^T R - I| <= ROTATION_TOLERANCE``, ``|det R - 1|`` within it, a
+    finite translation and the last row ``[0, 0, 0, 1]``, in scalar arithmetic
+    (a NaN or infinite entry of ``R`` fails the first tests). Anything else, and
     anything the fast path rejects, goes through ``as_transform``, which accepts or
     raises :class:`~qpik.robots.InvalidInput` with its own message.
     """
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (4, 4):
-        (a, b, c, _), (d, e, f, _), (g, h, i, _), last = value.tolist()
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (4, 4):
+        (a, b, c, x), (d, e, f, y), (g, h, i, z), last = value.tolist()
         tol = ROTATION_TOLERANCE
         if (
-            math.isfinite(sum(value.ravel().tolist()))
-            and abs(a * a + d * d + g * g - 1.0) <= tol
+            abs(a * a + d * d + g * g - 1.0) <= tol
             and abs(b * b + e * e + h * h - 1.0) <= tol
             and abs(c * c + f * f + i * i - 1.0) <= tol
             and abs(a * b + d * e + g * h) <= tol
             and abs(a * c + d * f + g * i) <= tol
             and abs(b * c + e * f + h * i) <= tol
             and abs(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) - 1.0) <= tol
+            and math.isfinite(x + y + z)
             and last == [0.0, 0.0, 0.0, 1.0]
         ):
             return value.copy()

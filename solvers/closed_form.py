@@ -32,6 +32,8 @@ import numpy as np
 from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import as_matrix, as_vector
 
+from . import linalg
+
 logger = logging.getLogger(__name__)
 
 Case = Literal["square", "overdetermined", "redundant"]
@@ -380,7 +382,7 @@ def pseudo_inverse(
     tol_given = _check_tolerance(rank_tolerance)
     task = weight_factor(task_weights, m, "task_weights")
     joint = weight_factor(joint_weights, n, "joint_weights")
-    U, s, Vt = np.linalg.svd(_scale(J, task, joint), full_matrices=False)
+    U, s, Vt = linalg.svd(_scale(J, task, joint), full_matrices=False)
     tol = _tolerance(s, m, n, tol_given)
     rank = int(np.count_nonzero(s > tol))
     lam = adaptive.damping(float(s[-1])) if adaptive is not None else float(damping)
@@ -456,43 +458,72 @@ def solve_prioritized(
             raise InvalidInput(field, "a (J, dx) pair", type(level).__name__)
         J_k = _check_jacobian(level[0], f"{field}.J", checked[0][0].shape[1] if checked else None)
         checked.append((J_k, as_vector(level[1], J_k.shape[0], f"{field}.dx")))
-    n = checked[0][0].shape[1]
+    return solve_prioritized_checked(
+        checked, damping=float(damping), adaptive=adaptive, rank_tolerance=tol_given
+    )
 
-    dq = np.zeros(n)
+
+def solve_prioritized_checked(
+    levels: Sequence[tuple[np.ndarray, np.ndarray]],
+    *,
+    damping: float = 0.0,
+    adaptive: AdaptiveDamping | None = None,
+    rank_tolerance: float | None = None,
+) -> PrioritizedResult:
+    """:func:`solve_prioritized` for levels already checked: the QP comparison's lean path.
+
+    ``levels`` are float64 ``(J_k, dx_k)`` pairs, ``J_k`` (m_k, n) with m_k >= 1 and
+    one ``n`` for all, ``dx_k`` (m_k,), all finite; ``damping >= 0`` a float. The
+    same recursion, one SVD per level (through LAPACK directly,
+    :mod:`qpik.solvers.linalg`), without any check of its own.
+    """
+    n = levels[0][0].shape[1]
+    dq: np.ndarray | None = None  # None: still zero, before the first level
     Z: np.ndarray | None = None  # None: the identity, N_0 = I
     ranks: list[int] = []
     lambdas: list[float] = []
-    for J_k, dx_k in checked:
+    for J_k, dx_k in levels:
         m_k = J_k.shape[0]
         P = J_k if Z is None else J_k @ Z
         if P.shape[1] == 0:
             ranks.append(0)
             lambdas.append(0.0)
             continue
-        if tol_given is None:
-            tol = max(m_k, n) * _EPS * float(np.linalg.norm(J_k))
+        if rank_tolerance is None:
+            tol = max(m_k, n) * _EPS * math.sqrt(float(np.vdot(J_k, J_k)))
         else:
-            tol = tol_given
+            tol = rank_tolerance
         svd = _svd_solve(
             P,
-            dx_k - J_k @ dq,
+            dx_k if dq is None else dx_k - J_k @ dq,
             tolerance=tol,
-            damping=float(damping),
+            damping=damping,
             adaptive=adaptive,
             filtering=None,
-            full_matrices=True,
+            # V must be complete (its rows beyond the rank span the null space); a thin
+            # SVD has it when m_k >= the columns of P, and then costs less (U is m x n).
+            full_matrices=m_k < P.shape[1],
         )
         step, rank, Vt = svd.y, svd.rank, svd.Vt
-        dq = dq + (step if Z is None else Z @ step)
-        Z = Vt[rank:].T if Z is None else Z @ Vt[rank:].T
+        if Z is None:
+            dq = step if dq is None else dq + step
+            Z = Vt[rank:].T
+        else:
+            dq = (Z @ step) if dq is None else dq + Z @ step
+            Z = Z @ Vt[rank:].T
         ranks.append(rank)
         lambdas.append(svd.damping)
 
+    if dq is None:
+        dq = np.zeros(n)
     projector = np.eye(n) if Z is None else Z @ Z.T
-    residuals = tuple(float(np.linalg.norm(J_k @ dq - dx_k)) for J_k, dx_k in checked)
+    residuals = []
+    for J_k, dx_k in levels:
+        r = J_k @ dq - dx_k
+        residuals.append(math.sqrt(float(r @ r)))
     return PrioritizedResult(
         dq=dq,
-        residuals=residuals,
+        residuals=tuple(residuals),
         ranks=tuple(ranks),
         damping=tuple(lambdas),
         projector=projector,
@@ -571,7 +602,7 @@ def _svd_solve(
     full_matrices: bool,
 ) -> _SVDSolution:
     """Solve ``A y = b`` through one SVD: truncated, damped, adaptive or filtered."""
-    U, s, Vt = np.linalg.svd(A, full_matrices=full_matrices)
+    U, s, Vt = linalg.svd(A, full_matrices=full_matrices)
     m, n = A.shape
     tol = _tolerance(s, m, n, tolerance)
     rank = int(np.count_nonzero(s > tol))

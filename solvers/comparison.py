@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from qpik.robots import Robot
@@ -27,8 +28,7 @@ from .step_result import EvaluatedTask
 VIOLATION_TOLERANCE = 1e-6
 
 
-@dataclass(frozen=True)
-class LimitViolation:
+class LimitViolation(NamedTuple):
     """A joint that an answer takes beyond one of the robot's limits.
 
     Attributes:
@@ -91,26 +91,39 @@ class Comparison:
 def limit_violations(
     robot: Robot, q_next: np.ndarray, velocity: np.ndarray, tolerance: float = VIOLATION_TOLERANCE
 ) -> tuple[LimitViolation, ...]:
-    """Return where ``q_next`` leaves ``[lower, upper]`` or ``|velocity|`` exceeds the limit."""
-    found: list[LimitViolation] = []
-    checks = (
-        ("position", "lower", q_next, robot.lower, robot.lower - q_next),
-        ("position", "upper", q_next, robot.upper, q_next - robot.upper),
-        ("velocity", "lower", velocity, -robot.velocity_limit, -robot.velocity_limit - velocity),
-        ("velocity", "upper", velocity, robot.velocity_limit, velocity - robot.velocity_limit),
+    """Return where ``q_next`` leaves ``[lower, upper]`` or ``|velocity|`` exceeds the limit.
+
+    One vectorised test first (``max(lower - q, q - upper, |v| - v_max) <= tolerance``
+    is the usual answer, an empty tuple); the violations are itemised only when there are any.
+    """
+    lower, upper, v_max = robot.lower, robot.upper, robot.velocity_limit
+    position = np.maximum(lower - q_next, q_next - upper)
+    speed = np.abs(velocity) - v_max
+    if float(position.max()) <= tolerance and float(speed.max()) <= tolerance:
+        return ()
+    # Rows: position below, above; velocity below, above (the order of the report).
+    excess = np.array([lower - q_next, q_next - upper, -v_max - velocity, velocity - v_max])
+    n = q_next.shape[0]
+    sides = (
+        ("position", "lower", q_next, lower),
+        ("position", "upper", q_next, upper),
+        ("velocity", "lower", velocity, -v_max),
+        ("velocity", "upper", velocity, v_max),
     )
-    for limit, side, value, bound, excess in checks:
-        for i in np.flatnonzero(excess > tolerance):
-            found.append(
-                LimitViolation(
-                    joint=robot.joint_names[i],
-                    limit=limit,
-                    side=side,
-                    value=float(value[i]),
-                    bound=float(bound[i]),
-                    amount=float(excess[i]),
-                )
+    found = []
+    for flat in np.flatnonzero(excess > tolerance).tolist():
+        row, i = divmod(flat, n)
+        limit, side, value, bound = sides[row]
+        found.append(
+            LimitViolation(
+                robot.joint_names[i],
+                limit,
+                side,
+                float(value[i]),
+                float(bound[i]),
+                float(excess[row, i]),
             )
+        )
     return tuple(found)
 
 
@@ -119,11 +132,16 @@ def pseudo_inverse_step(
 ) -> closed_form.PrioritizedResult:
     """Return the closed-form prioritized answer for the QP levels ``(A_p, b_p)``.
 
+    The levels come from a step, already checked (float64, finite, one column
+    count), so this calls :func:`closed_form.solve_prioritized_checked`: the
+    same recursion as :func:`closed_form.solve_prioritized`, one SVD per level,
+    without re-validating them.
+
     Args:
         levels: Per priority level, highest first, the stacked ``(A_p, b_p)``.
         damping: The QP damping ``lambda``; the closed form gets ``sqrt(lambda)``.
     """
-    return closed_form.solve_prioritized(list(levels), damping=math.sqrt(damping))
+    return closed_form.solve_prioritized_checked(levels, damping=math.sqrt(damping))
 
 
 def compare_with_pseudo_inverse(
@@ -135,6 +153,7 @@ def compare_with_pseudo_inverse(
     damping: float,
     dq_qp: np.ndarray,
     active: tuple[ActiveLimit, ...],
+    qp_task_errors: tuple[float, ...] | None = None,
 ) -> Comparison:
     """Solve the step's tasks by pseudo-inverse and set the answer beside the QP's.
 
@@ -142,11 +161,14 @@ def compare_with_pseudo_inverse(
         robot: The robot (joint names, limits).
         q: Start configuration (n,).
         dt: Step duration [s].
-        levels: Per priority level, highest first, the stacked ``(A_p, b_p)``.
+        levels: Per priority level, highest first, the stacked ``(A_p, b_p)``
+            (checked arrays: the step's own, see :func:`pseudo_inverse_step`).
         evaluated: Each task's error and Jacobian at ``q``.
         damping: The QP damping ``lambda``.
         dq_qp: The QP's displacement (n,).
         active: The QP's active bounds.
+        qp_task_errors: The QP's predicted error per task, when the caller has
+            them already (the step's ``TaskReport.error_after``); else computed.
     """
     answer = pseudo_inverse_step(levels, damping)
     dq = answer.dq
@@ -157,14 +179,17 @@ def compare_with_pseudo_inverse(
         velocity=velocity,
         dq=dq,
         q_next=q_next,
-        task_errors=tuple(item.predicted_error(dq) for item in evaluated),
+        task_errors=tuple([item.predicted_error(dq) for item in evaluated]),
         limit_violations=limit_violations(robot, q_next, velocity),
         residuals=answer.residuals,
     )
+    if qp_task_errors is None:
+        qp_task_errors = tuple([item.predicted_error(dq_qp) for item in evaluated])
+    difference = velocity_qp - velocity
     return Comparison(
         pinv=pinv,
-        velocity_difference=float(np.linalg.norm(velocity_qp - velocity)),
-        qp_task_errors=tuple(item.predicted_error(dq_qp) for item in evaluated),
+        velocity_difference=math.sqrt(float(difference @ difference)),
+        qp_task_errors=qp_task_errors,
         qp_limit_violations=limit_violations(robot, q + dq_qp, velocity_qp),
         active_constraints=active,
     )

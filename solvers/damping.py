@@ -78,7 +78,11 @@ class ErrorAdaptiveDamping(Damping):
 
     def compute(self, A: np.ndarray, b: np.ndarray) -> float:
         """Return ``base + scale * b^T b``."""
-        return self.base + self.scale * float(b @ b)
+        return self.of_squared_error(float(b @ b))
+
+    def of_squared_error(self, squared: float) -> float:
+        """Return ``base + scale * squared`` for ``squared = ||b||^2`` (IK's inner loop has it)."""
+        return self.base + self.scale * squared
 
 
 class SingularValueDamping(Damping):

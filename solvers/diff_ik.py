@@ -25,23 +25,18 @@ from typing import Any
 import numpy as np
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput, UnknownFrame
-from qpik.robots.validation import as_vector
 
 from .backends import DEFAULT_SOLVER, make_backend
-from .checks import as_dt
+from .checks import as_dt, as_float_vector
 from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
+from .errors import NoSolution
 from .kinematics import Kinematics
 from .limits import Bounds, ConfigurationLimit, Limit, VelocityLimit
-from .priorities import (
-    fill_objective,
-    group_levels,
-    solve_strict,
-    solve_weighted,
-    stack_residuals,
-)
+from .priorities import Level, solve_strict
 from .problem import BoxBounds, Problem, RelaxedLimit
-from .step_result import EvaluatedTask, Mode, StepResult
+from .step_result import EvaluatedTask, LevelSolve, Mode, StepResult
+from .step_workspace import Layout, StepWorkspace, make_layout
 from .tasks import Task
 
 logger = logging.getLogger(__name__)
@@ -60,31 +55,10 @@ OUTSIDE_TOLERANCE = 1e-9
 
 _MODES = ("weighted", "strict")
 
+_FLOAT64 = np.dtype(np.float64)
 
-class _Prepared:
-    """A step up to the QP: input checked, tasks evaluated, bounds merged, damping chosen."""
-
-    __slots__ = ("damping", "dt", "evaluated", "mode", "outside", "priorities", "problem", "q")
-
-    def __init__(
-        self,
-        q: np.ndarray,
-        dt: float,
-        mode: Mode,
-        evaluated: tuple[EvaluatedTask, ...],
-        priorities: tuple[int, ...],
-        problem: Problem,
-        outside: tuple[str, ...],
-        damping: float,
-    ) -> None:
-        self.q = q
-        self.dt = dt
-        self.mode = mode
-        self.evaluated = evaluated
-        self.priorities = priorities
-        self.problem = problem
-        self.outside = outside
-        self.damping = damping
+#: ``any`` of a small boolean array without ``ndarray.any``'s Python-level wrapper.
+_any = np.logical_or.reduce
 
 
 class DiffIK:
@@ -134,20 +108,38 @@ class DiffIK:
         else:
             self.limits = self._check_limits(limits)
         self._names = tuple(limit.name for limit in self.limits)
-        self.damping = as_damping(damping)
+        self.damping = damping  # the setter checks and converts
         self.mode = _check_mode(mode)
         self.compare = bool(compare)
         n = robot.dof
-        self._problem = Problem(H=np.zeros((n, n)), c=np.zeros(n))
+        self._workspace = StepWorkspace(n)
+        self._dof = n
         self._shape = (n,)
-        self._outside_lower = robot.lower - OUTSIDE_TOLERANCE
-        self._outside_upper = robot.upper + OUTSIDE_TOLERANCE
+        self._outside_bounds = list(
+            zip(
+                (robot.lower - OUTSIDE_TOLERANCE).tolist(),
+                (robot.upper + OUTSIDE_TOLERANCE).tolist(),
+                strict=True,
+            )
+        )
+        self._checked_tasks: list[Task] = []
+        self._layout: Layout = make_layout((), (), n)
 
     def __repr__(self) -> str:
         return (
             f"DiffIK(robot={self.robot.name!r}, solver={self.solver!r}, mode={self.mode!r}, "
             f"limits={[limit.name for limit in self.limits]}, damping={self.damping!r})"
         )
+
+    @property
+    def damping(self) -> Damping:
+        """The damping rule (a float or a rule may be assigned: it is checked)."""
+        return self._damping
+
+    @damping.setter
+    def damping(self, value: float | Damping) -> None:
+        self._damping = as_damping(value)
+        self._constant_damping = self._damping.constant
 
     # -- public API --------------------------------------------------------------------------
 
@@ -183,58 +175,83 @@ class DiffIK:
             NoSolution: The backend failed; a copy of the problem and its status are attached.
         """
         start = time.perf_counter_ns()
-        prepared = self._prepare(q, tasks, dt, limits, velocity_previous, mode)
-        problem = prepared.problem
-        priorities = prepared.priorities
-        top = min(priorities)
-        if prepared.mode == "weighted" or top == max(priorities):
-            outcome = solve_weighted(
-                prepared.evaluated, prepared.damping, problem, self.backend, top
+        q, dt, evaluated, layout, damping, outside = self._prepare(
+            q, tasks, dt, limits, velocity_previous
+        )
+        chosen_mode = self.mode if mode is None else _check_mode(mode)
+        workspace = self._workspace
+        problem = workspace.problem
+        if chosen_mode == "weighted" or len(layout.levels) == 1:
+            # One QP of every task: the lean path (bounds only, no intermediate objects).
+            workspace.fill(layout.A, layout.b, damping)
+            backend = self.backend
+            solve_start = time.perf_counter_ns()
+            assert problem.lower is not None and problem.upper is not None  # set by _bounds
+            dq, solver_status, iterations = backend.solve_box(
+                problem.H, problem.c, problem.lower, problem.upper
+            )
+            solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
+            if dq is None:
+                raise NoSolution(
+                    f"{backend.name} found no solution to the weighted QP: {solver_status}",
+                    status=solver_status,
+                    problem=problem.copy(),
+                )
+            level_solves: tuple[LevelSolve, ...] = (
+                LevelSolve(
+                    layout.levels[0][0],
+                    evaluated,
+                    self._dof,
+                    solver_status,
+                    iterations,
+                    solve_time_us,
+                ),
             )
         else:
-            levels = group_levels(prepared.evaluated)
-            outcome = solve_strict(levels, prepared.damping, problem, self.backend)
-        dq = outcome.dq
+            outcome = solve_strict(_levels(layout, evaluated), damping, workspace, self.backend)
+            dq, solver_status, iterations = outcome.dq, outcome.status, outcome.iterations
+            solve_time_us, level_solves = outcome.solve_time_us, outcome.levels
         box = problem.box
         assert box is not None  # set by _bounds
+        relaxed = box.relaxed
         result = StepResult(
-            velocity=dq / prepared.dt,
+            velocity=dq / dt,
             dq=dq,
-            q=prepared.q,
-            q_next=prepared.q + dq,
-            dt=prepared.dt,
-            status="recovered" if box.relaxed or prepared.outside else "ok",
-            mode=prepared.mode,
+            q=q,
+            q_next=q + dq,
+            dt=dt,
+            status="recovered" if relaxed or outside else "ok",
+            mode=chosen_mode,
             solver=self.solver,
-            solver_status=outcome.status,
-            iterations=outcome.iterations,
-            solve_time_us=outcome.solve_time_us,
+            solver_status=solver_status,
+            iterations=iterations,
+            solve_time_us=solve_time_us,
             time_us=0.0,
-            damping=prepared.damping,
-            relaxed_limits=box.relaxed,
-            outside_limits=prepared.outside,
+            damping=damping,
+            relaxed_limits=relaxed,
+            outside_limits=outside,
             box=box,
             tolerance=self.backend.tolerance,
-            evaluated=prepared.evaluated,
-            level_solves=outcome.levels,
+            evaluated=evaluated,
+            level_solves=level_solves,
         )
-        if result.status != "ok":
+        if relaxed or outside:
             logger.info(
                 "step recovered: outside %s, relaxed %s",
-                prepared.outside,
-                [(r.joint, r.limit, r.side) for r in box.relaxed],
+                outside,
+                [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if self.compare if compare is None else compare:
-            levels = group_levels(prepared.evaluated)
             result.comparison = compare_with_pseudo_inverse(
                 self.robot,
-                prepared.q,
-                prepared.dt,
-                [(level.A, level.b) for level in levels],
-                prepared.evaluated,
-                prepared.damping,
+                q,
+                dt,
+                [(A_p, b_p) for _, A_p, b_p, _ in layout.levels],
+                evaluated,
+                damping,
                 dq,
                 result.active_limits,
+                qp_task_errors=tuple([report.error_after for report in result.tasks]),
             )
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result
@@ -253,9 +270,8 @@ class DiffIK:
         Every task is included, weighted by its cost (in strict mode, ``step``
         solves this problem with only the priority-0 tasks first).
         """
-        prepared = self._prepare(q, tasks, dt, limits, velocity_previous, "weighted")
-        fill_objective(prepared.problem, prepared.evaluated, prepared.damping)
-        return prepared.problem.copy()
+        _, _, _, layout, damping, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
+        return self._workspace.fill(layout.A, layout.b, damping).copy()
 
     def reset(self) -> None:
         """Drop the backend's workspaces and warm starts."""
@@ -270,52 +286,49 @@ class DiffIK:
         dt: Any,
         limits: Sequence[Limit] | None,
         velocity_previous: Any,
-        mode: Mode | None,
-    ) -> _Prepared:
-        """Check the input once, evaluate every task, merge the limits, choose the damping."""
+    ) -> tuple[np.ndarray, float, tuple[EvaluatedTask, ...], Layout, float, tuple[str, ...]]:
+        """Check the input, evaluate and stack every task, merge the limits, choose the damping.
+
+        Returns ``(q, dt, evaluated, layout, damping, outside)``: the stacked
+        residual is in ``layout`` (the workspace's buffers) and the bounds in the
+        workspace problem.
+        """
         robot = self.robot
-        q = self._check_configuration(q)
-        dt = as_dt(dt)
-        tasks = _check_tasks(tasks)
+        q, outside = self._check_configuration(q)
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = as_dt(dt)
+        tasks = self._check_tasks(tasks)
         chosen_limits = self.limits if limits is None else self._check_limits(limits)
-        chosen_mode = self.mode if mode is None else _check_mode(mode)
         v_prev = (
             None
             if velocity_previous is None
-            else as_vector(velocity_previous, robot.dof, "velocity_previous")
+            else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
         )
         kinematics = Kinematics(robot, q)
-        dof = robot.dof
-        evaluated = tuple([_evaluate(task, kinematics, i, dof) for i, task in enumerate(tasks)])
-        priorities = tuple([task.priority for task in tasks])
-        problem = self._problem
-        self._bounds(problem, q, dt, v_prev, chosen_limits)
-        damping = self.damping.constant
+        dof = self._dof
+        evaluated, rows = _evaluate_all(tasks, kinematics, dof)
+        layout = self._workspace.stack(evaluated, rows, tuple([task.priority for task in tasks]))
+        self._bounds(self._workspace.problem, q, dt, v_prev, chosen_limits)
+        damping = self._constant_damping
         if damping is None:
-            top = min(priorities)
-            primary = [item.residual() for item in evaluated if item.task.priority == top]
-            damping = self.damping.compute(*stack_residuals(primary))
-        return _Prepared(
-            q=q,
-            dt=dt,
-            mode=chosen_mode,
-            evaluated=evaluated,
-            priorities=priorities,
-            problem=problem,
-            outside=self._outside(q),
-            damping=damping if damping > MIN_DAMPING else MIN_DAMPING,
+            _, A_0, b_0, _ = layout.levels[0]
+            damping = self._damping.compute(A_0, b_0)
+        return (
+            q,
+            dt,
+            evaluated,
+            layout,
+            damping if damping > MIN_DAMPING else MIN_DAMPING,
+            outside,
         )
 
-    def _check_configuration(self, q: Any) -> np.ndarray:
-        """Return ``q`` checked; a float64 vector of the right size takes the fast path."""
-        if (
-            type(q) is np.ndarray
-            and q.dtype == np.float64
-            and q.shape == self._shape
-            and math.isfinite(float(np.add.reduce(q)))
-        ):
-            return q
-        return self.robot.check_configuration(q)
+    def _check_tasks(self, tasks: Any) -> Sequence[Task]:
+        """Return ``tasks`` checked; the same list as the previous step's passes at once."""
+        if type(tasks) is list and tasks == self._checked_tasks:  # Task compares by identity
+            return tasks
+        checked = _check_tasks(tasks)
+        self._checked_tasks = list(checked)
+        return checked
 
     def _check_limits(self, limits: Any) -> tuple[Limit, ...]:
         if isinstance(limits, Limit) or not isinstance(limits, Sequence):
@@ -354,7 +367,7 @@ class DiffIK:
                 lower = np.maximum(lower, box.lower)
                 upper = np.minimum(upper, box.upper)
         relaxed: tuple[RelaxedLimit, ...] = ()
-        if len(boxes) > 1 and (lower > upper).any():
+        if len(boxes) > 1 and _any(lower > upper):
             lower, upper = lower.copy(), upper.copy()
             relaxed = self._relax((lower > upper).nonzero()[0], boxes, limits, lower, upper)
         problem.lower = lower
@@ -394,11 +407,38 @@ class DiffIK:
             lower[i], upper[i] = lo, hi
         return tuple(relaxed)
 
-    def _outside(self, q: np.ndarray) -> tuple[str, ...]:
-        outside = (q < self._outside_lower) | (q > self._outside_upper)
-        if not outside.any():
-            return ()
-        return tuple(self.robot.joint_names[i] for i in outside.nonzero()[0])
+    def _check_configuration(self, q: Any) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Return ``q`` checked and the joints outside their limits (by ``OUTSIDE_TOLERANCE``).
+
+        One pass over Python floats does both for a float64 vector (for a handful
+        of joints it is cheaper than the numpy calls of the vectorised tests):
+        the sum is finite only if every entry is, and the chained comparison
+        fails outside the range. Anything else takes the robot's full check.
+        """
+        if not (
+            type(q) is np.ndarray
+            and q.dtype is _FLOAT64
+            and q.shape == self._shape
+            and math.isfinite(sum(values := q.tolist()))
+        ):
+            q = self.robot.check_configuration(q)
+            values = q.tolist()
+        outside = [
+            i
+            for i, (x, (lo, hi)) in enumerate(zip(values, self._outside_bounds, strict=True))
+            if not lo <= x <= hi
+        ]
+        if not outside:
+            return q, ()
+        return q, tuple(self.robot.joint_names[i] for i in outside)
+
+
+def _levels(layout: Layout, evaluated: tuple[EvaluatedTask, ...]) -> list[Level]:
+    """Return the priority levels of a stacked layout, highest first (views, not copies)."""
+    return [
+        Level(p, tuple([evaluated[k] for k in members]), A_p, b_p)
+        for p, A_p, b_p, members in layout.levels
+    ]
 
 
 def _check_mode(mode: Any) -> Mode:
@@ -422,6 +462,39 @@ def _check_tasks(tasks: Any) -> Sequence[Task]:
     return tasks
 
 
+def _evaluate_all(
+    tasks: Sequence[Task], kinematics: Kinematics, dof: int
+) -> tuple[tuple[EvaluatedTask, ...], tuple[int, ...]]:
+    """Return every task's error and Jacobian, checked, and each task's number of rows.
+
+    Input errors are renamed ``tasks[i].field``.
+    """
+    try:
+        evaluated = tuple(
+            [EvaluatedTask(task, *task.compute_error_and_jacobian(kinematics)) for task in tasks]
+        )
+    except (UnknownFrame, InvalidInput):
+        for index, task in enumerate(tasks):  # again, one by one, to name the task
+            _evaluate(task, kinematics, index, dof)
+        raise
+    rows = []
+    for index, (task, error, jacobian) in enumerate(evaluated):
+        k = error.shape[0]
+        if error.ndim != 1 or jacobian.shape != (k, dof):
+            raise InvalidInput(
+                f"tasks[{index}]",
+                f"an error (k,) and a Jacobian (k, {dof})",
+                f"{error.shape} and {jacobian.shape}",
+            )
+        cost = task.cost
+        if cost.ndim and cost.shape[0] != k:
+            raise InvalidInput(
+                f"tasks[{index}].cost", f"one float or {k}", f"{cost.shape[0]} floats"
+            )
+        rows.append(k)
+    return evaluated, tuple(rows)
+
+
 def _evaluate(task: Task, kinematics: Kinematics, index: int, dof: int) -> EvaluatedTask:
     """Return the task's error and Jacobian, input errors renamed ``tasks[index].field``."""
     try:
@@ -430,15 +503,4 @@ def _evaluate(task: Task, kinematics: Kinematics, index: int, dof: int) -> Evalu
         raise UnknownFrame(exc.name, exc.robot, field=f"tasks[{index}].{exc.field}") from exc
     except InvalidInput as exc:
         raise InvalidInput(f"tasks[{index}].{exc.field}", exc.expected, exc.got) from exc
-    if error.ndim != 1 or jacobian.shape != (error.shape[0], dof):
-        raise InvalidInput(
-            f"tasks[{index}]",
-            f"an error (k,) and a Jacobian (k, {dof})",
-            f"{error.shape} and {jacobian.shape}",
-        )
-    cost = task.cost
-    if cost.ndim and cost.shape[0] != error.shape[0]:
-        raise InvalidInput(
-            f"tasks[{index}].cost", f"one float or {error.shape[0]}", f"{cost.shape[0]} floats"
-        )
     return EvaluatedTask(task, error, jacobian)

@@ -1,37 +1,56 @@
-r"""``solve_ik``: position IK by iterated QP steps, with random restarts in a time budget.
+r"""``solve_ik``: position IK by Levenberg-Marquardt box-QP steps, with random restarts in a budget.
 
-Each iteration is the QP of one :class:`~qpik.solvers.DiffIK` step toward the
-target pose with ``dt = 1``, built from the same parts (run without the
-per-step reports, which IK does not read): a
-:class:`~qpik.solvers.tasks.FrameTask` of gain 1 (a
-Gauss-Newton step on ``e = [p_t - p; log3(R_t R^T)]`` with its exact Jacobian),
-Levenberg-Marquardt damping ``lambda = lambda_0 + mu ||e||^2`` (strong far from
-the target, vanishing at it, so the last iterations converge quadratically),
-the position limits with gain 1 (every iterate stays within them) and a
-trust region ``|dq_i| <= max_step``. An attempt that stops making progress is
-abandoned for a random configuration within the limits, until the budget runs
-out; the best iterate is returned either way.
+Each iteration takes one kinematics call at ``q`` (the frame's pose and
+world-aligned Jacobian) and one small box-constrained QP:
+
+.. math::
+   e = \begin{bmatrix} p_t - p \\ \log_3(R_t R^T) \end{bmatrix},\quad
+   J_e = \begin{bmatrix} J_v \\ \mathrm{Jlog_3}(R_t R^T)\, J_\omega \end{bmatrix},\quad
+   \min_{dq}\ \tfrac12 \|J_e\,dq - e\|^2 + \tfrac12 \lambda \|dq\|^2
+   \ \ \text{s.t.}\ \ \max(q_{min} - q, -\Delta) \le dq \le \min(q_{max} - q, \Delta),
+
+the frame error of :class:`~qpik.solvers.tasks.FrameTask` with its exact
+Jacobian (the same code), Levenberg-Marquardt damping
+``lambda = lambda_0 + mu ||e||^2`` (:class:`~qpik.solvers.ErrorAdaptiveDamping`:
+strong far from the target, vanishing at it, so the last iterations are
+Gauss-Newton and converge quadratically), the joint limits and a trust region
+``|dq_i| <= max_step`` as the QP's bounds, so every iterate lies within the
+limits. This is the QP of a :class:`~qpik.solvers.DiffIK` step with ``dt = 1``
+and gain 1, solved without building a step's reports: the loop owns its arrays
+and keeps one warm QP workspace for the whole call.
+
+Revolute joints whose range spans a full turn or more (UR arms: +-2 pi) get no
+limit in the QP, only the trust region: a step that would take one past a
+limit moves it by 2 pi instead, to the same pose, inside the range. Clamped at
+the limit, such an arm otherwise stalls on targets that lie "the other way
+round" (on UR5, 40 % of the failed attempts ended there).
+
+An attempt that stops making progress (``STALL_ITERATIONS`` iterations in a
+row each cutting the error by less than ``1 - STALL_RATIO``), or runs
+``MAX_ATTEMPT_ITERATIONS``, is abandoned for a configuration drawn uniformly
+within the limits, until the budget runs out; the best iterate is returned
+either way. See ``docs/formulation.md`` for the measurements behind the rule.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 
-from .backends import DEFAULT_SOLVER, make_backend
-from .checks import as_scalar
+from .backends import DEFAULT_SOLVER, Backend, make_backend
+from .checks import as_pose, as_scalar
 from .damping import ErrorAdaptiveDamping
-from .errors import NoSolution
-from .kinematics import Kinematics
-from .limits import ConfigurationLimit, VelocityLimit
-from .problem import Problem
-from .tasks import FrameTask
+from .tasks.frame_task import rotation_error_and_jacobian
+
+logger = logging.getLogger(__name__)
 
 #: Largest joint change of one iteration [rad or m].
 MAX_STEP = 0.5
@@ -42,11 +61,17 @@ LM_SCALE = 1e-3
 
 #: An attempt is abandoned when ``STALL_ITERATIONS`` iterations in a row each cut
 #: the error by less than ``1 - STALL_RATIO``, or after ``MAX_ATTEMPT_ITERATIONS``
-#: (on panda and ur5, 99 % of the attempts that converge do so within 20 iterations;
-#: restarting from a random configuration beats restarting near the stalled one).
+#: (on panda and ur5, 99 % of the attempts that converge do so within 25 iterations,
+#: median 10; restarting from a random configuration beats restarting near the
+#: stalled one).
 STALL_ITERATIONS = 3
 STALL_RATIO = 0.9
 MAX_ATTEMPT_ITERATIONS = 20
+
+#: A revolute joint whose range is at least this wide is wrapped rather than clamped [rad].
+FULL_TURN = 2.0 * math.pi
+
+_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -57,7 +82,8 @@ class IKSolution:
         success: Whether both errors are within the tolerance.
         q: The configuration found, or the best iterate when unsuccessful (within
             the position limits) [rad or m].
-        iterations: QP steps taken, over all attempts.
+        iterations: Kinematics evaluations (one per QP step, plus one per start),
+            over all attempts.
         restarts: Random restarts used.
         position_error: ``||p_t - p(q)||`` [m].
         orientation_error: ``||log3(R_t R(q)^T)||`` [rad].
@@ -111,89 +137,190 @@ def solve_ik(
         UnknownSolver: No such solver.
     """
     start = time.perf_counter()
-    frame_name = robot.tip_frame if frame is None else frame
-    robot.frame_id(frame_name, field="frame")
-    task = FrameTask(frame_name, target, gain=1.0)  # checks the target
+    frame_id = robot.frame_id(robot.tip_frame if frame is None else frame, field="frame")
+    transform_base_target = as_pose(target, "target")
     tol = as_scalar(tolerance, "tolerance", minimum=0.0, strict_minimum=True)
     budget = as_scalar(timeout_ms, "timeout_ms", minimum=0.0, strict_minimum=True) * 1e-3
     step = as_scalar(max_step, "max_step", minimum=0.0, strict_minimum=True)
     q = robot.middle() if seed is None else robot.check_configuration(seed, "seed")
     q = np.clip(q, robot.lower, robot.upper)
     _check_rng(rng)
-    generator: np.random.Generator | None = None  # built at the first restart
-    deadline = start + budget
-
-    configuration_limit = ConfigurationLimit(robot, gain=1.0)
-    step_limit = VelocityLimit(robot, step)
-    damping = ErrorAdaptiveDamping(scale=LM_SCALE, base=LM_BASE)
     backend = make_backend(solver)
-    n = robot.dof
-    problem = Problem(H=np.empty((n, n)), c=np.empty(n))
-    lower_q, upper_q = robot.lower, robot.upper
-    best_q, best = q, (math.inf, math.inf, math.inf)
-    iterations = restarts = 0
-    attempt = stalled = 0
-    previous = math.inf
-    status = "timeout"
-    while True:
-        # One QP step of DiffIK (same task, limits, damping, backend), without its reports.
-        error, jacobian = task.compute_error_and_jacobian(Kinematics(robot, q))
-        iterations += 1
-        ex, ey, ez, rx, ry, rz = error.tolist()
-        position = math.sqrt(ex * ex + ey * ey + ez * ez)
-        orientation = math.sqrt(rx * rx + ry * ry + rz * rz)
-        size = math.hypot(position, orientation)
-        if size < best[0]:
-            best_q, best = q, (size, position, orientation)
-        if position <= tol and orientation <= tol:
-            status = "converged"
-            break
-        if time.perf_counter() >= deadline:
-            break
-        stalled = stalled + 1 if size > STALL_RATIO * previous else 0
-        attempt += 1
-        if stalled >= STALL_ITERATIONS or attempt >= MAX_ATTEMPT_ITERATIONS:
-            if generator is None:
-                generator = (
-                    rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-                )
-            q = robot.random(generator)
-            restarts += 1
-            attempt = stalled = 0
-            previous = math.inf
-            continue
-        previous = size
-        lam = damping.compute(
-            jacobian, error
-        )  # the residual (W J, alpha W e) with W = I, alpha = 1
-        H, c = problem.H, problem.c
-        H.fill(0.0)
-        c.fill(0.0)
-        task.add_qp_objective(error, jacobian, H, c)
-        H.ravel()[:: n + 1] += lam
-        box = configuration_limit.compute_bounds(q, 1.0, None)
-        trust = step_limit.compute_bounds(q, 1.0, None)
-        problem.lower = np.maximum(box.lower, trust.lower)
-        problem.upper = np.minimum(box.upper, trust.upper)
-        result = backend.solve(problem)
-        if not result.found:
-            raise NoSolution(
-                f"{backend.name} found no solution to an IK step: {result.status}",
-                status=result.status,
-                problem=problem.copy(),
-            )
-        # Rounding may leave q + dq an ulp outside: every iterate stays within the limits.
-        q = np.minimum(np.maximum(q + result.x, lower_q), upper_q)
+    search = _Search(robot, frame_id, transform_base_target, step, backend, rng)
+    status, best_q, position, orientation = search.run(q, tol * tol, start + budget)
     return IKSolution(
         success=status == "converged",
         q=np.array(best_q, dtype=float),
-        iterations=iterations,
-        restarts=restarts,
-        position_error=best[1],
-        orientation_error=best[2],
+        iterations=search.iterations,
+        restarts=search.restarts,
+        position_error=position,
+        orientation_error=orientation,
         time_ms=(time.perf_counter() - start) * 1e3,
         status=status,
     )
+
+
+class _Search:
+    """The state of one :func:`solve_ik` call: its target, its arrays and its warm QP.
+
+    Everything the inner loop touches is allocated here, once per call; the
+    loop itself (:meth:`run`) makes one kinematics call and one box QP per
+    iteration and builds no report.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        frame_id: int,
+        transform_base_target: np.ndarray,
+        max_step: float,
+        backend: Backend,
+        rng: np.random.Generator | int | None,
+    ) -> None:
+        n = robot.dof
+        self.robot = robot
+        self.frame_id = frame_id
+        self.position_target = transform_base_target[:3, 3]  # the checked copy's own views
+        self.rotation_target = transform_base_target[:3, :3]
+        self.backend = backend
+        self.rng = rng
+        self.generator: np.random.Generator | None = None  # made at the first restart
+        self.damping = ErrorAdaptiveDamping(scale=LM_SCALE, base=LM_BASE)
+        lower, upper = robot.lower, robot.upper
+        self.lower, self.upper = lower, upper
+        wrapped = (upper - lower >= FULL_TURN) & ~robot.prismatic
+        if _any(wrapped):
+            self.wrapped: np.ndarray | None = wrapped
+            # The QP's bounds: the limits, none for a wrapped joint (the trust region stays).
+            self.box_lower = np.where(wrapped, -np.inf, lower)
+            self.box_upper = np.where(wrapped, np.inf, upper)
+        else:
+            self.wrapped = None
+            self.box_lower, self.box_upper = lower, upper
+        self.trust_upper = np.full(n, max_step)
+        self.trust_lower = -self.trust_upper
+        self.error = np.empty(6)
+        self.H = np.empty((n, n))
+        self.diagonal = self.H.ravel()[:: n + 1]
+        self.c = np.empty(n)
+        self.dq_lower = np.empty(n)
+        self.dq_upper = np.empty(n)
+        self.iterations = 0
+        self.restarts = 0
+
+    def restart(self) -> np.ndarray:
+        """Return a configuration drawn uniformly within the limits, as ``Robot.random`` does.
+
+        ``lower + (upper - lower) u`` with ``u = generator.random(n)`` is what
+        ``generator.uniform(lower, upper)`` computes, value for value, without its
+        broadcasting machinery; an unlimited joint is drawn in ``[-pi, pi]``.
+        """
+        if self.generator is None:
+            rng = self.rng
+            self.generator = (
+                rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+            )
+            robot = self.robot
+            finite = np.isfinite(robot.lower) & np.isfinite(robot.upper)
+            self.sample_lower = np.where(finite, robot.lower, -np.pi)
+            self.sample_span = np.where(finite, robot.upper, np.pi) - self.sample_lower
+        self.restarts += 1
+        return self.sample_lower + self.sample_span * self.generator.random(
+            self.sample_span.shape[0]
+        )
+
+    def run(
+        self, q: np.ndarray, squared_tolerance: float, deadline: float
+    ) -> tuple[str, np.ndarray, float, float]:
+        """Iterate from ``q`` until both errors are within tolerance or ``deadline`` passes.
+
+        Returns ``(status, best q, its position error [m], its orientation error [rad])``.
+        """
+        robot, frame_id = self.robot, self.frame_id
+        position_target, rotation_target = self.position_target, self.rotation_target
+        error, H, c, diagonal = self.error, self.H, self.c, self.diagonal
+        dq_lower, dq_upper = self.dq_lower, self.dq_upper
+        box_lower, box_upper = self.box_lower, self.box_upper
+        trust_lower, trust_upper = self.trust_lower, self.trust_upper
+        lower, upper, wrapped = self.lower, self.upper, self.wrapped
+        solve_box, lm = self.backend.solve_box, self.damping.of_squared_error
+        subtract, maximum, minimum, dot = np.subtract, np.maximum, np.minimum, np.dot
+        clock = time.perf_counter
+        best = (math.inf, q, math.inf, math.inf)
+        attempt = stalled = 0
+        previous = math.inf
+        while True:
+            pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
+            self.iterations += 1
+            subtract(position_target, pose[:3, 3], out=error[:3])
+            jacobian = J.copy()
+            rotation_error_and_jacobian(
+                rotation_target, pose[:3, :3], J[3:], error[3:], jacobian[3:]
+            )
+            ex, ey, ez, rx, ry, rz = error.tolist()
+            squared_position = ex * ex + ey * ey + ez * ez
+            squared_orientation = rx * rx + ry * ry + rz * rz
+            squared = squared_position + squared_orientation
+            if squared < best[0]:
+                best = (squared, q, squared_position, squared_orientation)
+            if squared_position <= squared_tolerance and squared_orientation <= squared_tolerance:
+                return "converged", q, math.sqrt(squared_position), math.sqrt(squared_orientation)
+            if clock() >= deadline:
+                break
+            # Stalled: the error fell by less than 1 - STALL_RATIO (compared squared).
+            stalled = stalled + 1 if squared > STALL_RATIO * STALL_RATIO * previous else 0
+            attempt += 1
+            if stalled >= STALL_ITERATIONS or attempt >= MAX_ATTEMPT_ITERATIONS:
+                q = self.restart()
+                attempt = stalled = 0
+                previous = math.inf
+                continue
+            previous = squared
+            # min 1/2 |J_e dq - e|^2 + 1/2 lambda |dq|^2  =  1/2 dq^T H dq + c^T dq
+            dot(jacobian.T, jacobian, out=H)
+            diagonal += lm(squared)
+            dot(error, jacobian, out=c)
+            np.negative(c, out=c)
+            maximum(subtract(box_lower, q, out=dq_lower), trust_lower, out=dq_lower)
+            minimum(subtract(box_upper, q, out=dq_upper), trust_upper, out=dq_upper)
+            dq, status, _ = solve_box(H, c, dq_lower, dq_upper)
+            if dq is None:  # a numerical failure of the QP: abandon the attempt
+                logger.debug("solve_ik: %s failed on an IK step (%s)", self.backend.name, status)
+                q = self.restart()
+                attempt = stalled = 0
+                previous = math.inf
+                continue
+            q_next = q + dq
+            q = minimum(maximum(q_next, lower), upper)  # rounding may leave q_next an ulp out
+            if wrapped is not None and _any(q != q_next):
+                q = _wrap(q_next, q, lower, upper, wrapped)
+        _, q_best, squared_position, squared_orientation = best
+        return "timeout", q_best, math.sqrt(squared_position), math.sqrt(squared_orientation)
+
+
+#: ``any`` of a small boolean array without ``ndarray.any``'s Python-level wrapper.
+_any = np.logical_or.reduce
+
+
+def _wrap(
+    q_next: np.ndarray,
+    clipped: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    wrapped: np.ndarray,
+) -> np.ndarray:
+    """Return ``clipped``, with each wrapped joint that left its range turned back by 2 pi.
+
+    ``q_next`` is the unclipped iterate. A joint of range ``>= 2 pi`` that passed
+    ``upper`` by ``d`` goes to ``q_next - 2 pi k``, ``k = ceil(d / 2 pi)`` the least
+    number of turns that brings it inside (one for any trust region up to 2 pi),
+    and likewise below ``lower``: the same pose.
+    """
+    turns = np.ceil(np.maximum(q_next - upper, 0.0) / FULL_TURN) - np.ceil(
+        np.maximum(lower - q_next, 0.0) / FULL_TURN
+    )
+    q = np.where(wrapped, q_next - FULL_TURN * turns, clipped)
+    return np.minimum(np.maximum(q, lower), upper)
 
 
 def _check_rng(rng: Any) -> None:

@@ -39,11 +39,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import linalg
 from .backends import Backend, BackendResult
 from .errors import NoSolution
 from .problem import Problem
 from .step_result import EvaluatedTask, LevelSolve
-from .tasks import Residual
+from .step_workspace import StepWorkspace
 
 _EPS = float(np.finfo(float).eps)
 
@@ -67,35 +68,6 @@ class Outcome(NamedTuple):
     solve_time_us: float
 
 
-def group_levels(evaluated: Sequence[EvaluatedTask]) -> list[Level]:
-    """Group the tasks by priority, highest priority (lowest number) first, residuals stacked."""
-    levels = []
-    for p in sorted({item.task.priority for item in evaluated}):
-        members = tuple(item for item in evaluated if item.task.priority == p)
-        A, b = stack_residuals([item.residual() for item in members])
-        levels.append(Level(p, members, A, b))
-    return levels
-
-
-def stack_residuals(
-    residuals: Sequence[Residual] | Sequence[tuple[np.ndarray, np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray]:
-    """Stack residuals into one ``(A, b)``."""
-    if len(residuals) == 1:
-        return residuals[0][0], residuals[0][1]
-    return np.vstack([r[0] for r in residuals]), np.concatenate([r[1] for r in residuals])
-
-
-def fill_objective(problem: Problem, evaluated: Sequence[EvaluatedTask], damping: float) -> None:
-    """Write ``H = sum_k A_k^T A_k + lambda I`` and ``c = -sum_k A_k^T b_k`` into ``problem``."""
-    H, c = problem.H, problem.c
-    H.fill(0.0)
-    c.fill(0.0)
-    for item in evaluated:
-        item.task.add_qp_objective(item.error, item.jacobian, H, c)
-    H.ravel()[:: problem.n + 1] += damping
-
-
 def _solve(backend: Backend, problem: Problem, what: str) -> BackendResult:
     result = backend.solve(problem)
     if not result.found or result.x is None:
@@ -108,41 +80,41 @@ def _solve(backend: Backend, problem: Problem, what: str) -> BackendResult:
 
 
 def solve_weighted(
-    evaluated: Sequence[EvaluatedTask],
+    workspace: StepWorkspace,
+    level: Level,
     damping: float,
-    problem: Problem,
     backend: Backend,
-    priority: int = 0,
 ) -> Outcome:
-    """Solve the weighted QP of ``evaluated`` within the bounds of ``problem``.
+    """Solve the weighted QP of ``level``'s residual within the bounds of the workspace problem.
 
     Args:
-        evaluated: The tasks, each with its error and Jacobian.
+        workspace: The caller's workspace: ``H`` and ``c`` are overwritten
+            (:meth:`StepWorkspace.fill`), the bounds used as they are.
+        level: The tasks and their stacked residual (every task in weighted mode,
+            the priority-0 ones at the top of a strict cascade); its priority is
+            the one reported.
         damping: ``lambda >= 0``.
-        problem: The caller's workspace problem: ``H`` and ``c`` are overwritten,
-            the bounds used as they are.
         backend: The QP solver.
-        priority: Priority reported for the single level.
 
     Raises:
         NoSolution: The backend failed (a copy of the problem is attached).
     """
-    fill_objective(problem, evaluated, damping)
+    problem = workspace.fill(level.A, level.b, damping)
     result = _solve(backend, problem, "weighted QP")
-    level = LevelSolve(
-        priority,
-        tuple(evaluated),
-        problem.n,
+    solved = LevelSolve(
+        level.priority,
+        level.tasks,
+        workspace.n,
         result.status,
         result.iterations,
         result.solve_time_us,
     )
     assert result.x is not None  # _solve raised otherwise
-    return Outcome(result.x, (level,), result.status, result.iterations, result.solve_time_us)
+    return Outcome(result.x, (solved,), result.status, result.iterations, result.solve_time_us)
 
 
 def solve_strict(
-    levels: Sequence[Level], damping: float, problem: Problem, backend: Backend
+    levels: Sequence[Level], damping: float, workspace: StepWorkspace, backend: Backend
 ) -> Outcome:
     """Solve the strict cascade, one QP per level (see the module docstring).
 
@@ -150,7 +122,8 @@ def solve_strict(
         NoSolution: A backend failed (the failing level's problem is attached).
     """
     first = levels[0]
-    top = solve_weighted(first.tasks, damping, problem, backend, first.priority)
+    top = solve_weighted(workspace, first, damping, backend)
+    problem = workspace.problem
     dq = top.dq
     solves = list(top.levels)
     iterations = top.iterations
@@ -200,7 +173,7 @@ def _null_space(AZ: np.ndarray, Z: np.ndarray | None, A: np.ndarray) -> np.ndarr
     m, n = A.shape
     if m == 0:
         return np.eye(n) if Z is None else Z
-    _, s, Vt = np.linalg.svd(AZ)
+    _, s, Vt = linalg.svd(AZ)
     tolerance = max(m, n) * _EPS * float(np.linalg.norm(A))
     rank = int(np.count_nonzero(s > tolerance))
     null = Vt[rank:].T

@@ -10,8 +10,7 @@ import numpy as np
 from .limits import Bounds
 
 
-@dataclass(frozen=True)
-class ActiveLimit:
+class ActiveLimit(NamedTuple):
     """A bound that the answer touches.
 
     Attributes:
@@ -27,8 +26,7 @@ class ActiveLimit:
     bound: float
 
 
-@dataclass(frozen=True)
-class RelaxedLimit:
+class RelaxedLimit(NamedTuple):
     """A limit that was relaxed because a harder one contradicted it on a joint.
 
     Attributes:

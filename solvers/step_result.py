@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
-from qpik.robots import analyze
 
+from . import linalg
+from .lazy_property import lazy_property
 from .problem import ActiveLimit, BoxBounds, RelaxedLimit
 from .tasks.task import Residual
 
@@ -20,8 +20,7 @@ if TYPE_CHECKING:
 Mode = Literal["weighted", "strict"]
 
 
-@dataclass(frozen=True)
-class TaskReport:
+class TaskReport(NamedTuple):
     """How far one task is from its target, before the step and after it.
 
     Attributes:
@@ -91,7 +90,9 @@ class EvaluatedTask(NamedTuple):
 
     def predicted_error(self, dq: np.ndarray) -> float:
         """Return ``||e - J dq||`` over the rows with non-zero cost."""
-        rest = (self.error - self.jacobian @ dq)[self.rows()]
+        rest = self.error - self.jacobian @ dq
+        if not self.task.weighs_every_row:
+            rest = rest[self.rows()]
         return math.sqrt(float(rest @ rest))
 
     def residual(self) -> Residual:
@@ -100,7 +101,7 @@ class EvaluatedTask(NamedTuple):
 
     def current_error(self) -> float:
         """Return ``||e||`` over the rows with non-zero cost."""
-        e = self.error[self.rows()]
+        e = self.error if self.task.weighs_every_row else self.error[self.rows()]
         return math.sqrt(float(e @ e))
 
 
@@ -166,12 +167,12 @@ class StepResult:
     level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
     comparison: Comparison | None = None
 
-    @cached_property
+    @lazy_property
     def active_limits(self) -> tuple[ActiveLimit, ...]:
         """The bounds the answer touches, each named after its limit."""
         return self.box.active(self.dq, self.tolerance)
 
-    @cached_property
+    @lazy_property
     def tasks(self) -> tuple[TaskReport, ...]:
         """Per task (in the order given): error before and predicted error after."""
         return tuple(
@@ -185,7 +186,7 @@ class StepResult:
             for item in self.evaluated
         )
 
-    @cached_property
+    @lazy_property
     def levels(self) -> tuple[LevelReport, ...]:
         """One report per QP solved (per priority level in strict mode)."""
         reports = []
@@ -207,7 +208,7 @@ class StepResult:
             )
         return tuple(reports)
 
-    @cached_property
+    @lazy_property
     def singularity(self) -> SingularityReport:
         """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost)."""
         top = min((item.task.priority for item in self.evaluated), default=0)
@@ -217,10 +218,12 @@ class StepResult:
         J = np.vstack(blocks) if blocks else np.zeros((0, self.dq.shape[0]))
         if J.shape[0] == 0:
             return SingularityReport(0.0, math.inf, 0.0, self.damping)
-        analysis = analyze(J)
+        # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).
+        s = linalg.singular_values(J)
+        sigma_max, sigma_min = float(s[0]), float(s[-1])
         return SingularityReport(
-            manipulability=analysis.manipulability,
-            condition_number=analysis.condition_number,
-            sigma_min=analysis.sigma_min,
+            manipulability=float(np.prod(s)),
+            condition_number=sigma_max / sigma_min if sigma_min > 0.0 else math.inf,
+            sigma_min=sigma_min,
             damping=self.damping,
         )

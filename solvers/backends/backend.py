@@ -64,6 +64,22 @@ class Backend(abc.ABC):
             found, status = False, f"{status} (non-finite solution)"
         return BackendResult(x if found else None, found, status, iterations, elapsed, self.name)
 
+    def solve_box(
+        self, H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[np.ndarray | None, str, int | None]:
+        """Solve ``min 1/2 x^T H x + c^T x  s.t.  lower <= x <= upper``: the lean path.
+
+        What a differential-IK step and an IK iteration solve (every qpik limit
+        is a box): no :class:`Problem` kept, no timing, no result object, the
+        same workspaces and warm starts as :meth:`solve`. Returns
+        ``(x, status, iterations)``, ``x`` None when the solver found no answer.
+        Backends with a cheaper direct call override it.
+        """
+        x, found, status, iterations = self._solve(Problem(H, c, lower=lower, upper=upper))
+        if found and (x is None or (self.checks_finite and not math.isfinite(float(x @ x)))):
+            return None, f"{status} (non-finite solution)", iterations
+        return (x if found else None), status, iterations
+
     @abc.abstractmethod
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         """Return ``(x, found, status, iterations)``."""

@@ -60,6 +60,26 @@ class DaqpBackend(Backend):
         """Drop every workspace."""
         self._models.clear()
 
+    def solve_box(
+        self, H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[np.ndarray | None, str, int | None]:
+        """Update the bounds-only workspace of this size and solve (:meth:`Backend.solve_box`)."""
+        key = c.shape[0]
+        model = self._models.get(key)
+        if model is None:
+            return super().solve_box(H, c, lower, upper)  # sets the workspace up
+        flag = model.update(H, c, None, upper, lower)
+        if flag < 0:
+            del self._models[key]
+            return None, f"setup: {EXIT_FLAGS.get(int(flag), str(flag))}", 0
+        x, _, exitflag, info = model.solve()
+        if exitflag == 1:
+            return x, "solved", info["iterations"]
+        if exitflag > 0:
+            return x, EXIT_FLAGS[exitflag], info["iterations"]
+        del self._models[key]  # start the next problem of this size afresh
+        return None, EXIT_FLAGS.get(int(exitflag), str(exitflag)), info["iterations"]
+
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         G = problem.G
         lower, upper = problem.lower, problem.upper
@@ -67,7 +87,7 @@ class DaqpBackend(Backend):
             key: int | tuple[int, int, bool] = problem.c.shape[0]
             model = self._models.get(key)
             if model is not None:
-                flag = model.update(H=problem.H, f=problem.c, bupper=upper, blower=lower)
+                flag = model.update(problem.H, problem.c, None, upper, lower)
                 return self._finish(model, key, flag)
         n = problem.n
         rows = 0 if G is None else G.shape[0]

@@ -43,9 +43,12 @@ def rotation_error_and_jacobian(
     ``Jlog3(E) J_w dq``, Pinocchio's ``Jlog3`` being the derivative of ``log3``
     under a right perturbation. ``jacobian_out`` must not overlap ``jacobian_angular``.
     """
-    E = rotation_target @ rotation.T
+    E = np.dot(rotation_target, rotation.T)  # np.dot: less call overhead than @ on 3x3
     error_out[:] = pin.log3(E)
-    np.matmul(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
+    if jacobian_out.flags.c_contiguous:
+        np.dot(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
+    else:
+        np.matmul(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
 
 
 class FrameTask(Task):
@@ -91,9 +94,9 @@ class FrameTask(Task):
 
     def set_target(self, target: Any) -> None:
         """Replace the target pose (4x4, base frame) [m]."""
-        self.target = as_pose(target, "target")
-        self._position_target = self.target[:3, 3].copy()
-        self._rotation_target = self.target[:3, :3].copy()
+        self.target = as_pose(target, "target")  # a copy the task owns: views of it follow it
+        self._position_target = self.target[:3, 3]
+        self._rotation_target = self.target[:3, :3]
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[p_t - p; log3(R_t R^T)]`` (6,) [m, rad]."""

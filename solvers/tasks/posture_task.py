@@ -6,9 +6,8 @@ from typing import Any
 
 import numpy as np
 from qpik.robots.errors import InvalidInput
-from qpik.robots.validation import as_vector
 
-from ..checks import as_cost
+from ..checks import as_cost, as_float_vector
 from ..kinematics import Kinematics
 from .task import Task
 
@@ -56,11 +55,11 @@ class PostureTask(Task):
         name: str | None = None,
     ) -> None:
         super().__init__(as_cost(cost, None, "cost"), gain=gain, priority=priority, name=name)
-        self.target = as_vector(target, None, "target")
+        self.target = as_float_vector(target, None, "target")
 
     def set_target(self, target: Any) -> None:
         """Replace the reference configuration [rad or m]."""
-        self.target = as_vector(target, None, "target")
+        self.target = as_float_vector(target, None, "target")
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``q_t - q`` (n,) [rad or m]."""
@@ -73,18 +72,14 @@ class PostureTask(Task):
         """Return the identity (n, n) (read-only, shared)."""
         return identity(kinematics.q.shape[0])
 
-    def add_qp_objective(
-        self, error: np.ndarray, jacobian: np.ndarray, H: np.ndarray, c: np.ndarray
+    def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(q_t - q, I)`` in one call."""
+        return self.compute_error(kinematics), identity(kinematics.q.shape[0])
+
+    def write_qp_residual(
+        self, error: np.ndarray, jacobian: np.ndarray, A_out: np.ndarray, b_out: np.ndarray
     ) -> None:
-        """Add ``A^T A = W^2`` to the diagonal of ``H`` and ``-A^T b = -alpha W^2 e`` to ``c``.
-
-        The base class's result for ``J = I``, without forming ``A``.
-        """
-        H.ravel()[:: H.shape[0] + 1] += self._squared_cost
-        c -= self._gained_squared_cost * error
-
-    def _refresh(self) -> None:
-        super()._refresh()
-        squared = self._cost * self._cost
-        self._squared_cost: float | np.ndarray = float(squared) if squared.ndim == 0 else squared
-        self._gained_squared_cost: float | np.ndarray = self._gain * self._squared_cost
+        """Write ``A = W`` (diagonal, ``J = I``) and ``b = alpha W e``, without forming ``W I``."""
+        A_out.fill(0.0)
+        A_out.flat[:: A_out.shape[1] + 1] = self._cost
+        np.multiply(self._gained_cost, error, out=b_out)

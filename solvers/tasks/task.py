@@ -102,6 +102,12 @@ class Task(abc.ABC):
         self._gained_cost: float | np.ndarray = self._gain * (
             float(cost) if cost.ndim == 0 else cost
         )
+        self._weighs_every_row = bool(np.all(cost > 0.0))
+
+    @property
+    def weighs_every_row(self) -> bool:
+        """Whether every error coordinate has a non-zero cost (no row is left out)."""
+        return self._weighs_every_row
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, priority={self.priority})"
@@ -132,6 +138,19 @@ class Task(abc.ABC):
         """Return ``(A, b) = (W J, alpha W e)`` for an error and Jacobian of this task."""
         return Residual(self._row_weight * jacobian, self._gained_cost * error)
 
+    def write_qp_residual(
+        self, error: np.ndarray, jacobian: np.ndarray, A_out: np.ndarray, b_out: np.ndarray
+    ) -> None:
+        """Write :meth:`compute_qp_residual` into ``A_out`` (k, n) and ``b_out`` (k,), in place.
+
+        The solvers' hot path: ``DiffIK`` stacks every task's residual into one
+        preallocated ``(A, b)`` and derives the QP from it in one product
+        (``H = A^T A``, ``c = -A^T b``). Subclasses with structure may override it
+        (``PostureTask`` does, for ``J = I``), keeping the same result.
+        """
+        np.multiply(self._row_weight, jacobian, out=A_out)
+        np.multiply(self._gained_cost, error, out=b_out)
+
     def compute_qp_objective(self, kinematics: Kinematics) -> Objective:
         """Return ``(H, c) = (A^T A, -A^T b)``: this task's cost as a QP objective."""
         A, b = self.compute_qp_residual(*self.compute_error_and_jacobian(kinematics))
@@ -140,11 +159,7 @@ class Task(abc.ABC):
     def add_qp_objective(
         self, error: np.ndarray, jacobian: np.ndarray, H: np.ndarray, c: np.ndarray
     ) -> None:
-        """Add this task's objective to ``H += A^T A`` and ``c -= A^T b``, in place.
-
-        The solvers' hot path (no (n, n) temporary per task beyond ``A^T A``).
-        Subclasses with structure may override it, keeping the same result.
-        """
-        A = self._row_weight * jacobian
+        """Add this task's objective to ``H += A^T A`` and ``c -= A^T b``, in place."""
+        A, b = self.compute_qp_residual(error, jacobian)
         H += A.T @ A
-        c -= (self._gained_cost * error) @ A
+        c -= b @ A

@@ -1,0 +1,46 @@
+"""Small dense linear algebra called straight through LAPACK, for the solvers' hot paths.
+
+``numpy.linalg`` wraps each LAPACK call in a generalised ufunc (broadcasting,
+error-state handling, a copy), which on the 6x7 to 13x7 matrices of one IK step
+costs more than the factorisation itself: an SVD of a 13x7 matrix takes about
+17 us through ``numpy.linalg.svd`` and 11 us through ``dgesdd`` directly. These
+helpers call SciPy's LAPACK wrappers (the same routines numpy uses) on arrays
+the caller has already checked, and fall back on ``numpy.linalg`` when LAPACK
+reports a failure, so that a failure raises numpy's ``LinAlgError`` as before.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import lapack
+
+_gesdd = lapack.dgesdd
+
+
+def svd(A: np.ndarray, full_matrices: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(U, s, Vt)`` with ``A = U diag(s) Vt``, ``s`` descending (``numpy.linalg.svd``).
+
+    Args:
+        A: A finite float64 matrix (m, n), m, n >= 1.
+        full_matrices: ``U`` (m, m) and ``Vt`` (n, n) when True, else (m, k) and (k, n),
+            ``k = min(m, n)``.
+
+    Raises:
+        numpy.linalg.LinAlgError: The SVD did not converge.
+    """
+    U, s, Vt, info = _gesdd(A, compute_uv=1, full_matrices=int(full_matrices))
+    if info != 0:
+        return np.linalg.svd(A, full_matrices=full_matrices)  # raises LinAlgError
+    return U, s, Vt
+
+
+def singular_values(A: np.ndarray) -> np.ndarray:
+    """Return the ``min(m, n)`` singular values of ``A``, descending (no singular vectors).
+
+    Raises:
+        numpy.linalg.LinAlgError: The SVD did not converge.
+    """
+    _, s, _, info = _gesdd(A, compute_uv=0)
+    if info != 0:
+        return np.linalg.svd(A, compute_uv=False)
+    return s
