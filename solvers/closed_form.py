@@ -341,10 +341,10 @@ def step_checked(
         if m <= n:
             A = J_scaled @ J_scaled.T
             A.flat[:: m + 1] += lam2
-            return J_scaled.T @ np.linalg.solve(A, b)
+            return J_scaled.T @ linalg.solve_positive_definite(A, b)
         A = J_scaled.T @ J_scaled
         A.flat[:: n + 1] += lam2
-        return np.linalg.solve(A, J_scaled.T @ b)
+        return linalg.solve_positive_definite(A, J_scaled.T @ b)
     return _svd_solve(
         J_scaled,
         b,
@@ -528,6 +528,61 @@ def solve_prioritized_checked(
         damping=tuple(lambdas),
         projector=projector,
     )
+
+
+def prioritized_step_checked(
+    levels: Sequence[tuple[np.ndarray, np.ndarray]], *, damping: float
+) -> np.ndarray:
+    """Return only ``dq`` of :func:`solve_prioritized` for checked levels: the lean path.
+
+    What the QP's pseudo-inverse comparison needs, per step: the same recursion
+    and rank tolerance as :func:`solve_prioritized_checked`, with one SVD for each
+    level but the last (it gives that level's step and the null space left to
+    the next), and the last level's damped least squares solved from its normal
+    equations instead (:func:`step_checked`: ``P^T (P P^T + lambda^2 I)^-1 r`` or
+    ``(P^T P + lambda^2 I)^-1 P^T r``, one Cholesky factorisation of the smaller
+    side, condition number at most ``1 + (sigma_max / lambda)^2``). No null
+    space is needed after the last level, so no projector, rank or result object
+    is built. The two agree to rounding, except that the truncation of singular
+    values at or below the rank tolerance ``t`` changes the last level's step by
+    at most ``t ||r|| / lambda^2``.
+
+    Args:
+        levels: Checked float64 ``(J_k, dx_k)``, highest priority first (see
+            :func:`solve_prioritized_checked`).
+        damping: ``lambda`` of every level; > 0 for the lean last level (0 solves
+            it by SVD, as the checked path does).
+    """
+    n = levels[0][0].shape[1]
+    dq: np.ndarray | None = None
+    Z: np.ndarray | None = None
+    last = len(levels) - 1
+    for k, (J_k, dx_k) in enumerate(levels):
+        P = J_k if Z is None else J_k @ Z
+        if P.shape[1] == 0:
+            break  # no freedom left: the lower levels cannot move dq
+        r = dx_k if dq is None else dx_k - J_k @ dq
+        if k == last and damping > 0.0:
+            step = step_checked(P, r, damping=damping)
+            null = None
+        else:
+            tol = max(J_k.shape[0], n) * _EPS * math.sqrt(float(np.vdot(J_k, J_k)))
+            svd = _svd_solve(
+                P,
+                r,
+                tolerance=tol,
+                damping=damping,
+                adaptive=None,
+                filtering=None,
+                full_matrices=J_k.shape[0] < P.shape[1],
+            )
+            step, null = svd.y, svd.Vt[svd.rank :].T
+        if Z is not None:
+            step = Z @ step
+        dq = step if dq is None else dq + step
+        if null is not None:
+            Z = null if Z is None else Z @ null
+    return np.zeros(n) if dq is None else dq
 
 
 # -- internals -------------------------------------------------------------------------------

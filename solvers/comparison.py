@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from qpik.robots import Robot
 
 from . import closed_form
+from .lazy_property import lazy_property
 from .problem import ActiveLimit
-from .step_result import EvaluatedTask
+
+if TYPE_CHECKING:
+    from .step_result import EvaluatedTask, StepResult
 
 #: Violations smaller than this are not reported [rad, rad/s].
 VIOLATION_TOLERANCE = 1e-6
@@ -48,9 +50,10 @@ class LimitViolation(NamedTuple):
     amount: float
 
 
-@dataclass(frozen=True)
 class PseudoInverseAnswer:
-    """The closed-form answer for the step's tasks.
+    """The closed-form answer for the step's tasks (treat as read-only).
+
+    ``task_errors`` and ``limit_violations`` are computed on first access.
 
     Attributes:
         velocity: Joint velocity (n,) [rad/s].
@@ -61,17 +64,41 @@ class PseudoInverseAnswer:
         residuals: Per priority level, ``||A_p dq - b_p||`` [cost].
     """
 
-    velocity: np.ndarray
-    dq: np.ndarray
-    q_next: np.ndarray
-    task_errors: tuple[float, ...]
-    limit_violations: tuple[LimitViolation, ...]
-    residuals: tuple[float, ...]
+    def __init__(
+        self,
+        robot: Robot,
+        evaluated: Sequence[EvaluatedTask],
+        dq: np.ndarray,
+        velocity: np.ndarray,
+        q_next: np.ndarray,
+        residuals: tuple[float, ...],
+    ) -> None:
+        self._robot = robot
+        self._evaluated = evaluated
+        self.dq = dq
+        self.velocity = velocity
+        self.q_next = q_next
+        self.residuals = residuals
+
+    def __repr__(self) -> str:
+        return f"PseudoInverseAnswer(velocity={self.velocity!r}, residuals={self.residuals!r})"
+
+    @lazy_property
+    def task_errors(self) -> tuple[float, ...]:
+        """Per task (order given), ``||e - J dq||`` over the rows with non-zero cost."""
+        return tuple([item.predicted_error(self.dq) for item in self._evaluated])
+
+    @lazy_property
+    def limit_violations(self) -> tuple[LimitViolation, ...]:
+        """Where ``q_next`` leaves the position range or ``velocity`` the velocity limit."""
+        return limit_violations(self._robot, self.q_next, self.velocity)
 
 
-@dataclass(frozen=True)
 class Comparison:
-    """The QP answer of a step against the pseudo-inverse answer.
+    """The QP answer of a step against the pseudo-inverse answer (treat as read-only).
+
+    Everything but ``pinv`` and ``velocity_difference`` is computed on first
+    access, from the step's own data (the same numbers its ``StepResult`` reports).
 
     Attributes:
         pinv: The pseudo-inverse answer.
@@ -81,11 +108,36 @@ class Comparison:
         active_constraints: The QP bounds that are active.
     """
 
-    pinv: PseudoInverseAnswer
-    velocity_difference: float
-    qp_task_errors: tuple[float, ...]
-    qp_limit_violations: tuple[LimitViolation, ...]
-    active_constraints: tuple[ActiveLimit, ...]
+    def __init__(
+        self,
+        pinv: PseudoInverseAnswer,
+        velocity_difference: float,
+        result: StepResult,
+        robot: Robot,
+    ) -> None:
+        self.pinv = pinv
+        self.velocity_difference = velocity_difference
+        self._result = result
+        self._robot = robot
+
+    def __repr__(self) -> str:
+        return f"Comparison(velocity_difference={self.velocity_difference!r}, pinv={self.pinv!r})"
+
+    @lazy_property
+    def qp_task_errors(self) -> tuple[float, ...]:
+        """Per task, the QP's predicted error (the step's ``TaskReport.error_after``)."""
+        return tuple([report.error_after for report in self._result.tasks])
+
+    @lazy_property
+    def qp_limit_violations(self) -> tuple[LimitViolation, ...]:
+        """Where the QP's answer breaks a robot limit (empty, to solver tolerance)."""
+        result = self._result
+        return limit_violations(self._robot, result.q_next, result.velocity)
+
+    @lazy_property
+    def active_constraints(self) -> tuple[ActiveLimit, ...]:
+        """The QP bounds that are active (the step's ``active_limits``)."""
+        return self._result.active_limits
 
 
 def limit_violations(
@@ -129,67 +181,42 @@ def limit_violations(
 
 def pseudo_inverse_step(
     levels: Sequence[tuple[np.ndarray, np.ndarray]], damping: float
-) -> closed_form.PrioritizedResult:
-    """Return the closed-form prioritized answer for the QP levels ``(A_p, b_p)``.
+) -> np.ndarray:
+    """Return the closed-form prioritized ``dq`` for the QP levels ``(A_p, b_p)``.
 
     The levels come from a step, already checked (float64, finite, one column
-    count), so this calls :func:`closed_form.solve_prioritized_checked`: the
-    same recursion as :func:`closed_form.solve_prioritized`, one SVD per level,
-    without re-validating them.
+    count), so this calls :func:`closed_form.prioritized_step_checked`: the
+    recursion of :func:`closed_form.solve_prioritized` without re-validating
+    them, one SVD for each level but the last, the last by Cholesky.
 
     Args:
         levels: Per priority level, highest first, the stacked ``(A_p, b_p)``.
         damping: The QP damping ``lambda``; the closed form gets ``sqrt(lambda)``.
     """
-    return closed_form.solve_prioritized_checked(levels, damping=math.sqrt(damping))
+    return closed_form.prioritized_step_checked(levels, damping=math.sqrt(damping))
 
 
 def compare_with_pseudo_inverse(
-    robot: Robot,
-    q: np.ndarray,
-    dt: float,
-    levels: Sequence[tuple[np.ndarray, np.ndarray]],
-    evaluated: Sequence[EvaluatedTask],
-    damping: float,
-    dq_qp: np.ndarray,
-    active: tuple[ActiveLimit, ...],
-    qp_task_errors: tuple[float, ...] | None = None,
+    result: StepResult, levels: Sequence[tuple[np.ndarray, np.ndarray]], robot: Robot
 ) -> Comparison:
-    """Solve the step's tasks by pseudo-inverse and set the answer beside the QP's.
+    """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
     Args:
+        result: The QP step (its configuration, duration, damping, tasks and answer).
+        levels: Per priority level, highest first, the stacked ``(A_p, b_p)`` of the
+            step (checked arrays: the step's own, see :func:`pseudo_inverse_step`);
+            they may be the step's workspace: only the residuals are read from them,
+            here, not later.
         robot: The robot (joint names, limits).
-        q: Start configuration (n,).
-        dt: Step duration [s].
-        levels: Per priority level, highest first, the stacked ``(A_p, b_p)``
-            (checked arrays: the step's own, see :func:`pseudo_inverse_step`).
-        evaluated: Each task's error and Jacobian at ``q``.
-        damping: The QP damping ``lambda``.
-        dq_qp: The QP's displacement (n,).
-        active: The QP's active bounds.
-        qp_task_errors: The QP's predicted error per task, when the caller has
-            them already (the step's ``TaskReport.error_after``); else computed.
     """
-    answer = pseudo_inverse_step(levels, damping)
-    dq = answer.dq
-    velocity = dq / dt
-    q_next = q + dq
-    velocity_qp = dq_qp / dt
+    dq = pseudo_inverse_step(levels, result.damping)
+    residuals = []
+    for A_p, b_p in levels:
+        r = A_p @ dq - b_p
+        residuals.append(math.sqrt(float(r @ r)))
+    velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
-        velocity=velocity,
-        dq=dq,
-        q_next=q_next,
-        task_errors=tuple([item.predicted_error(dq) for item in evaluated]),
-        limit_violations=limit_violations(robot, q_next, velocity),
-        residuals=answer.residuals,
+        robot, result.evaluated, dq, velocity, result.q + dq, tuple(residuals)
     )
-    if qp_task_errors is None:
-        qp_task_errors = tuple([item.predicted_error(dq_qp) for item in evaluated])
-    difference = velocity_qp - velocity
-    return Comparison(
-        pinv=pinv,
-        velocity_difference=math.sqrt(float(difference @ difference)),
-        qp_task_errors=qp_task_errors,
-        qp_limit_violations=limit_violations(robot, q + dq_qp, velocity_qp),
-        active_constraints=active,
-    )
+    difference = result.velocity - velocity
+    return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)

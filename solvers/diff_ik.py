@@ -36,7 +36,7 @@ from .limits import Bounds, ConfigurationLimit, Limit, VelocityLimit
 from .priorities import Level, solve_strict
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import EvaluatedTask, LevelSolve, Mode, StepResult
-from .step_workspace import Layout, StepWorkspace, make_layout
+from .step_workspace import Layout, StepWorkspace
 from .tasks import Task
 
 logger = logging.getLogger(__name__)
@@ -123,7 +123,6 @@ class DiffIK:
             )
         )
         self._checked_tasks: list[Task] = []
-        self._layout: Layout = make_layout((), (), n)
 
     def __repr__(self) -> str:
         return (
@@ -243,15 +242,7 @@ class DiffIK:
             )
         if self.compare if compare is None else compare:
             result.comparison = compare_with_pseudo_inverse(
-                self.robot,
-                q,
-                dt,
-                [(A_p, b_p) for _, A_p, b_p, _ in layout.levels],
-                evaluated,
-                damping,
-                dq,
-                result.active_limits,
-                qp_task_errors=tuple([report.error_after for report in result.tasks]),
+                result, [(A_p, b_p) for _, A_p, b_p, _ in layout.levels], self.robot
             )
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result

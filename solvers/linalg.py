@@ -15,19 +15,22 @@ import numpy as np
 from scipy.linalg import lapack
 
 _gesdd = lapack.dgesdd
+_posv = lapack.dposv
 
 
 def svd(A: np.ndarray, full_matrices: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return ``(U, s, Vt)`` with ``A = U diag(s) Vt``, ``s`` descending (``numpy.linalg.svd``).
 
     Args:
-        A: A finite float64 matrix (m, n), m, n >= 1.
+        A: A finite float64 matrix (m, n); an empty one goes to numpy (LAPACK rejects it).
         full_matrices: ``U`` (m, m) and ``Vt`` (n, n) when True, else (m, k) and (k, n),
             ``k = min(m, n)``.
 
     Raises:
         numpy.linalg.LinAlgError: The SVD did not converge.
     """
+    if A.size == 0:
+        return np.linalg.svd(A, full_matrices=full_matrices)
     U, s, Vt, info = _gesdd(A, compute_uv=1, full_matrices=int(full_matrices))
     if info != 0:
         return np.linalg.svd(A, full_matrices=full_matrices)  # raises LinAlgError
@@ -40,7 +43,26 @@ def singular_values(A: np.ndarray) -> np.ndarray:
     Raises:
         numpy.linalg.LinAlgError: The SVD did not converge.
     """
+    if A.size == 0:
+        return np.linalg.svd(A, compute_uv=False)
     _, s, _, info = _gesdd(A, compute_uv=0)
     if info != 0:
         return np.linalg.svd(A, compute_uv=False)
     return s
+
+
+def solve_positive_definite(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return ``x`` with ``A x = b`` for a symmetric positive-definite ``A`` (Cholesky, ``dposv``).
+
+    Args:
+        A: A finite float64 SPD matrix (m, m), m >= 1 (only its lower triangle is read).
+        b: The right-hand side (m,).
+
+    Raises:
+        numpy.linalg.LinAlgError: ``A`` is singular (then ``numpy.linalg.solve`` is
+            tried, which solves an indefinite but regular ``A`` and raises otherwise).
+    """
+    _, x, info = _posv(A, b)
+    if info != 0:
+        return np.linalg.solve(A, b)
+    return x
