@@ -203,8 +203,8 @@ class _Search:
         self.H = np.empty((n, n))
         self.diagonal = self.H.ravel()[:: n + 1]
         self.c = np.empty(n)
-        self.dq_lower = np.empty(n)
-        self.dq_upper = np.empty(n)
+        self.y_lower = np.empty(n)
+        self.y_upper = np.empty(n)
         self.iterations = 0
         self.restarts = 0
 
@@ -239,7 +239,7 @@ class _Search:
         robot, frame_id = self.robot, self.frame_id
         position_target, rotation_target = self.position_target, self.rotation_target
         error, H, c, diagonal = self.error, self.H, self.c, self.diagonal
-        dq_lower, dq_upper = self.dq_lower, self.dq_upper
+        y_lower, y_upper = self.y_lower, self.y_upper
         box_lower, box_upper = self.box_lower, self.box_upper
         trust_lower, trust_upper = self.trust_lower, self.trust_upper
         lower, upper, wrapped = self.lower, self.upper, self.wrapped
@@ -247,11 +247,12 @@ class _Search:
         subtract, maximum, minimum, dot = np.subtract, np.maximum, np.minimum, np.dot
         clock = time.perf_counter
         best = (math.inf, q, math.inf, math.inf)
-        attempt = stalled = 0
+        iterations = attempt = stalled = 0
         previous = math.inf
+        status = "timeout"
         while True:
             pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
-            self.iterations += 1
+            iterations += 1
             subtract(position_target, pose[:3, 3], out=error[:3])
             jacobian = J.copy()
             rotation_error_and_jacobian(
@@ -264,7 +265,8 @@ class _Search:
             if squared < best[0]:
                 best = (squared, q, squared_position, squared_orientation)
             if squared_position <= squared_tolerance and squared_orientation <= squared_tolerance:
-                return "converged", q, math.sqrt(squared_position), math.sqrt(squared_orientation)
+                status = "converged"
+                break
             if clock() >= deadline:
                 break
             # Stalled: the error fell by less than 1 - STALL_RATIO (compared squared).
@@ -276,24 +278,28 @@ class _Search:
                 previous = math.inf
                 continue
             previous = squared
-            # min 1/2 |J_e dq - e|^2 + 1/2 lambda |dq|^2  =  1/2 dq^T H dq + c^T dq
+            # min 1/2 |J_e dq - e|^2 + 1/2 lambda |dq|^2 over y = -dq (saves negating c):
+            # min 1/2 y^T H y + c^T y,  H = J_e^T J_e + lambda I,  c = J_e^T e,
+            # max(q - box_upper, -max_step) <= y <= min(q - box_lower, max_step).
             dot(jacobian.T, jacobian, out=H)
             diagonal += lm(squared)
             dot(error, jacobian, out=c)
-            np.negative(c, out=c)
-            maximum(subtract(box_lower, q, out=dq_lower), trust_lower, out=dq_lower)
-            minimum(subtract(box_upper, q, out=dq_upper), trust_upper, out=dq_upper)
-            dq, status, _ = solve_box(H, c, dq_lower, dq_upper)
-            if dq is None:  # a numerical failure of the QP: abandon the attempt
-                logger.debug("solve_ik: %s failed on an IK step (%s)", self.backend.name, status)
+            maximum(subtract(q, box_upper, out=y_lower), trust_lower, out=y_lower)
+            minimum(subtract(q, box_lower, out=y_upper), trust_upper, out=y_upper)
+            y, qp_status, _ = solve_box(H, c, y_lower, y_upper)
+            if y is None:  # a numerical failure of the QP: abandon the attempt
+                logger.debug("solve_ik: %s failed on an IK step (%s)", self.backend.name, qp_status)
                 q = self.restart()
                 attempt = stalled = 0
                 previous = math.inf
                 continue
-            q_next = q + dq
-            q = minimum(maximum(q_next, lower), upper)  # rounding may leave q_next an ulp out
+            q_next = q - y
+            q = minimum(maximum(q_next, lower), upper)  # the QP's tolerance may leave it a hair out
             if wrapped is not None and _any(q != q_next):
                 q = _wrap(q_next, q, lower, upper, wrapped)
+        self.iterations = iterations
+        if status == "converged":
+            return status, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
         _, q_best, squared_position, squared_orientation = best
         return "timeout", q_best, math.sqrt(squared_position), math.sqrt(squared_orientation)
 
