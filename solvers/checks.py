@@ -83,6 +83,18 @@ def as_scalar(
     raise InvalidInput(field, expected, repr(value))
 
 
+def as_count(value: Any, field: str, minimum: int = 0) -> int:
+    """Return ``value`` as an int ``>= minimum`` (an iteration or restart count).
+
+    Raises:
+        InvalidInput: Not an integer (a bool is not one), or below ``minimum``.
+    """
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        if value >= minimum:
+            return int(value)
+    raise InvalidInput(field, f"an int >= {minimum}", repr(value))
+
+
 def as_cost(value: Any, size: int | None, field: str) -> np.ndarray:
     """Return a non-negative cost as a vector of ``size`` (a scalar is broadcast).
 

@@ -33,6 +33,7 @@ from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import as_matrix, as_vector
 
 from . import linalg
+from .checks import as_scalar
 
 logger = logging.getLogger(__name__)
 
@@ -75,8 +76,8 @@ class AdaptiveDamping:
     lambda_max: float
 
     def __post_init__(self) -> None:
-        _check_scalar(self.epsilon, "adaptive.epsilon", positive=True)
-        _check_scalar(self.lambda_max, "adaptive.lambda_max", positive=False)
+        as_scalar(self.epsilon, "adaptive.epsilon", minimum=0.0, strict_minimum=True)
+        as_scalar(self.lambda_max, "adaptive.lambda_max", minimum=0.0)
 
     def damping(self, sigma_min: float) -> float:
         """Return ``lambda`` (not squared) for the smallest singular value ``sigma_min``."""
@@ -109,8 +110,8 @@ class SingularValueFilter:
     nu: float = 10.0
 
     def __post_init__(self) -> None:
-        _check_scalar(self.sigma_0, "filtering.sigma_0", positive=True)
-        _check_scalar(self.nu, "filtering.nu", positive=False)
+        as_scalar(self.sigma_0, "filtering.sigma_0", minimum=0.0, strict_minimum=True)
+        as_scalar(self.nu, "filtering.nu", minimum=0.0)
         if self.nu * self.sigma_0 > 2.0:
             raise InvalidInput(
                 "filtering.nu",
@@ -239,7 +240,7 @@ def solve(
     J = _check_jacobian(J, "J")
     m, n = J.shape
     dx = as_vector(dx, m, "dx")
-    _check_scalar(damping, "damping", positive=False)
+    as_scalar(damping, "damping", minimum=0.0)
     _check_regularisation(damping, adaptive, filtering)
     tol_given = _check_tolerance(rank_tolerance)
     task = weight_factor(task_weights, m, "task_weights")
@@ -377,7 +378,7 @@ def pseudo_inverse(
     """
     J = _check_jacobian(J, "J")
     m, n = J.shape
-    _check_scalar(damping, "damping", positive=False)
+    as_scalar(damping, "damping", minimum=0.0)
     _check_regularisation(damping, adaptive, filtering)
     tol_given = _check_tolerance(rank_tolerance)
     task = weight_factor(task_weights, m, "task_weights")
@@ -446,7 +447,7 @@ def solve_prioritized(
     Raises:
         InvalidInput: No level, a malformed level, or inconsistent column counts.
     """
-    _check_scalar(damping, "damping", positive=False)
+    as_scalar(damping, "damping", minimum=0.0)
     _check_regularisation(damping, adaptive, None)
     tol_given = _check_tolerance(rank_tolerance)
     if isinstance(levels, (str, bytes)) or not isinstance(levels, Sequence) or not levels:
@@ -601,17 +602,10 @@ def _check_jacobian(J: Any, field: str, n: int | None = None) -> np.ndarray:
     return J
 
 
-def _check_scalar(value: Any, field: str, *, positive: bool) -> None:
-    ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
-    if ok and math.isfinite(float(value)) and (value > 0 if positive else value >= 0):
-        return
-    raise InvalidInput(field, "a finite float " + ("> 0" if positive else ">= 0"), repr(value))
-
-
 def _check_tolerance(rank_tolerance: float | None) -> float | None:
     if rank_tolerance is None:
         return None
-    _check_scalar(rank_tolerance, "rank_tolerance", positive=False)
+    as_scalar(rank_tolerance, "rank_tolerance", minimum=0.0)
     return float(rank_tolerance)
 
 

@@ -39,6 +39,7 @@ from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import as_transform
 
 from . import closed_form
+from .checks import as_count, as_scalar
 from .pose_error import pose_error
 
 logger = logging.getLogger(__name__)
@@ -153,11 +154,11 @@ def iterative_ik(
             f"{robot.dof} joints); use 'pinv' or 'dls'",
             repr(method),
         )
-    max_iterations = _positive_int(max_iterations, "max_iterations")
+    max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
     if stall_iterations is None:
         stall = STALL_ITERATIONS[method]
     else:
-        stall = _positive_int(stall_iterations, "stall_iterations")
+        stall = as_count(stall_iterations, "stall_iterations", minimum=1)
     deadline = math.inf
     if timeout_ms is not None:
         deadline = start + _positive(timeout_ms, "timeout_ms") / 1e3
@@ -175,7 +176,7 @@ def iterative_ik(
             raise InvalidInput("restarts", "a count when timeout_ms is None (else it never ends)")
         max_restarts = math.inf
     else:
-        max_restarts = _nonnegative_int(restarts, "restarts")
+        max_restarts = as_count(restarts, "restarts")
     generator = rng if isinstance(rng, np.random.Generator) else _generator(rng)
     q = _seed(robot, seed)
 
@@ -428,38 +429,6 @@ def _generator(seed: Any) -> np.random.Generator:
     return np.random.default_rng(int(seed))
 
 
-def _is_number(value: Any) -> bool:
-    return (
-        isinstance(value, (int, float, np.integer, np.floating))
-        and not isinstance(value, bool)
-        and math.isfinite(float(value))
-    )
-
-
-def _positive(value: Any, field: str) -> float:
-    if not _is_number(value) or value <= 0:
-        raise InvalidInput(field, "a finite float > 0", repr(value))
-    return float(value)
-
-
-def _nonnegative(value: Any, field: str) -> float:
-    if not _is_number(value) or value < 0:
-        raise InvalidInput(field, "a finite float >= 0", repr(value))
-    return float(value)
-
-
-def _positive_int(value: Any, field: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise InvalidInput(field, "an int >= 1", repr(value))
-    return int(value)
-
-
-def _nonnegative_int(value: Any, field: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise InvalidInput(field, "an int >= 0", repr(value))
-    return int(value)
-
-
 def _tolerance(tolerance: Any) -> tuple[float, float]:
     try:
         position, orientation = tolerance
@@ -468,3 +437,11 @@ def _tolerance(tolerance: Any) -> tuple[float, float]:
             "tolerance", "(position [m], orientation [rad]) > 0", repr(tolerance)
         ) from exc
     return _positive(position, "tolerance"), _positive(orientation, "tolerance")
+
+
+def _positive(value: Any, field: str) -> float:
+    return as_scalar(value, field, minimum=0.0, strict_minimum=True)
+
+
+def _nonnegative(value: Any, field: str) -> float:
+    return as_scalar(value, field, minimum=0.0)

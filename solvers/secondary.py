@@ -26,7 +26,7 @@ from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import as_vector
 
-#: Default central-difference step for the manipulability gradient [rad or m].
+#: A central-difference step for checking the manipulability gradient numerically [rad or m].
 MANIPULABILITY_STEP = 1e-6
 
 
@@ -90,18 +90,70 @@ def manipulability(J: np.ndarray) -> float:
     return float(np.prod(np.linalg.svd(J, compute_uv=False)))
 
 
+def jacobian_derivatives(
+    transform_base_frame: np.ndarray, J: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``J`` and ``dJ/dq_i`` stacked as (n, 6, n), from a frame's pose and Jacobian.
+
+    ``J`` is the frame's world-aligned Jacobian (rows linear then angular) at the
+    frame's pose ``transform_base_frame`` (4x4). Exact, from the spatial
+    (base-origin) Jacobian ``S``, whose column ``j`` is the unit twist
+    ``xi_j = [v_j + p x w_j; w_j]`` of joint ``j``: for a joint ``i`` before joint
+    ``j`` on the chain (``i < j``: a :class:`~qpik.robots.Robot` is one serial
+    chain, joints in chain order), ``d xi_j / dq_i = ad(xi_i) xi_j =
+    [w_i x v0_j + v0_i x w_j; w_i x w_j]``, else 0. Then ``J = X(p) S`` with
+    ``X(p) = [[I, -[p]x], [0, I]]`` and ``dp/dq_i = J_v[:, i]``, so
+    ``dJ_v,j / dq_i = dv0_j - p x dw_j - (dp/dq_i) x w_j`` (the last term for every
+    ``j``) and ``dJ_w,j / dq_i = dw_j``.
+    """
+    n = J.shape[1]
+    p = transform_base_frame[:3, 3]
+    w = J[3:].T  # (n, 3) angular part of each column
+    v0 = J[:3].T + np.cross(p, w)  # (n, 3) linear part of each spatial twist
+    dJ = np.zeros((n, 6, n))
+    for i in range(n):
+        # X(p) moves with p for every column: -(dp/dq_i) x w_j.
+        dJ[i][:3] = -np.cross(J[:3, i], w).T
+        if i + 1 < n:
+            children = np.arange(i + 1, n)
+            dw = np.cross(w[i], w[children])
+            dv0 = np.cross(w[i], v0[children]) + np.cross(v0[i], w[children])
+            dJ[i][:3, children] += (dv0 - np.cross(p, dw)).T
+            dJ[i][3:, children] = dw.T
+    return J, dJ
+
+
+def manipulability_and_gradient(J: np.ndarray, dJ: np.ndarray) -> tuple[float, np.ndarray]:
+    """Return ``w = prod(sigma_k)`` (``sqrt(det(J J^T))``, or ``sqrt(det(J^T J))``) and ``dw/dq``.
+
+    From ``J = U S V^T``: ``d sigma_k = u_k^T dJ v_k``, hence
+    ``dw/dq_i = sum_k (prod_{l != k} sigma_l) u_k^T (dJ/dq_i) v_k``, which stays
+    defined at a singularity (where ``w = 0``). ``dJ`` is (n, m, n): ``dJ/dq_i`` for
+    each ``i``, as :func:`jacobian_derivatives` gives it (rows selected alike).
+    """
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    k = s.size
+    others = np.array([np.prod(np.delete(s, index)) for index in range(k)])
+    # d sigma_k / dq_i = u_k^T dJ_i v_k for every i (rows) and k (columns).
+    dsigma = np.einsum("ak,iab,kb->ik", U[:, :k], dJ, Vt[:k])
+    return float(np.prod(s)), dsigma @ others
+
+
 def manipulability_gradient(
     robot: Robot,
     q: Any,
     frame: str | None = None,
     *,
-    step: float = MANIPULABILITY_STEP,
+    step: float | None = None,
 ) -> np.ndarray:
     """Return ``grad w`` (n,) of the manipulability of ``frame``'s world-aligned Jacobian.
 
-    Central differences on the configuration manifold,
-    ``dw/dq_i = (w(q (+) h e_i) - w(q (-) h e_i)) / 2h`` (``2n`` Jacobians): the
-    truncation error is ``O(h^2)``. ``dq0 = +k grad w`` moves away from singularities.
+    By default the analytic gradient of :func:`manipulability_and_gradient` (the
+    code :class:`~qpik.solvers.tasks.ManipulabilityTask` uses): one kinematics call
+    and one SVD. With ``step`` [rad or m], central differences on the
+    configuration manifold instead, ``dw/dq_i = (w(q (+) h e_i) - w(q (-) h e_i)) / 2h``
+    (``2n`` Jacobians, truncation error ``O(h^2)``): an independent numerical
+    check of the analytic one. ``dq0 = +k grad w`` moves away from singularities.
 
     Raises:
         InvalidInput: ``q`` malformed, or ``step`` not a positive float.
@@ -109,9 +161,12 @@ def manipulability_gradient(
     """
     q = robot.check_configuration(q)
     frame_id = robot.frame_id(frame)
+    reference = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    if step is None:
+        pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, reference)
+        return manipulability_and_gradient(*jacobian_derivatives(pose, J))[1]
     if not isinstance(step, (int, float)) or not np.isfinite(step) or step <= 0.0:
         raise InvalidInput("step", "a finite float > 0", repr(step))
-    reference = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     gradient = np.empty(robot.dof)
     for i, tangent in enumerate(np.eye(robot.dof) * step):
         jacobian_plus = robot.unchecked_jacobian_and_pose(

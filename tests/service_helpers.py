@@ -1,4 +1,9 @@
-"""Start and stop real ``qpik serve`` workers on free loopback ports, for the service tests."""
+"""Start and stop real ``qpik serve`` workers and ``qpik router`` routers on free loopback ports.
+
+Shared by the service, reliability and security tests. Every process is
+stopped by the fixture that started it (``stop_worker``: SIGTERM, then
+SIGKILL; ``kill``: SIGKILL at once).
+"""
 
 from __future__ import annotations
 
@@ -44,32 +49,54 @@ class WorkerProcess:
 
 
 def start_worker(
-    tmp: Path, *args: str, connect: str | None = None, prefix: str = "qpik"
+    tmp: Path,
+    *args: str,
+    connect: str | None = None,
+    prefix: str = "qpik",
+    listen: bool = True,
+    probe: zenoh.Config | None = None,
 ) -> WorkerProcess:
-    """Start ``qpik serve`` and return once its liveliness token is visible."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    log = tmp / f"worker-{endpoint.rsplit(':', 1)[1]}.log"
-    command = [str(QPIK), "serve", "--listen", endpoint, "--prefix", prefix, *args]
+    """Start ``qpik serve`` and return once its liveliness token is visible.
+
+    Args:
+        tmp: Folder of the log file.
+        *args: More ``qpik serve`` arguments.
+        connect: Endpoint to connect to.
+        prefix: Key prefix.
+        listen: Listen on a free port of its own (False for ``--mode client``).
+        probe: Session config that sees the worker's token (default: a peer
+            connected to the worker's own endpoint, or to ``connect``).
+    """
+    endpoint = f"tcp/127.0.0.1:{free_port()}" if listen else ""
+    log = tmp / f"worker-{endpoint.rsplit(':', 1)[1] if listen else free_port()}.log"
+    command = [str(QPIK), "serve", "--prefix", prefix, *args]
+    if listen:
+        command += ["--listen", endpoint]
     if connect is not None:
         command += ["--connect", connect]
     with open(log, "w") as sink:
         process = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
     worker = WorkerProcess(process, endpoint, log)
     deadline = time.monotonic() + START_TIMEOUT
+    if probe is None:
+        probe = session_config([endpoint if listen else str(connect)])
     try:
-        with zenoh.open(session_config([endpoint])) as session:
+        with zenoh.open(probe) as session:
             while time.monotonic() < deadline:
                 if process.poll() is not None:
                     raise RuntimeError(
                         f"qpik serve exited {process.returncode}: {worker.log_text()}"
                     )
+                started = worker.log_text()
                 tokens = [
-                    str(reply.ok.key_expr)
+                    str(reply.ok.key_expr).rsplit("/", 1)[1]
                     for reply in session.liveliness().get(f"{prefix}/@workers/*", timeout=1.0)
                     if reply.ok is not None
                 ]
-                if tokens:
-                    worker.zid = tokens[0].rsplit("/", 1)[1]
+                # Other workers may share the network: this one's zid is in its start-up line.
+                mine = [zid for zid in tokens if f"qpik worker {zid} listening" in started]
+                if mine:
+                    worker.zid = mine[0]
                     return worker
                 time.sleep(0.1)
         raise RuntimeError(f"qpik serve not ready after {START_TIMEOUT} s: {worker.log_text()}")
@@ -87,3 +114,50 @@ def stop_worker(worker: WorkerProcess) -> int:
             worker.process.kill()
             worker.process.wait()
     return worker.process.returncode
+
+
+def kill(process: subprocess.Popen) -> None:
+    """SIGKILL ``process`` (if it still runs) and reap it."""
+    if process.poll() is None:
+        process.kill()
+    process.wait()
+
+
+@dataclass
+class RouterProcess:
+    process: subprocess.Popen
+    endpoint: str
+    log: Path
+
+    def log_text(self) -> str:
+        return self.log.read_text()
+
+
+def start_router(tmp: Path, *args: str, endpoint: str | None = None) -> RouterProcess:
+    """Start ``qpik router`` on ``endpoint`` (default: a free port); return once it listens."""
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    log = tmp / f"router-{endpoint.rsplit(':', 1)[1]}-{time.monotonic_ns()}.log"
+    with open(log, "w") as sink:
+        process = subprocess.Popen(
+            [str(QPIK), "router", "--listen", endpoint, *args],
+            stdout=sink,
+            stderr=subprocess.STDOUT,
+        )
+    router = RouterProcess(process, endpoint, log)
+    deadline = time.monotonic() + START_TIMEOUT
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"qpik router exited {process.returncode}: {router.log_text()}")
+        if "zenoh router" in router.log_text():
+            return router
+        time.sleep(0.05)
+    kill(process)
+    raise RuntimeError(f"qpik router not ready after {START_TIMEOUT} s: {router.log_text()}")
+
+
+def rss_bytes(pid: int) -> int:
+    """Resident set size of a process [bytes], from ``/proc/<pid>/status`` (Linux)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise RuntimeError(f"no VmRSS for process {pid}")

@@ -188,3 +188,31 @@ def test_problem_copy_owns_its_arrays(rng):
     assert copy.lower[1] != problem.lower[1]
     x = rng.normal(size=7)
     assert copy.objective(x) == pytest.approx(0.5 * x @ copy.H @ x + copy.c @ x)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_the_lean_box_path_gives_the_same_answer_as_solve(name, rng):
+    backend = make_backend(name)
+    lean = make_backend(name)
+    for _ in range(4):  # a warm workspace too, from the second problem on
+        problem = random_problem(rng, rows=0)
+        reference = backend.solve(problem)
+        assert problem.lower is not None and problem.upper is not None
+        x, status, _ = lean.solve_box(problem.H, problem.c, problem.lower, problem.upper)
+        assert reference.x is not None and x is not None, status
+        np.testing.assert_allclose(x, reference.x, atol=max(backend.tolerance, 1e-6) * 10)
+        assert kkt_residual(problem, x) <= 1e-5
+
+
+@pytest.mark.parametrize("name", DIRECT)
+def test_the_lean_box_path_reports_an_infeasible_box(name, rng):
+    backend = make_backend(name)
+    problem = random_problem(rng, rows=0)
+    assert problem.lower is not None and problem.upper is not None
+    for _ in range(2):  # cold, then on the warm workspace of the feasible problem
+        lower = problem.lower.copy()
+        lower[1] = 1.0  # above its upper bound (< 0.2)
+        x, status, _ = backend.solve_box(problem.H, problem.c, lower, problem.upper)
+        assert x is None and status
+        x, _, _ = backend.solve_box(problem.H, problem.c, problem.lower, problem.upper)
+        assert x is not None and kkt_residual(problem, x) <= 1e-5

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from qpik.robots import InvalidInput, Robot, UnknownFrame
+from qpik.robots import InvalidInput, PinocchioRobot, Robot, UnknownFrame
 from qpik.solvers import IKSolution, UnknownSolver, pose_error, solve_ik
+from qpik.solvers.position_ik import _wrap
 
 TOLERANCE = 1e-5
 TARGETS = 15
@@ -102,3 +103,56 @@ def test_same_seed_same_answer(ur5, rng):
     second = solve_ik(ur5, target, rng=7, timeout_ms=BUDGET_MS)
     np.testing.assert_array_equal(first.q, second.q)
     assert first.iterations == second.iterations
+
+
+class RecordingRobot(PinocchioRobot):
+    """The same model, recording every configuration the solver evaluates (a test spy)."""
+
+    def __init__(self, source: PinocchioRobot) -> None:
+        super().__init__(
+            source.model, name=source.name, tip_frame=source.tip_frame, base_frame=source.base_frame
+        )
+        self.seen: list[np.ndarray] = []
+
+    def unchecked_jacobian_and_pose(self, q, frame_id, reference):
+        self.seen.append(np.array(q))
+        return super().unchecked_jacobian_and_pose(q, frame_id, reference)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_every_iterate_lies_within_the_limits(name, panda, ur5, rng):
+    recording = RecordingRobot(panda if name == "panda" else ur5)
+    for _ in range(10):
+        target = recording.fk(recording.random(rng))
+        solution = solve_ik(recording, target, timeout_ms=BUDGET_MS, rng=rng)
+        assert solution.success
+    seen = np.array(recording.seen)
+    assert len(seen) > 50
+    assert np.all(seen >= recording.lower) and np.all(seen <= recording.upper)
+
+
+def test_a_full_turn_joint_is_wrapped_rather_than_clamped(ur5):
+    # The seed has the shoulder a hair below +2 pi; the target needs it 0.4 rad further on,
+    # past the limit: the same pose as 0.3 rad. A clamped solver must go most of a turn back.
+    recording = RecordingRobot(ur5)
+    seed = np.array([2 * np.pi - 0.1, -1.2, 1.4, -1.0, 1.1, 0.3])
+    beyond = seed.copy()
+    beyond[0] += 0.4
+    target = ur5.fk(beyond - np.array([2 * np.pi, 0, 0, 0, 0, 0]))
+    solution = solve_ik(recording, target, seed=seed, rng=0)
+    assert solution.success and solution.restarts == 0
+    assert solution.q[0] == pytest.approx(0.3, abs=1e-4)  # one turn back, inside the range
+    np.testing.assert_allclose(solution.q[1:], beyond[1:], atol=1e-4)
+    shoulder = np.array(recording.seen)[:, 0]
+    assert shoulder.max() <= ur5.upper[0] and shoulder.min() >= 0.0  # wrapped once, not swept
+
+
+def test_wrap_turns_only_the_wrapped_joints_back_inside():
+    lower = np.array([-2 * np.pi, -1.0, -np.pi])
+    upper = np.array([2 * np.pi, 1.0, np.pi])
+    wrapped = np.array([True, False, True])
+    q_next = np.array([2 * np.pi + 0.2, 1.0 + 1e-12, -np.pi - 0.5])
+    clipped = np.clip(q_next, lower, upper)
+    q = _wrap(q_next, clipped, lower, upper, wrapped)
+    np.testing.assert_allclose(q, [0.2, 1.0, np.pi - 0.5])
+    assert np.all(q >= lower) and np.all(q <= upper)

@@ -426,7 +426,7 @@ def test_ik_equals_the_library(client, session, name, rng):
             {"targets": [{"matrix": np.eye(4).tolist()}] * 20, "timeout_ms": 0.001},
             "timeout",
             "timeout_ms",
-            "timeout_ms: the budget of 0.001 ms ran out after 0 of 20 targets",
+            "timeout_ms: the deadline of 0.001 ms passed before the request started",
         ),
     ],
 )
@@ -455,7 +455,7 @@ def test_client_raises_the_library_classes(client):
     # breaks down on an absurd damping with panda's joint 4 outside its range at q = 0.
     with pytest.raises(NoSolution, match="^daqp found no solution"):
         client.step("panda", np.zeros(7), posture, 0.01, damping=1e200)
-    with pytest.raises(DeadlineExceeded, match="^timeout_ms: the budget of 0.001 ms ran out"):
+    with pytest.raises(DeadlineExceeded, match="^timeout_ms: the deadline of 0.001 ms passed"):
         client.ik_many("ur5", [np.eye(4)] * 10, timeout_ms=0.001)
 
 

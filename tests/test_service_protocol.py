@@ -412,7 +412,7 @@ def step_body(robot, q, **extra) -> dict:
             {"tasks": []},
             "invalid_request",
             "tasks",
-            "tasks: expected a non-empty list of task objects",
+            "tasks: expected a list of 1 to 64 task objects",
         ),
         (
             {"tasks": [{"type": "orbit"}]},
@@ -608,7 +608,7 @@ def test_step_equals_the_library_and_matches_its_schema(dispatcher, panda, rng):
             {"target": {"matrix": np.eye(4).tolist()}, "timeout_ms": -1},
             "invalid_request",
             "timeout_ms",
-            "timeout_ms: expected a finite number > 0",
+            "timeout_ms: expected a number in (0, 60000] [ms], got -1",
         ),
         (
             {"target": {"matrix": np.eye(4).tolist()}, "frame": "hand"},
@@ -626,7 +626,7 @@ def test_step_equals_the_library_and_matches_its_schema(dispatcher, panda, rng):
             {"targets": [{"matrix": np.eye(4).tolist()}] * 50, "timeout_ms": 0.001},
             "timeout",
             "timeout_ms",
-            "timeout_ms: the budget of 0.001 ms ran out after 0 of 50 targets",
+            "timeout_ms: the deadline of 0.001 ms passed before the request started",
         ),
     ],
 )

@@ -128,9 +128,14 @@ def test_manipulability_gradient_matches_finite_differences_of_sqrt_det(robot, r
         expected = np.sqrt(np.linalg.det(J @ J.T)) if robot.dof >= 6 else None
         if expected is not None:
             assert w == pytest.approx(expected, rel=1e-9)
-        # Independent: the closed-form engineer's central differences of prod(sigma).
-        np.testing.assert_allclose(
-            gradient, secondary.manipulability_gradient(robot, q, robot.tip_frame), atol=1e-7
+        # Independent: central differences of prod(sigma) along the manifold.
+        numerical = secondary.manipulability_gradient(
+            robot, q, robot.tip_frame, step=secondary.MANIPULABILITY_STEP
+        )
+        np.testing.assert_allclose(gradient, numerical, atol=1e-7)
+        # and the library's gradient is this very code
+        np.testing.assert_array_equal(
+            gradient, secondary.manipulability_gradient(robot, q, robot.tip_frame)
         )
         error, jacobian = task.compute_error_and_jacobian(Kinematics(robot, q))
         np.testing.assert_allclose(error, [1e3 - w])
