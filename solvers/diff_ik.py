@@ -115,14 +115,11 @@ class DiffIK:
         self._workspace = StepWorkspace(n)
         self._dof = n
         self._shape = (n,)
-        self._outside_bounds = list(
-            zip(
-                (robot.lower - OUTSIDE_TOLERANCE).tolist(),
-                (robot.upper + OUTSIDE_TOLERANCE).tolist(),
-                strict=True,
-            )
-        )
+        self._outside_lower = (robot.lower - OUTSIDE_TOLERANCE).tolist()
+        self._outside_upper = (robot.upper + OUTSIDE_TOLERANCE).tolist()
+        self._joints = range(n)
         self._checked_tasks: list[Task] = []
+        self._frame_ids: dict[str, int] = {}  # each task frame's id, looked up once
 
     def __repr__(self) -> str:
         return (
@@ -295,7 +292,7 @@ class DiffIK:
             if velocity_previous is None
             else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
         )
-        kinematics = Kinematics(robot, q)
+        kinematics = Kinematics(robot, q, self._frame_ids)
         dof = self._dof
         evaluated, rows = _evaluate_all(tasks, kinematics, dof)
         layout = self._workspace.stack(evaluated, rows, tuple([task.priority for task in tasks]))
@@ -354,7 +351,7 @@ class DiffIK:
         else:
             boxes = tuple([limit.compute_bounds(q, dt, velocity_previous) for limit in limits])
             lower, upper = boxes[0]
-            for box in boxes[1:]:
+            for box in boxes[1:]:  # the default pair: one pass
                 lower = np.maximum(lower, box.lower)
                 upper = np.minimum(upper, box.upper)
         relaxed: tuple[RelaxedLimit, ...] = ()
@@ -416,7 +413,9 @@ class DiffIK:
             values = q.tolist()
         outside = [
             i
-            for i, (x, (lo, hi)) in enumerate(zip(values, self._outside_bounds, strict=True))
+            for i, x, lo, hi in zip(
+                self._joints, values, self._outside_lower, self._outside_upper, strict=True
+            )
             if not lo <= x <= hi
         ]
         if not outside:
@@ -460,16 +459,15 @@ def _evaluate_all(
 
     Input errors are renamed ``tasks[i].field``.
     """
-    try:
-        evaluated = tuple(
-            [EvaluatedTask(task, *task.compute_error_and_jacobian(kinematics)) for task in tasks]
-        )
-    except (UnknownFrame, InvalidInput):
-        for index, task in enumerate(tasks):  # again, one by one, to name the task
-            _evaluate(task, kinematics, index, dof)
-        raise
+    evaluated = []
     rows = []
-    for index, (task, error, jacobian) in enumerate(evaluated):
+    for index, task in enumerate(tasks):
+        try:
+            error, jacobian = task.compute_error_and_jacobian(kinematics)
+        except UnknownFrame as exc:
+            raise UnknownFrame(exc.name, exc.robot, field=f"tasks[{index}].{exc.field}") from exc
+        except InvalidInput as exc:
+            raise InvalidInput(f"tasks[{index}].{exc.field}", exc.expected, exc.got) from exc
         k = error.shape[0]
         if error.ndim != 1 or jacobian.shape != (k, dof):
             raise InvalidInput(
@@ -482,16 +480,6 @@ def _evaluate_all(
             raise InvalidInput(
                 f"tasks[{index}].cost", f"one float or {k}", f"{cost.shape[0]} floats"
             )
+        evaluated.append(EvaluatedTask(task, error, jacobian))
         rows.append(k)
-    return evaluated, tuple(rows)
-
-
-def _evaluate(task: Task, kinematics: Kinematics, index: int, dof: int) -> EvaluatedTask:
-    """Return the task's error and Jacobian, input errors renamed ``tasks[index].field``."""
-    try:
-        error, jacobian = task.compute_error_and_jacobian(kinematics)
-    except UnknownFrame as exc:
-        raise UnknownFrame(exc.name, exc.robot, field=f"tasks[{index}].{exc.field}") from exc
-    except InvalidInput as exc:
-        raise InvalidInput(f"tasks[{index}].{exc.field}", exc.expected, exc.got) from exc
-    return EvaluatedTask(task, error, jacobian)
+    return tuple(evaluated), tuple(rows)

@@ -20,13 +20,19 @@ class Kinematics:
     Attributes:
         robot: The robot (its workspace is used; one thread per robot).
         q: The validated configuration (dof,) [rad or m].
+        frame_ids: Frame name -> the robot's frame id, filled as frames are asked
+            for; a caller that steps the same robot many times (``DiffIK``) passes
+            its own dict, so each name is looked up once, not once per step.
     """
 
-    __slots__ = ("_frames", "q", "robot")
+    __slots__ = ("_frames", "frame_ids", "q", "robot")
 
-    def __init__(self, robot: Robot, q: np.ndarray) -> None:
+    def __init__(
+        self, robot: Robot, q: np.ndarray, frame_ids: dict[str, int] | None = None
+    ) -> None:
         self.robot = robot
         self.q = q
+        self.frame_ids: dict[str, int] = {} if frame_ids is None else frame_ids
         self._frames: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def frame(self, name: str, field: str = "frame") -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +47,9 @@ class Kinematics:
         """
         cached = self._frames.get(name)
         if cached is None:
-            frame_id = self.robot.frame_id(name, field=field)
+            frame_id = self.frame_ids.get(name)
+            if frame_id is None:
+                frame_id = self.frame_ids[name] = self.robot.frame_id(name, field=field)
             cached = self.robot.unchecked_jacobian_and_pose(self.q, frame_id, _WORLD_ALIGNED)
             self._frames[name] = cached
         return cached

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from qpik.robots import Robot, analyze
+from qpik.robots import InvalidInput, Robot, analyze
 from qpik.solvers import (
     DiffIK,
     FrameTask,
@@ -143,3 +143,25 @@ def test_the_singularity_report_is_the_analysis_of_the_primary_jacobian(robot, r
     assert report.manipulability == pytest.approx(analysis.manipulability, rel=1e-10)
     assert report.sigma_min == pytest.approx(analysis.sigma_min, rel=1e-10, abs=1e-14)
     assert report.condition_number == pytest.approx(analysis.condition_number, rel=1e-9)
+
+
+class _ShortPosture(PostureTask):
+    """Overrides the computation, so its output is checked again (one row too few)."""
+
+    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
+        return super().compute_error(kinematics)[:-1]
+
+
+def test_outputs_are_checked_unless_the_task_checks_its_own(panda):
+    assert PostureTask.checks_own_output and FrameTask.checks_own_output
+    assert not _ShortPosture.checks_own_output  # it overrides compute_error
+    ik = DiffIK(panda)
+    q = panda.middle()
+    with pytest.raises(InvalidInput) as info:
+        ik.step(q, [FrameTask(panda.tip_frame, np.eye(4)), _ShortPosture(q)], DT)
+    assert info.value.field == "tasks[1]"
+    assert "an error (k,) and a Jacobian (k, 7)" in info.value.message
+    with pytest.raises(InvalidInput) as info:
+        ik.step(q, [JointLimitTask(cost=np.ones(3))], DT)
+    assert info.value.field == "tasks[0].cost"
+    assert "one float or 7" in info.value.message

@@ -41,14 +41,12 @@ def rotation_error_and_jacobian(
     ``R_t (R + dR)^T = E exp(-[w]x)`` for ``E = R_t R^T``, so
     ``log3(E exp(-w)) ~= log3(E) - Jlog3(E) w``: the rotation error falls by
     ``Jlog3(E) J_w dq``, Pinocchio's ``Jlog3`` being the derivative of ``log3``
-    under a right perturbation. ``jacobian_out`` must not overlap ``jacobian_angular``.
+    under a right perturbation. ``jacobian_out`` must be C-contiguous (rows of a
+    C-ordered array) and not overlap ``jacobian_angular``.
     """
     E = np.dot(rotation_target, rotation.T)  # np.dot: less call overhead than @ on 3x3
     error_out[:] = pin.log3(E)
-    if jacobian_out.flags.c_contiguous:
-        np.dot(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
-    else:
-        np.matmul(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
+    np.dot(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
 
 
 class FrameTask(Task):
@@ -74,6 +72,7 @@ class FrameTask(Task):
     """
 
     kind = "frame"
+    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
         self,

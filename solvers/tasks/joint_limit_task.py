@@ -38,6 +38,7 @@ class JointLimitTask(Task):
     """
 
     kind = "joint_limit"
+    checks_own_output = True  # n rows: the cost's length checked here
 
     def __init__(
         self,
@@ -61,6 +62,7 @@ class JointLimitTask(Task):
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return the distance back to the band edge for joints inside a band, else 0."""
+        self.check_cost_size(kinematics.q.shape[0])
         lower, upper = self._band(kinematics)
         q = kinematics.q
         return np.where(q > upper, upper - q, np.where(q < lower, lower - q, 0.0))

@@ -43,6 +43,7 @@ class ManipulabilityTask(Task):
     """
 
     kind = "manipulability"
+    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
         self,

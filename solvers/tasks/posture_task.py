@@ -44,6 +44,7 @@ class PostureTask(Task):
     """
 
     kind = "posture"
+    checks_own_output = True  # n rows: the target's and the cost's length checked here
 
     def __init__(
         self,
@@ -66,6 +67,7 @@ class PostureTask(Task):
         dof = kinematics.q.shape[0]
         if self.target.shape[0] != dof:
             raise InvalidInput("target", f"{dof} finite floats", f"{self.target.shape[0]} floats")
+        self.check_cost_size(dof)
         return self.target - kinematics.q
 
     def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:

@@ -40,6 +40,7 @@ class RelativeFrameTask(Task):
     """
 
     kind = "relative_frame"
+    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
         self,

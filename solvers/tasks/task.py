@@ -65,6 +65,22 @@ class Task(abc.ABC):
 
     kind: str = "task"
 
+    #: Whether the task's :meth:`compute_error_and_jacobian` is known to return an
+    #: error (k,) and a Jacobian (k, n) that match its costs (the built-in tasks,
+    #: which check their own inputs): ``DiffIK`` then does not re-check the shapes
+    #: at every step. A subclass that overrides the computation is checked again,
+    #: unless its own class body sets this.
+    checks_own_output: bool = False
+
+    _COMPUTATIONS = ("compute_error", "compute_jacobian", "compute_error_and_jacobian")
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "checks_own_output" not in vars(cls) and any(
+            name in vars(cls) for name in Task._COMPUTATIONS
+        ):
+            cls.checks_own_output = False
+
     def __init__(self, cost: np.ndarray, *, gain: Any, priority: Any, name: Any) -> None:
         self._cost = cost
         self._gain = as_gain(gain)
@@ -123,6 +139,12 @@ class Task(abc.ABC):
     def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(e, J)``; the solvers call this once per task and step."""
         return self.compute_error(kinematics), self.compute_jacobian(kinematics)
+
+    def check_cost_size(self, dimension: int) -> None:
+        """Raise :class:`InvalidInput` (field ``cost``) unless the cost fits ``dimension`` rows."""
+        cost = self._cost
+        if cost.ndim and cost.shape[0] != dimension:
+            raise InvalidInput("cost", f"one float or {dimension}", f"{cost.shape[0]} floats")
 
     def weights(self, dimension: int) -> np.ndarray:
         """Return ``diag(W)`` as a vector of the error's ``dimension``."""
