@@ -1,6 +1,7 @@
 """The zenoh service: protocol, worker, client and command line."""
 
 from .client import Client
+from .discovery import WorkerDirectory
 from .dispatcher import Dispatcher, Reply
 from .replies import IkReply, JacobianReply, PinvReply, StepReply
 from .worker import Worker
@@ -14,4 +15,5 @@ __all__ = [
     "Reply",
     "StepReply",
     "Worker",
+    "WorkerDirectory",
 ]

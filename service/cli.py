@@ -5,7 +5,8 @@
     qpik serve [--robot NAME | PATH.urdf:TIP_FRAME | PATH.xml:TIP_FRAME]...
                [--mode peer|client|router]
                [--listen ENDPOINT]... [--connect ENDPOINT]... [--config FILE.json5]
-               [--prefix qpik] [--debug-fault] [--log-level INFO]
+               [--prefix qpik] [--max-payload BYTES] [--debug-fault] [--log-level INFO]
+    qpik router [--listen ENDPOINT]... [--connect ENDPOINT]... [--config FILE.json5]
     qpik robots
     qpik info ROBOT
     qpik fk ROBOT --q Q1 Q2 ... [--frame FRAME]...
@@ -33,10 +34,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from qpik.robots import Robot, available, load, load_mjcf, load_urdf
 from qpik.robots.errors import InvalidInput, QpikError
 
-from .config import DEFAULT_PREFIX, MODES, build_config
+from .config import DEFAULT_PREFIX, MODES, ROUTER_CONFIG, build_config, listen_endpoints
+from .protocol import MAX_PAYLOAD_BYTES
 from .worker import Worker
 
 logger = logging.getLogger(__name__)
@@ -104,11 +107,33 @@ def _parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: qpik)")
     serve.add_argument(
+        "--max-payload",
+        type=int,
+        default=MAX_PAYLOAD_BYTES,
+        metavar="BYTES",
+        help=f"largest request payload read (default: {MAX_PAYLOAD_BYTES}, 1 MiB)",
+    )
+    serve.add_argument(
         "--debug-fault",
         action="store_true",
         help="also serve <prefix>/<robot>/fault, whose handler raises (tests the internal path)",
     )
     serve.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
+
+    router = commands.add_parser(
+        "router", help="run a zenoh router (no robots) until SIGINT or SIGTERM"
+    )
+    router.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="repeatable; default tcp/127.0.0.1:7447",
+    )
+    router.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
+    router.add_argument(
+        "--config", metavar="FILE.json5", help="zenoh config file (instead of the embedded default)"
+    )
+    router.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
 
     def query(name: str, help_text: str) -> argparse.ArgumentParser:
         sub = commands.add_parser(name, help=help_text)
@@ -158,6 +183,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "serve":
         return _serve(args)
+    if args.command == "router":
+        return _router(args)
     try:
         path, body = _request(args)
     except QpikError as exc:
@@ -252,20 +279,16 @@ def _target(values: list[str]) -> Any:
     return {"position": numbers[:3], "orientation": {"w": w, "x": x, "y": y, "z": z}}
 
 
-def _serve(args: argparse.Namespace) -> int:
+def _logging(level: str) -> None:
     logging.basicConfig(
-        level=args.log_level.upper(),
+        level=level.upper(),
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    try:
-        robots = [load_robot(spec) for spec in (args.robot or DEFAULT_ROBOTS)]
-        config = build_config(
-            config_file=args.config, mode=args.mode, listen=args.listen, connect=args.connect
-        )
-        worker = Worker(robots, config, prefix=args.prefix, debug_fault=args.debug_fault)
-    except QpikError as exc:
-        return _fail("serve", exc)
+
+
+def _stop_on_signals() -> threading.Event:
+    """Return an event that SIGINT or SIGTERM sets (logged once)."""
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -274,6 +297,58 @@ def _serve(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
+def _router(args: argparse.Namespace) -> int:
+    """Run a zenoh router: the embedded router default, or ``--config``, then the overrides."""
+    _logging(args.log_level)
+    try:
+        config = build_config(
+            config_file=args.config,
+            mode="router",
+            listen=args.listen,
+            connect=args.connect,
+            default=ROUTER_CONFIG,
+        )
+    except QpikError as exc:
+        return _fail("router", exc)
+    stop = _stop_on_signals()
+    try:
+        session = zenoh.open(config)
+    except Exception as exc:  # zenoh reports e.g. an endpoint in use as a ZError
+        print(f"qpik router: cannot start the zenoh session: {exc}", file=sys.stderr)
+        return 1
+    try:
+        logger.info(
+            "zenoh router %s listening on %s",
+            session.zid(),
+            ", ".join(listen_endpoints(config)) or "no endpoint",
+        )
+        stop.wait()
+    finally:
+        session.close()
+        logger.info("zenoh router stopped")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    _logging(args.log_level)
+    try:
+        robots = [load_robot(spec) for spec in (args.robot or DEFAULT_ROBOTS)]
+        config = build_config(
+            config_file=args.config, mode=args.mode, listen=args.listen, connect=args.connect
+        )
+        worker = Worker(
+            robots,
+            config,
+            prefix=args.prefix,
+            debug_fault=args.debug_fault,
+            max_payload=args.max_payload,
+        )
+    except QpikError as exc:
+        return _fail("serve", exc)
+    stop = _stop_on_signals()
     try:
         worker.open()
     except Exception as exc:  # zenoh reports e.g. an endpoint in use as a ZError

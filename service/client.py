@@ -1,12 +1,26 @@
 """``Client``: the qpik service from Python, with numpy arrays in and out.
 
-One zenoh session per client and one declared querier per key, reused, each
-with the client's timeout, the default ``BEST_MATCHING`` target (one worker
-answers a query for a served robot) and no consolidation (the first reply is
-handed over the moment it arrives). An error reply is raised as the library
+One zenoh session per client. An error reply is raised as the library
 exception of its code (:data:`qpik.service.protocol.ERROR_CLASSES`), so code
 that catches ``qpik.robots.InvalidInput`` or ``qpik.solvers.NoSolution``
 works the same against the library and against the network.
+
+Workers, retries, spreading. The client follows the workers' liveliness
+tokens (:class:`~qpik.service.discovery.WorkerDirectory`). A request for a
+robot goes to the live worker serving it with the fewest of this client's
+requests in flight, on that worker's own key
+(``<prefix>/<robot>/<endpoint>/<zid>``), so the client's load spreads over the
+workers. An *attempt* fails when the worker's token vanishes or zenoh closes
+the query without a reply (the worker died or left), or when no reply comes
+within the request's own deadline plus ``attempt_margin`` (the worker hangs or
+is overloaded); the client then sends the same request to another worker
+(every request is idempotent: it reads nothing a previous request left
+behind), until one answers or ``timeout`` runs out, when it raises
+:class:`~qpik.solvers.DeadlineExceeded`. The caller sees exactly one reply, or
+one exception, per call. A reply from a worker, error or not, is never retried.
+Until it knows a worker for the robot (just after opening, or for a robot no
+worker serves), the client sends on the shared key ``<prefix>/<robot>/<endpoint>``
+with zenoh's ``BEST_MATCHING`` target, once zenoh knows a queryable for it.
 
 A client is safe to share between threads.
 """
@@ -15,6 +29,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -30,15 +45,25 @@ from qpik.solvers.errors import DeadlineExceeded
 from . import protocol
 from .codec import decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config
+from .discovery import WorkerDirectory
+from .ik_request import default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
 
 logger = logging.getLogger(__name__)
 
-#: Default time a query waits for its reply [s].
+#: Default time one call may take, all attempts included [s].
 DEFAULT_TIMEOUT = 10.0
+
+#: Default time an attempt waits past the request's own deadline before another is tried [s].
+DEFAULT_ATTEMPT_MARGIN = 0.5
 
 #: How often a query waits for a worker to become known [s] (only while none is).
 MATCHING_POLL = 0.002
+
+#: Pause before trying again the workers that all failed once already [s]; it doubles
+#: each round, up to ``MAX_RETRY_PAUSE``.
+RETRY_PAUSE = 0.05
+MAX_RETRY_PAUSE = 0.5
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -51,11 +76,19 @@ class Client:
         config: A ``zenoh.Config`` or a zenoh JSON5 config file instead of the
             default (peer mode, multicast scouting off); ``connect`` still
             overrides its connect endpoints.
-        timeout: How long each query waits for its reply [s].
+        timeout: How long one call may take, retries included [s].
         prefix: The workers' key prefix (default ``"qpik"``).
+        attempt_margin: How long an attempt waits past the request's deadline
+            (its ``timeout_ms``, else the worker's default) before the client
+            tries another worker [s].
+        deadline_ms: ``timeout_ms`` put in every request that has none [ms]
+            (None: the worker's default, 1000 ms; ``ik`` 5 ms per target).
+        discover: Follow the workers' liveliness tokens and address them one by
+            one (spreading and retries); False sends every request on the shared
+            key, to the worker zenoh picks.
 
     Raises:
-        InvalidInput: A malformed endpoint or config.
+        InvalidInput: A malformed endpoint, config or setting.
     """
 
     def __init__(
@@ -64,12 +97,21 @@ class Client:
         config: zenoh.Config | str | Path | None = None,
         timeout: float = DEFAULT_TIMEOUT,
         prefix: str = DEFAULT_PREFIX,
+        *,
+        attempt_margin: float = DEFAULT_ATTEMPT_MARGIN,
+        deadline_ms: float | None = None,
+        discover: bool = True,
     ) -> None:
-        self.timeout = float(timeout)
+        self.timeout = _seconds(timeout, "timeout")
+        self.attempt_margin = _seconds(attempt_margin, "attempt_margin")
+        if deadline_ms is not None:
+            protocol.request_timeout_ms({"timeout_ms": deadline_ms}, 0.0)  # checks it
+        self.deadline_ms = deadline_ms
         self.prefix = prefix
         self._session = zenoh.open(client_config(connect=connect, config=config))
         self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
         self._lock = threading.Lock()
+        self.directory = WorkerDirectory(self._session, prefix) if discover else None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -87,6 +129,8 @@ class Client:
     def close(self) -> None:
         """Undeclare the queriers and close the session (idempotent)."""
         with self._lock:
+            if self.directory is not None:
+                self.directory.close()
             for querier in self._queriers.values():
                 querier.undeclare()
             self._queriers.clear()
@@ -112,6 +156,9 @@ class Client:
     def request(self, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
         """Send one request and return its reply body, as the protocol defines them.
 
+        Retries on another worker as the module docstring says; the reply is the
+        first one any worker sends.
+
         Args:
             path: Key under the prefix: ``"robots"`` or ``"<robot>/<endpoint>"``.
             body: Request body (JSON-ready, numpy arrays allowed); None sends no payload.
@@ -121,31 +168,92 @@ class Client:
             DeadlineExceeded: No reply within the timeout.
         """
         key = f"{self.prefix}/{path}"
+        if self.deadline_ms is not None and (body is None or "timeout_ms" not in body):
+            body = {**(body or {}), "timeout_ms": self.deadline_ms}
         payload = _payload(body)
-        querier = self._ready(key)
-        for reply in querier.get(payload=payload, encoding=JSON):
-            return _body(reply, key)
+        robot, _, endpoint = path.partition("/")
+        wait = self.attempt_margin + _budget_ms(endpoint, body) * 1e-3
+        deadline = time.monotonic() + self.timeout
+        directory = self.directory if endpoint else None
+        failed: list[str] = []
+        warned: set[str] = set()
+        pause = RETRY_PAUSE
+        attempts = 0
+        while True:
+            zid = None if directory is None else directory.choose(robot, failed)
+            if zid is None and failed and directory is not None:
+                # Every worker known to serve the robot failed once: pause, then try them
+                # again (a worker may be back, or the network), pausing longer each round.
+                directory.wait(min(pause, max(deadline - time.monotonic(), 0.0)))
+                pause = min(2.0 * pause, MAX_RETRY_PAUSE)
+                failed.clear()
+                zid = directory.choose(robot)
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                break
+            attempts += 1
+            if zid is None or directory is None:
+                reply = self._attempt(self._ready(key, deadline=deadline), payload, min(wait, left))
+            else:
+                with directory.in_flight(zid):
+                    worker_key = protocol.worker_key(self.prefix, robot, endpoint, zid)
+                    reply = self._attempt(worker_key, payload, min(wait, left))
+            if reply is not None:
+                return _body(reply, key)
+            if zid is None:
+                # The shared key got no reply (its worker went away): pause, try again.
+                time.sleep(min(pause, max(deadline - time.monotonic(), 0.0)))
+                pause = min(2.0 * pause, MAX_RETRY_PAUSE)
+                continue
+            failed.append(zid)
+            if zid not in warned:  # once per worker and call: a denied key fails every time
+                warned.add(zid)
+                logger.warning("%s: worker %s gave no reply (attempt %d)", key, zid, attempts)
         raise DeadlineExceeded(
-            f"{key}: no worker replied (none reachable serves it, "
-            f"or none answered within {self.timeout:g} s)"
+            f"{key}: no worker replied within {self.timeout:g} s "
+            f"({attempts} attempt{'s' * (attempts != 1)})"
         )
 
-    def _ready(self, key: str, every_worker: bool = False) -> zenoh.Querier:
-        """Return the querier of ``key`` once this session knows a queryable for it.
+    def _attempt(self, key: str, payload: bytes | None, wait: float) -> zenoh.Reply | None:
+        """Send once on ``key``; return the first reply, or None if none came within ``wait``.
+
+        None also when zenoh ends the query without a reply: nothing serves the key
+        (any more), or the worker's transport closed while it was computing.
+        """
+        replies = self._session.get(
+            key,
+            payload=payload,
+            encoding=JSON,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=wait,
+        )
+        for reply in replies:
+            if reply.ok is None and _is_zenoh_error(reply):
+                return None  # zenoh's own "Timeout": no worker answered in time
+            return reply
+        return None
+
+    def _ready(self, key: str, every_worker: bool = False, deadline: float | None = None) -> str:
+        """Return ``key`` once this session knows a queryable for it.
 
         A session that has just opened, or a worker that has just started, may
         not have exchanged declarations yet; a query sent then finds no route
-        and ends at once without a reply. So wait, at most the timeout, for
-        zenoh's matching status (one cheap check when a worker is known).
+        and ends at once without a reply. So wait, until ``deadline`` (default:
+        the timeout from now), for zenoh's matching status of a querier on the
+        key (one cheap check when a worker is known).
+
+        Raises:
+            DeadlineExceeded: Still no queryable at the deadline.
         """
         querier = self._querier(key, every_worker)
         if _matching(querier):
-            return querier
-        deadline = time.monotonic() + self.timeout
+            return key
+        if deadline is None:
+            deadline = time.monotonic() + self.timeout
         while time.monotonic() < deadline:
             time.sleep(MATCHING_POLL)
             if _matching(querier):
-                return querier
+                return key
         raise DeadlineExceeded(
             f"{key}: no worker serves it (no matching queryable within {self.timeout:g} s)"
         )
@@ -160,7 +268,8 @@ class Client:
         """
         key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
         merged: dict[str, dict[str, Any]] = {}
-        for reply in self._ready(key, every_worker=True).get():
+        self._ready(key, every_worker=True)
+        for reply in self._querier(key, every_worker=True).get():
             for info in _body(reply, key).get("robots", []):
                 merged.setdefault(info["name"], info)
         return [merged[name] for name in sorted(merged)]
@@ -315,6 +424,34 @@ class Client:
             none_to_inf([j["upper"] for j in joints], 1.0),
             none_to_inf([j["max_velocity"] for j in joints], 1.0),
         )
+
+
+def _seconds(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InvalidInput(field, "a number of seconds > 0", repr(value))
+    number = float(value)
+    if not (number > 0.0 and math.isfinite(number)):
+        raise InvalidInput(field, "a finite number of seconds > 0", repr(value))
+    return number
+
+
+def _budget_ms(endpoint: str, body: dict[str, Any] | None) -> float:
+    """The deadline [ms] the worker gives a request: its ``timeout_ms`` or the default."""
+    given = None if body is None else body.get("timeout_ms")
+    if isinstance(given, (int, float)) and not isinstance(given, bool) and given > 0:
+        return min(float(given), protocol.MAX_TIMEOUT_MS)
+    if endpoint == "ik" and body is not None:
+        return default_timeout_ms(body)
+    return protocol.DEFAULT_TIMEOUT_MS
+
+
+def _is_zenoh_error(reply: zenoh.Reply) -> bool:
+    """Whether an error reply is zenoh's own (plain text, e.g. ``Timeout``), not a worker's."""
+    error = reply.err
+    if error is None:
+        return False
+    payload = error.payload.to_bytes()
+    return not payload.startswith(b"{")
 
 
 def _matching(querier: zenoh.Querier) -> bool:

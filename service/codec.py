@@ -5,7 +5,10 @@ A pose on the wire is ``{"position": [x, y, z], "orientation": {"w", "x", "y", "
 base frame [m]. JSON has no infinity and no NaN: a quantity that may be
 infinite (a condition number, a missing joint limit) is sent as ``null``, and
 a NaN is never sent (:func:`encode` refuses it, which the worker turns into an
-``internal`` error rather than a silent wrong answer).
+``internal`` error rather than a silent wrong answer). Nor is one accepted:
+:func:`decode` refuses the ``NaN`` and ``Infinity`` literals and any number
+literal that overflows a float64 (``1e400``, an integer of 400 digits), so no
+infinity reaches a handler through a field that forgot to check.
 """
 
 from __future__ import annotations
@@ -24,6 +27,10 @@ QUATERNION_NORM_TOLERANCE = 1e-4
 
 _QUATERNION_KEYS = ("w", "x", "y", "z")
 
+#: Integers beyond this magnitude are not exactly representable as float64 and are
+#: decoded as floats (so that an integer literal of 400 digits is refused like ``1e400``).
+_EXACT_INTEGER = 2**53
+
 
 def encode(body: dict[str, Any]) -> bytes:
     """Return ``body`` as compact UTF-8 JSON.
@@ -34,18 +41,38 @@ def encode(body: dict[str, Any]) -> bytes:
     return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
 
 
-def decode(payload: bytes | None, field: str = "request") -> dict[str, Any]:
+def decode(
+    payload: bytes | None, field: str = "request", max_bytes: int | None = None
+) -> dict[str, Any]:
     """Return the JSON object in ``payload`` (an empty payload is ``{}``).
 
+    Args:
+        payload: UTF-8 JSON text.
+        field: Name used in error messages.
+        max_bytes: Largest accepted payload [bytes] (None: no cap); checked before parsing.
+
     Raises:
-        InvalidInput: Not UTF-8 JSON, not an object, or a NaN / Infinity literal.
+        InvalidInput: Over ``max_bytes``, not UTF-8 JSON, not an object, nested
+            deeper than Python's recursion limit, a NaN / Infinity literal, or a
+            number that overflows a float64.
     """
     if not payload:
         return {}
+    if max_bytes is not None and len(payload) > max_bytes:
+        raise InvalidInput(
+            field, f"a payload of at most {max_bytes} bytes", f"{len(payload)} bytes"
+        )
     try:
-        value = json.loads(payload, parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        value = json.loads(
+            payload,
+            parse_constant=_reject_constant,
+            parse_float=_finite_float,
+            parse_int=_integer,
+        )
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError, OverflowError) as exc:
         raise InvalidInput(field, "a UTF-8 JSON object", f"invalid JSON ({exc})") from exc
+    except RecursionError as exc:
+        raise InvalidInput(field, "a UTF-8 JSON object", "JSON nested too deeply") from exc
     if not isinstance(value, dict):
         raise InvalidInput(field, "a JSON object", type(value).__name__)
     return value
@@ -53,6 +80,50 @@ def decode(payload: bytes | None, field: str = "request") -> dict[str, Any]:
 
 def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not JSON")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value - value != 0.0:  # inf - inf is nan; cheaper than math.isfinite on the hot path
+        raise ValueError(f"{text[:32]} overflows a float64")
+    return value
+
+
+def _integer(text: str) -> int | float:
+    value = int(text)
+    if -_EXACT_INTEGER <= value <= _EXACT_INTEGER:
+        return value
+    try:
+        return float(value)
+    except OverflowError as exc:
+        raise ValueError(f"an integer of {len(text)} digits overflows a float64") from exc
+
+
+def check_numbers(value: Any, field: str) -> Any:
+    """Return ``value`` unless it is, or holds at any depth of lists, a boolean or a string.
+
+    JSON has a number type and the protocol's numeric fields take only it; numpy
+    would read ``true`` as 1.0 and ``"0.5"`` as 0.5 and so let a wrongly typed
+    request through. Everything else (shapes, finiteness, ``null``, objects) is
+    left to the field's own check, which names what it expected.
+
+    Raises:
+        InvalidInput: Naming the entry, e.g. ``q[3]``, and its JSON type.
+    """
+    kind = type(value)
+    if kind is float or kind is int:
+        return value
+    if kind is list:
+        for index, item in enumerate(value):
+            if type(item) is not float and type(item) is not int:
+                check_numbers(item, f"{field}[{index}]")
+        return value
+    if kind is bool or kind is str:
+        raise InvalidInput(field, "a number or a list of numbers", _JSON_TYPES[kind])
+    return value
+
+
+_JSON_TYPES = {bool: "a boolean", str: "a string"}
 
 
 def finite_or_none(value: float) -> float | None:
@@ -100,12 +171,15 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
     if "matrix" in value:
         if set(value) != {"matrix"}:
             raise InvalidInput(field, '{"matrix"} alone', f"keys {sorted(value)}")
-        return as_transform(value["matrix"], f"{field}.matrix")
+        matrix = check_numbers(value["matrix"], f"{field}.matrix")
+        return as_transform(matrix, f"{field}.matrix")
     if set(value) != {"position", "orientation"}:
         raise InvalidInput(field, expected, f"keys {sorted(value)}")
     position = (
         _floats(value["position"], 3)
-        or as_vector(value["position"], 3, f"{field}.position").tolist()
+        or as_vector(
+            check_numbers(value["position"], f"{field}.position"), 3, f"{field}.position"
+        ).tolist()
     )
     orientation = value["orientation"]
     if not isinstance(orientation, dict) or set(orientation) != set(_QUATERNION_KEYS):
@@ -115,7 +189,14 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
             f"keys {sorted(orientation)}" if isinstance(orientation, dict) else None,
         )
     values = [orientation[k] for k in _QUATERNION_KEYS]
-    w, x, y, z = _floats(values, 4) or as_vector(values, 4, f"{field}.orientation").tolist()
+    w, x, y, z = (
+        _floats(values, 4)
+        or as_vector(
+            [check_numbers(orientation[k], f"{field}.orientation.{k}") for k in _QUATERNION_KEYS],
+            4,
+            f"{field}.orientation",
+        ).tolist()
+    )
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise InvalidInput(

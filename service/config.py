@@ -11,7 +11,8 @@ A worker's configuration is built in three layers, later ones winning:
    ``zenoh.Config.insert_json5``.
 
 A client's default is the same without listening: peer mode, connected to
-``tcp/127.0.0.1:7447``, multicast scouting off.
+``tcp/127.0.0.1:7447``, multicast scouting off. ``qpik router``'s default is
+:data:`ROUTER_CONFIG`: a zenoh router on the same endpoint, multicast scouting off.
 """
 
 from __future__ import annotations
@@ -36,6 +37,15 @@ MODES = ("peer", "client", "router")
 DEFAULT_CONFIG = f"""{{
   // qpik worker default: a peer on loopback, found only by explicit endpoints.
   mode: "peer",
+  listen: {{ endpoints: ["{DEFAULT_ENDPOINT}"] }},
+  scouting: {{ multicast: {{ enabled: false }} }},
+}}"""
+
+
+#: ``qpik router``'s embedded default zenoh configuration (JSON5).
+ROUTER_CONFIG = f"""{{
+  // qpik router default: a zenoh router on loopback, found only by explicit endpoints.
+  mode: "router",
   listen: {{ endpoints: ["{DEFAULT_ENDPOINT}"] }},
   scouting: {{ multicast: {{ enabled: false }} }},
 }}"""
@@ -118,7 +128,15 @@ def client_config(
 
 
 def listen_endpoints(config: zenoh.Config) -> list[str]:
-    """Return the endpoints a config listens on (for the start-up log line)."""
+    """Return the endpoints a config listens on (for the start-up log line).
+
+    None in client mode: a zenoh client only connects, whatever its config lists.
+    """
+    try:
+        if json.loads(config.get_json("mode")) == "client":
+            return []
+    except Exception:  # no mode set: zenoh's default, peer
+        pass
     try:
         value = json.loads(config.get_json("listen/endpoints"))
     except Exception:  # a config may store listen endpoints per mode, or not at all

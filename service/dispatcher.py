@@ -10,7 +10,13 @@ that do not depend on zenoh:
 * any other exception, in a handler or in encoding its reply, becomes an
   ``internal`` error reply and one ERROR log line with the request id (the
   traceback goes to the DEBUG log); it never propagates to the transport;
-* every error reply is logged once, with the request id, never the payload.
+* every error reply is logged once, with the request id, never the payload
+  (and, at DEBUG level, every other reply too);
+* every request has a deadline, ``timeout_ms`` after it was received (default
+  :data:`~qpik.service.protocol.DEFAULT_TIMEOUT_MS`; ``ik``: 5 ms per target):
+  a request still waiting for its robot when the deadline passes is answered
+  ``timeout`` without being computed, and ``ik`` spends only what is left of it;
+* a payload over the byte cap is refused before it is parsed.
 
 The worker (:mod:`qpik.service.worker`) only moves bytes between zenoh and
 :meth:`Dispatcher.handle`, so the tests can drive the same code in process.
@@ -20,20 +26,27 @@ from __future__ import annotations
 
 import itertools
 import logging
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput, QpikError, UnknownRobot
+from qpik.solvers.errors import DeadlineExceeded
 
 from . import handlers, protocol
 from .codec import decode, encode
+from .ik_request import default_timeout_ms
 from .served_robot import ServedRobot
 
 logger = logging.getLogger(__name__)
 
-Handler = Callable[[ServedRobot, dict[str, Any]], dict[str, Any]]
+#: A handler: the robot, the request body, and its deadline (``time.perf_counter()`` [s]).
+Handler = Callable[[ServedRobot, dict[str, Any], float], dict[str, Any]]
+
+#: Default ``timeout_ms`` of a request by endpoint, from its body (others: the protocol's).
+DEFAULT_TIMEOUTS: dict[str, Callable[[dict[str, Any]], float]] = {"ik": default_timeout_ms}
 
 #: Handlers of the endpoints under ``<prefix>/<robot>/``.
 HANDLERS: dict[str, Handler] = {
@@ -63,13 +76,19 @@ class Dispatcher:
             (off by default; for testing the ``internal`` error path).
         tag: Prefix of the request ids this dispatcher makes up (the worker
             passes its zenoh id), for requests that bring no ``"id"``.
+        max_payload: Largest request payload read [bytes].
 
     Raises:
         InvalidInput: Two robots with one name, or a name that cannot be a key chunk.
     """
 
     def __init__(
-        self, robots: Sequence[Robot], *, debug_fault: bool = False, tag: str = ""
+        self,
+        robots: Sequence[Robot],
+        *,
+        debug_fault: bool = False,
+        tag: str = "",
+        max_payload: int = protocol.MAX_PAYLOAD_BYTES,
     ) -> None:
         self._served: dict[str, ServedRobot] = {}
         for robot in robots:
@@ -82,6 +101,7 @@ class Dispatcher:
             self._handlers[protocol.FAULT_ENDPOINT] = handlers.fault
         self._tag = tag
         self._counter = itertools.count(1)
+        self.max_payload = max_payload
 
     @property
     def robot_names(self) -> tuple[str, ...]:
@@ -121,13 +141,44 @@ class Dispatcher:
                 "ik": {"target": pose, "timeout_ms": 100.0},
             }
             for endpoint, body in requests.items():
-                reply = self._route(name, endpoint, body)
+                reply = self._route(name, endpoint, body, time.perf_counter() + 1.0)
                 logger.debug("warm-up %s/%s: %d fields", name, endpoint, len(reply))
 
-    def handle(self, robot: str | None, endpoint: str, payload: bytes | None) -> Reply:
-        """Answer one request: ``robot`` None for ``<prefix>/robots``."""
+    def handle(
+        self,
+        robot: str | None,
+        endpoint: str,
+        payload: bytes | None,
+        received: float | None = None,
+    ) -> Reply:
+        """Answer one request: ``robot`` None for ``<prefix>/robots``.
+
+        Args:
+            robot: The robot of the key, or None for ``<prefix>/robots``.
+            endpoint: The endpoint of the key.
+            payload: The request body (JSON), or None.
+            received: When the worker received it (``time.perf_counter()`` [s]; default:
+                now): the request's deadline is ``timeout_ms`` after it.
+        """
+        arrived = time.perf_counter() if received is None else received
         key = endpoint if robot is None else f"{robot}/{endpoint}"
-        return self._answer(key, payload, lambda body: self._route(robot, endpoint, body))
+        default = DEFAULT_TIMEOUTS.get(endpoint)
+
+        def compute(body: dict[str, Any]) -> dict[str, Any]:
+            budget = protocol.request_timeout_ms(
+                body, protocol.DEFAULT_TIMEOUT_MS if default is None else default(body)
+            )
+            deadline = arrived + budget * 1e-3
+            now = time.perf_counter()
+            if now >= deadline:
+                raise DeadlineExceeded(
+                    f"timeout_ms: the deadline of {budget:g} ms passed before the request "
+                    f"started ({(now - arrived) * 1e3:.3g} ms after it was received)",
+                    field="timeout_ms",
+                )
+            return self._route(robot, endpoint, body, deadline)
+
+        return self._answer(key, payload, compute)
 
     def handle_other(self, key: str, payload: bytes | None) -> Reply:
         """Answer a request on a key under the prefix that has no handler here.
@@ -138,9 +189,23 @@ class Dispatcher:
         """
         return self._answer(key, payload, lambda body: self._refuse(key))
 
+    def reject(self, key: str, error: QpikError) -> Reply:
+        """Answer a request with ``error`` without reading it (e.g. the worker is overloaded).
+
+        The reply carries an id this dispatcher makes up; the error is logged once.
+        """
+        request = self._new_id()
+        logger.warning("request %s on %s: %s: %s", request, key, error.code, error.message)
+        return Reply(False, encode(protocol.error_body(error, request)))
+
     # -- internals ---------------------------------------------------------------------------
 
-    def _route(self, robot: str | None, endpoint: str, body: dict[str, Any]) -> dict[str, Any]:
+    def _new_id(self) -> str:
+        return f"{self._tag}-{next(self._counter)}" if self._tag else str(next(self._counter))
+
+    def _route(
+        self, robot: str | None, endpoint: str, body: dict[str, Any], deadline: float
+    ) -> dict[str, Any]:
         if robot is None:
             return handlers.robots(list(self._served.values()), body)
         served = self._served.get(robot)
@@ -150,7 +215,7 @@ class Dispatcher:
         if handler is None:
             raise InvalidInput("key", f"an endpoint in {list(self._handlers)}", repr(endpoint))
         with served.lock:
-            return handler(served, body)
+            return handler(served, body, deadline)
 
     def _refuse(self, key: str) -> dict[str, Any]:
         if any(c in key for c in "*$?#"):
@@ -166,16 +231,19 @@ class Dispatcher:
         payload: bytes | None,
         compute: Callable[[dict[str, Any]], dict[str, Any]],
     ) -> Reply:
-        request = f"{self._tag}-{next(self._counter)}" if self._tag else str(next(self._counter))
+        request = self._new_id()
         try:
-            body = decode(payload)
+            body = decode(payload, max_bytes=self.max_payload)
             given = protocol.request_id(body)
             if given is not None:
                 request = given
             reply = compute(body)
             if given is not None:
                 reply["id"] = given
-            return Reply(True, encode(reply))
+            encoded = Reply(True, encode(reply))
+            if logger.isEnabledFor(logging.DEBUG):
+                logger.debug("request %s on %s: ok", request, key)
+            return encoded
         except QpikError as exc:
             logger.warning("request %s on %s: %s: %s", request, key, exc.code, exc.message)
             return Reply(False, encode(protocol.error_body(exc, request)))

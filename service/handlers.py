@@ -1,10 +1,12 @@
 """One function per endpoint: a checked request dict in, a reply dict out, no transport.
 
-Each handler parses its request with :mod:`qpik.service.protocol`, calls the
-library, and returns plain JSON-ready values (lists of floats, ``None`` for
-an infinity). Errors are the library's own exceptions; the dispatcher turns
-them into error replies. The worker and the in-process tests call the very
-same functions.
+Each handler takes the robot, the request body and its deadline
+(``time.perf_counter()`` [s]; only ``ik`` runs long enough to use it, the
+dispatcher checks it before any handler starts), parses its request with
+:mod:`qpik.service.protocol`, calls the library, and returns plain
+JSON-ready values (lists of floats, ``None`` for an infinity). Errors are the
+library's own exceptions; the dispatcher turns them into error replies. The
+worker and the in-process tests call the very same functions.
 """
 
 from __future__ import annotations
@@ -59,20 +61,20 @@ def robots(served: list[ServedRobot], body: dict[str, Any]) -> dict[str, Any]:
     return {"robots": [robot_info(s.robot) for s in sorted(served, key=lambda s: s.name)]}
 
 
-def info(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def info(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``<prefix>/<robot>/info``: names, joint limits and frames of the robot."""
     protocol.parse_empty(body)
     return robot_info(served.robot)
 
 
-def fk(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def fk(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``fk``: ``{"poses": {frame: pose}}``, each pose in the base frame [m]."""
     request = protocol.parse_fk(served.robot, body)
     poses = served.robot.fk_many(request.q, list(request.frames))
     return {"poses": {frame: pose_to_json(pose) for frame, pose in poses.items()}}
 
 
-def jacobian(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``jacobian``: ``J`` (rows linear then angular) and its singularity analysis.
 
     ``manipulability = prod(sigma_i)`` (Yoshikawa's ``sqrt(det(J J^T))``),
@@ -90,14 +92,14 @@ def jacobian(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def statics(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def statics(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``statics``: ``tau = J^T [f; n]`` [N m or N], ``J`` of ``frame`` in ``reference``."""
     request = protocol.parse_statics(served.robot, body)
     J = served.robot.jacobian(request.q, request.frame, request.reference)
     return {"tau": joint_torques(J, request.wrench).tolist()}
 
 
-def step(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics.
 
     The robot's ``DiffIK`` for the requested solver is kept between requests
@@ -119,11 +121,13 @@ def step(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
     return step_to_json(result)
 
 
-def ik(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
-    """``ik``: position IK of one target, or of a batch sharing one time budget."""
-    start = time.perf_counter()
+def ik(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
+    """``ik``: position IK of one target, or of a batch sharing one time budget.
+
+    The budget is what is left of the request's deadline (``timeout_ms`` after
+    the worker received it, so time spent waiting for the robot counts).
+    """
     request = parse_ik(served.robot, body)
-    deadline = start + request.timeout_ms * 1e-3
     results = []
     count = len(request.targets)
     for index, target in enumerate(request.targets):
@@ -176,6 +180,6 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
     return ik_to_json(solution, success)
 
 
-def fault(served: ServedRobot, body: dict[str, Any]) -> dict[str, Any]:
+def fault(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``fault`` (only with ``qpik serve --debug-fault``): raise, to exercise the error path."""
     raise RuntimeError(f"deliberate fault on {served.name!r} (qpik serve --debug-fault)")

@@ -20,12 +20,12 @@ from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 
 from .codec import pose_from_json
-from .protocol import check_fields, frame_name
+from .protocol import check_fields, configuration, frame_name, request_timeout_ms
 
 #: IK methods of the protocol.
 METHODS = ("qp", "pinv", "dls")
 
-#: Defaults: the library's (solve_ik) tolerance and budget.
+#: Defaults: the library's (solve_ik) tolerance and budget (per target of a batch).
 DEFAULT_TOLERANCE = 1e-5
 DEFAULT_TIMEOUT_MS = 5.0
 
@@ -44,7 +44,7 @@ class IkRequest:
         seed: First configuration tried, or None (the middle of the ranges).
         position_tolerance: [m].
         orientation_tolerance: [rad].
-        timeout_ms: Budget of the whole request [ms].
+        timeout_ms: Budget of the whole request [ms], counted from its arrival.
         method: ``"qp"``, ``"pinv"`` or ``"dls"``.
         solver: QP backend (``"qp"`` only), or None for the default.
     """
@@ -67,6 +67,13 @@ def _positive(value: Any, field: str) -> float:
     if not math.isfinite(number) or number <= 0.0:
         raise InvalidInput(field, "a finite number > 0", repr(value))
     return number
+
+
+def default_timeout_ms(body: dict[str, Any]) -> float:
+    """Return the budget [ms] of an ``ik`` request without ``timeout_ms``: 5 ms per target."""
+    targets = body.get("targets")
+    count = len(targets) if isinstance(targets, list) and targets else 1
+    return DEFAULT_TIMEOUT_MS * min(count, MAX_TARGETS)
 
 
 def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
@@ -101,19 +108,18 @@ def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
         if not isinstance(solver, str):
             raise InvalidInput("solver", "a solver name (a string)", type(solver).__name__)
     seed = body.get("seed")
-    default_budget = DEFAULT_TIMEOUT_MS * len(targets)
     return IkRequest(
         targets=targets,
         batch=batch,
         frame=frame_name(robot, body.get("frame")),
-        seed=None if seed is None else robot.check_configuration(seed, "seed"),
+        seed=None if seed is None else configuration(robot, seed, "seed"),
         position_tolerance=_positive(
             tolerance.get("position", DEFAULT_TOLERANCE), "tolerance.position"
         ),
         orientation_tolerance=_positive(
             tolerance.get("orientation", DEFAULT_TOLERANCE), "tolerance.orientation"
         ),
-        timeout_ms=_positive(body.get("timeout_ms", default_budget), "timeout_ms"),
+        timeout_ms=request_timeout_ms(body, default_timeout_ms(body)),
         method=method,
         solver=solver,
     )

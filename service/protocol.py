@@ -11,6 +11,7 @@ specification; the tests hold it, :data:`SCHEMAS` and the code together.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -21,6 +22,8 @@ from qpik.robots.robot import Reference
 from qpik.robots.validation import as_vector
 from qpik.solvers.errors import DeadlineExceeded, NoSolution, UnknownSolver
 
+from .codec import check_numbers
+
 #: Endpoints under ``<prefix>/<robot>/``, in the order of the protocol document.
 ROBOT_ENDPOINTS = ("info", "fk", "jacobian", "statics", "step", "ik")
 
@@ -29,6 +32,9 @@ ROBOTS_ENDPOINT = "robots"
 
 #: The endpoint ``qpik serve --debug-fault`` adds: its handler raises on purpose.
 FAULT_ENDPOINT = "fault"
+
+#: Chunk under ``<prefix>/`` of the workers' liveliness tokens.
+WORKERS_CHUNK = "@workers"
 
 #: Every error code a reply can carry, and the library class a client raises for it.
 ERROR_CLASSES: dict[str, type[QpikError]] = {
@@ -49,6 +55,43 @@ MAX_ID_LENGTH = 128
 
 #: Characters a key expression chunk may not hold.
 _KEY_FORBIDDEN = set("/*$?#@ ")
+
+#: Largest request payload a worker reads [bytes] (``qpik serve --max-payload``).
+MAX_PAYLOAD_BYTES = 1 << 20
+
+#: Deadline of a request that gives no ``timeout_ms`` [ms] (``ik`` has its own default).
+DEFAULT_TIMEOUT_MS = 1000.0
+
+#: Largest ``timeout_ms`` a request may ask for [ms].
+MAX_TIMEOUT_MS = 60_000.0
+
+#: Fields every request may carry at its top level, beside its endpoint's own.
+COMMON_FIELDS = ("id", "timeout_ms")
+
+#: Most tasks one ``step`` request may hold.
+MAX_TASKS = 64
+
+
+# -- keys ------------------------------------------------------------------------------------
+
+
+def worker_token(prefix: str, zid: str) -> str:
+    """The liveliness token a worker holds while it lives: ``<prefix>/@workers/<zid>``."""
+    return f"{prefix}/{WORKERS_CHUNK}/{zid}"
+
+
+def robot_token(prefix: str, zid: str, robot: str) -> str:
+    """The token saying that ``zid`` serves ``robot`` (``<prefix>/@workers/<zid>/<robot>``)."""
+    return f"{prefix}/{WORKERS_CHUNK}/{zid}/{robot}"
+
+
+def worker_key(prefix: str, robot: str, endpoint: str, zid: str) -> str:
+    """One worker's own key of an endpoint: ``<prefix>/<robot>/<endpoint>/<zid>``.
+
+    The same endpoint as ``<prefix>/<robot>/<endpoint>``, answered by that worker
+    only: a client that knows the workers (from their tokens) picks one with it.
+    """
+    return f"{prefix}/{robot}/{endpoint}/{zid}"
 
 
 # -- typed requests --------------------------------------------------------------------------
@@ -96,11 +139,13 @@ def check_fields(
     for name in required:
         if name not in body:
             raise InvalidInput(f"{prefix}{name}", "this required field", "nothing")
-    unknown = sorted(set(body) - set(allowed) - {"id"})
+    # A nested object (a task, a wrench, ...) takes only its own fields.
+    unknown = sorted(set(body) - set(allowed) - (set() if field else set(COMMON_FIELDS)))
     if unknown:
-        raise InvalidInput(
-            f"{prefix}{unknown[0]}", f"no such field; known fields are {sorted(allowed)}"
-        )
+        name = unknown[0]
+        # A key that cannot be read as a path step (empty, spaces, dots...) is quoted.
+        at = f"{prefix}{name}" if name.isidentifier() else f"{field}[{json.dumps(name)}]"
+        raise InvalidInput(at, f"no such field; known fields are {sorted(allowed)}")
 
 
 def request_id(body: dict[str, Any]) -> str | None:
@@ -118,6 +163,32 @@ def request_id(body: dict[str, Any]) -> str | None:
     if len(text) > MAX_ID_LENGTH:
         raise InvalidInput("id", f"at most {MAX_ID_LENGTH} characters", f"{len(text)}")
     return text
+
+
+def request_timeout_ms(body: dict[str, Any], default: float) -> float:
+    """Return the request's ``timeout_ms`` [ms]: its deadline, counted from its arrival.
+
+    Raises:
+        InvalidInput: Not a number in (0, :data:`MAX_TIMEOUT_MS`].
+    """
+    value = body.get("timeout_ms")
+    if value is None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InvalidInput("timeout_ms", f"a number in (0, {MAX_TIMEOUT_MS:g}] [ms]", repr(value))
+    number = float(value)
+    if not 0.0 < number <= MAX_TIMEOUT_MS:  # also refuses NaN
+        raise InvalidInput("timeout_ms", f"a number in (0, {MAX_TIMEOUT_MS:g}] [ms]", repr(value))
+    return number
+
+
+def configuration(robot: Robot, value: Any, field: str = "q") -> np.ndarray:
+    """Return a configuration of ``robot``: ``dof`` finite JSON numbers [rad or m].
+
+    Raises:
+        InvalidInput: Wrong length, a NaN or infinity, or a boolean or string entry.
+    """
+    return robot.check_configuration(check_numbers(value, field), field)
 
 
 def frame_name(robot: Robot, value: Any, field: str = "frame") -> str:
@@ -161,20 +232,23 @@ def check_key_chunk(name: str, field: str) -> str:
 def parse_fk(robot: Robot, body: dict[str, Any]) -> FkRequest:
     """Check an ``fk`` request: ``{"q", "frames"?}``."""
     check_fields(body, ("q", "frames"), ("q",))
-    q = robot.check_configuration(body["q"])
+    q = configuration(robot, body["q"])
     frames = body.get("frames")
     if frames is None:
         return FkRequest(q, (robot.tip_frame,))
     if not isinstance(frames, list) or not frames:
         raise InvalidInput("frames", "a non-empty list of frame names", type(frames).__name__)
     names = tuple(frame_name(robot, f, field=f"frames[{i}]") for i, f in enumerate(frames))
+    if len(set(names)) != len(names):
+        first = next(i for i, name in enumerate(names) if name in names[:i])
+        raise InvalidInput(f"frames[{first}]", "distinct frame names", f"{names[first]!r} again")
     return FkRequest(q, names)
 
 
 def parse_jacobian(robot: Robot, body: dict[str, Any]) -> JacobianRequest:
     """Check a ``jacobian`` request: ``{"q", "frame"?, "reference"?}``."""
     check_fields(body, ("q", "frame", "reference"), ("q",))
-    q = robot.check_configuration(body["q"])
+    q = configuration(robot, body["q"])
     return JacobianRequest(
         q, frame_name(robot, body.get("frame")), reference_name(body.get("reference"))
     )
@@ -183,13 +257,13 @@ def parse_jacobian(robot: Robot, body: dict[str, Any]) -> JacobianRequest:
 def parse_statics(robot: Robot, body: dict[str, Any]) -> StaticsRequest:
     """Check a ``statics`` request: ``{"q", "frame"?, "wrench": {"force", "torque"}, ...}``."""
     check_fields(body, ("q", "frame", "wrench", "reference"), ("q", "wrench"))
-    q = robot.check_configuration(body["q"])
+    q = configuration(robot, body["q"])
     wrench = body["wrench"]
     if not isinstance(wrench, dict):
         raise InvalidInput("wrench", '{"force": [3], "torque": [3]}', type(wrench).__name__)
     check_fields(wrench, ("force", "torque"), ("force", "torque"), field="wrench")
-    force = as_vector(wrench["force"], 3, "wrench.force")
-    torque = as_vector(wrench["torque"], 3, "wrench.torque")
+    force = as_vector(check_numbers(wrench["force"], "wrench.force"), 3, "wrench.force")
+    torque = as_vector(check_numbers(wrench["torque"], "wrench.torque"), 3, "wrench.torque")
     return StaticsRequest(
         q,
         frame_name(robot, body.get("frame")),

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from .protocol import ERROR_CLASSES
+from .ik_request import MAX_TARGETS
+from .protocol import ERROR_CLASSES, MAX_TASKS, MAX_TIMEOUT_MS
 
 Schema = dict[str, Any]
 
@@ -34,6 +35,11 @@ def _object(
         "required": list(required),
         "additionalProperties": False,
     }
+
+
+def _request(properties: dict[str, Schema], required: tuple[str, ...] = ()) -> Schema:
+    """A request: its endpoint's properties plus the optional ``id`` and ``timeout_ms``."""
+    return _object({**properties, "timeout_ms": _ref("timeout_ms")}, required)
 
 
 def _plain_object(properties: dict[str, Schema], required: tuple[str, ...] = ()) -> Schema:
@@ -92,6 +98,12 @@ COMMON: Schema = {
             "description": "Optional request id, echoed in the reply and in the worker log.",
             "type": ["string", "integer"],
             "maxLength": 128,
+        },
+        "timeout_ms": {
+            "description": "Deadline of the request [ms], counted from its arrival at the worker.",
+            "type": "number",
+            "exclusiveMinimum": 0,
+            "maximum": MAX_TIMEOUT_MS,
         },
         "vector": {"type": "array", "items": _NUMBER},
         "vector3": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
@@ -313,7 +325,7 @@ COMMON: Schema = {
     },
 }
 
-_EMPTY_REQUEST = _object({})
+_EMPTY_REQUEST = _request({})
 
 #: One schema per message, named ``<endpoint>.request`` / ``<endpoint>.reply``, and ``error``.
 SCHEMAS: dict[str, Schema] = {
@@ -321,14 +333,17 @@ SCHEMAS: dict[str, Schema] = {
     "robots.reply": _object({"robots": {"type": "array", "items": _ref("info")}}, ("robots",)),
     "info.request": _EMPTY_REQUEST,
     "info.reply": _object(_INFO_PROPERTIES, _INFO_REQUIRED),
-    "fk.request": _object(
-        {"q": _ref("vector"), "frames": {"type": "array", "items": _STRING, "minItems": 1}},
+    "fk.request": _request(
+        {
+            "q": _ref("vector"),
+            "frames": {"type": "array", "items": _STRING, "minItems": 1, "uniqueItems": True},
+        },
         ("q",),
     ),
     "fk.reply": _object(
         {"poses": {"type": "object", "additionalProperties": _ref("pose")}}, ("poses",)
     ),
-    "jacobian.request": _object(
+    "jacobian.request": _request(
         {"q": _ref("vector"), "frame": _STRING, "reference": _ref("reference")}, ("q",)
     ),
     "jacobian.reply": _object(
@@ -341,7 +356,7 @@ SCHEMAS: dict[str, Schema] = {
         },
         ("jacobian", "singular_values", "rank", "manipulability", "condition_number"),
     ),
-    "statics.request": _object(
+    "statics.request": _request(
         {
             "q": _ref("vector"),
             "frame": _STRING,
@@ -355,11 +370,16 @@ SCHEMAS: dict[str, Schema] = {
         ("q", "wrench"),
     ),
     "statics.reply": _object({"tau": _ref("vector")}, ("tau",)),
-    "step.request": _object(
+    "step.request": _request(
         {
             "q": _ref("vector"),
             "dt": {"type": "number", "exclusiveMinimum": 0},
-            "tasks": {"type": "array", "items": _ref("task"), "minItems": 1},
+            "tasks": {
+                "type": "array",
+                "items": _ref("task"),
+                "minItems": 1,
+                "maxItems": MAX_TASKS,
+            },
             "limits": _ref("limits"),
             "velocity_previous": _ref("vector"),
             "damping": _ref("damping"),
@@ -444,14 +464,14 @@ SCHEMAS: dict[str, Schema] = {
         ),
     ),
     "ik.request": {
-        **_object(
+        **_request(
             {
                 "target": _ref("pose"),
                 "targets": {
                     "type": "array",
                     "items": _ref("pose"),
                     "minItems": 1,
-                    "maxItems": 1000,
+                    "maxItems": MAX_TARGETS,
                 },
                 "frame": _STRING,
                 "seed": _ref("vector"),
@@ -462,7 +482,6 @@ SCHEMAS: dict[str, Schema] = {
                     },
                     id_field=False,
                 ),
-                "timeout_ms": {"type": "number", "exclusiveMinimum": 0},
                 "method": {"enum": ["qp", "pinv", "dls"]},
                 "solver": _STRING,
             }

@@ -38,14 +38,20 @@ from qpik.solvers import (
 from qpik.solvers.backends import DEFAULT_SOLVER
 from qpik.solvers.diff_ik import DEFAULT_DAMPING
 
-from .codec import pose_from_json
-from .protocol import check_fields, frame_name
+from .codec import check_numbers, pose_from_json
+from .protocol import MAX_TASKS, check_fields, configuration, frame_name
 
 #: Priority modes, the protocol's ``priorities``.
 PRIORITIES = ("weighted", "strict")
 
 #: Fields every task may carry beside its own.
 _COMMON_TASK_FIELDS = ("type", "gain", "priority", "name")
+
+#: Task fields that take JSON numbers only (beside the number ``target`` of some types).
+_NUMERIC_TASK_FIELDS = ("gain", "priority", "cost", "position_cost", "orientation_cost", "margin")
+
+#: Task types whose ``target`` is numbers (the others' is a pose).
+_NUMERIC_TARGETS = ("posture", "manipulability")
 
 
 @dataclass(frozen=True)
@@ -152,10 +158,23 @@ TASK_TYPES: dict[str, Callable[[Robot, dict[str, Any], str], Task]] = {
 
 
 def parse_tasks(robot: Robot, value: Any) -> tuple[Task, ...]:
-    """Return the tasks of a request's ``tasks`` list (at least one)."""
-    if not isinstance(value, list) or not value:
-        raise InvalidInput("tasks", "a non-empty list of task objects", type(value).__name__)
+    """Return the tasks of a request's ``tasks`` list (1 to :data:`MAX_TASKS`, none twice).
+
+    Raises:
+        InvalidInput: Besides a malformed task, a second task of one type on the
+            same frame(s) at the same priority (its error is the first's: the two
+            are one task with a blended target, or contradict each other), or two
+            tasks with the same explicit ``name``.
+    """
+    if not isinstance(value, list) or not 1 <= len(value) <= MAX_TASKS:
+        raise InvalidInput(
+            "tasks",
+            f"a list of 1 to {MAX_TASKS} task objects",
+            f"list of length {len(value)}" if isinstance(value, list) else type(value).__name__,
+        )
     tasks = []
+    seen: dict[tuple[Any, ...], int] = {}
+    names: dict[str, int] = {}
     for index, task in enumerate(value):
         at = f"tasks[{index}]"
         if not isinstance(task, dict):
@@ -164,8 +183,43 @@ def parse_tasks(robot: Robot, value: Any) -> tuple[Task, ...]:
         build = TASK_TYPES.get(kind) if isinstance(kind, str) else None
         if build is None:
             raise InvalidInput(f"{at}.type", f"one of {list(TASK_TYPES)}", repr(kind))
+        for key in _NUMERIC_TASK_FIELDS:
+            if key in task:
+                check_numbers(task[key], f"{at}.{key}")
+        if kind in _NUMERIC_TARGETS and "target" in task:
+            check_numbers(task["target"], f"{at}.target")
         tasks.append(_renamed(at, partial(build, robot, task, at)))
+        signature = _signature(robot, task)
+        if signature in seen:
+            raise InvalidInput(
+                at,
+                f"no second {kind} task on the same frame at the same priority "
+                f"(merge it into tasks[{seen[signature]}])",
+                "a duplicate",
+            )
+        seen[signature] = index
+        name = task.get("name")
+        if name is not None:
+            if name in names:
+                raise InvalidInput(
+                    f"{at}.name", f"a name that tasks[{names[name]}] does not have", repr(name)
+                )
+            names[name] = index
     return tuple(tasks)
+
+
+def _signature(robot: Robot, task: dict[str, Any]) -> tuple[Any, ...]:
+    """What makes two tasks the same task: type, frame(s), part, and priority level."""
+    kind = task["type"]
+    frame = task.get("frame") or robot.tip_frame
+    where: tuple[Any, ...] = ()
+    if kind == "frame":
+        where = (frame,)
+    elif kind == "relative_frame":
+        where = (task["frame"], task["root"])
+    elif kind == "manipulability":
+        where = (frame, task.get("part", "full"))
+    return (kind, *where, task.get("priority", 0))
 
 
 def _switch(value: Any, field: str) -> dict[str, Any] | None:
@@ -192,10 +246,14 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
     position = _switch(value.get("position", True), "limits.position")
     if position is not None:
         check_fields(position, ("gain", "margin"), (), "limits.position")
+        for key, number in position.items():
+            check_numbers(number, f"limits.position.{key}")
         limits.append(_limit(lambda: ConfigurationLimit(robot, **position), "limits.position"))
     velocity = _switch(value.get("velocity", True), "limits.velocity")
     if velocity is not None:
         check_fields(velocity, ("max_velocity",), (), "limits.velocity")
+        if "max_velocity" in velocity:
+            check_numbers(velocity["max_velocity"], "limits.velocity.max_velocity")
         limits.append(
             _limit(lambda: VelocityLimit(robot, velocity.get("max_velocity")), "limits.velocity")
         )
@@ -208,6 +266,7 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
         check_fields(
             acceleration, ("max_acceleration",), ("max_acceleration",), "limits.acceleration"
         )
+        check_numbers(acceleration["max_acceleration"], "limits.acceleration.max_acceleration")
         limits.append(
             _limit(
                 lambda: AccelerationLimit(robot, acceleration["max_acceleration"]),
@@ -247,6 +306,9 @@ def parse_damping(value: Any) -> Damping:
         raise InvalidInput("damping.type", f"one of {list(DAMPING_TYPES)}", repr(kind))
     cls, options = DAMPING_TYPES[kind]
     check_fields(value, ("type", *options), ("value",) if kind == "constant" else (), "damping")
+    for option in options:
+        if option in value:
+            check_numbers(value[option], f"damping.{option}")
     try:
         return cls(**{k: value[k] for k in options if k in value})
     except InvalidInput as exc:
@@ -269,7 +331,7 @@ def parse_step(robot: Robot, body: dict[str, Any]) -> StepRequest:
         "compare",
     )
     check_fields(body, allowed, ("q", "dt", "tasks"))
-    q = robot.check_configuration(body["q"])
+    q = configuration(robot, body["q"])
     previous = body.get("velocity_previous")
     mode = body.get("priorities", "weighted")
     if mode not in PRIORITIES:
@@ -282,12 +344,14 @@ def parse_step(robot: Robot, body: dict[str, Any]) -> StepRequest:
         raise InvalidInput("compare", "true or false", repr(compare))
     return StepRequest(
         q=q,
-        dt=body["dt"],
+        dt=check_numbers(body["dt"], "dt"),
         tasks=parse_tasks(robot, body["tasks"]),
         limits=parse_limits(robot, body.get("limits")),
         velocity_previous=None
         if previous is None
-        else as_vector(previous, robot.dof, "velocity_previous"),
+        else as_vector(
+            check_numbers(previous, "velocity_previous"), robot.dof, "velocity_previous"
+        ),
         damping=parse_damping(body.get("damping")),
         mode=mode,
         solver=solver,

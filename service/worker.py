@@ -1,13 +1,17 @@
-"""``Worker``: the zenoh session, its queryables and its liveliness token.
+"""``Worker``: the zenoh session, its queryables, its liveliness tokens, a thread per robot.
 
-Keys, for a worker with prefix ``qpik`` serving ``panda``:
+Keys, for a worker with prefix ``qpik`` and zenoh id ``<zid>`` serving ``panda``:
 
 * ``qpik/robots`` and ``qpik/panda/<endpoint>`` (one per endpoint), declared
   *complete*: each answers every query on its key;
+* ``qpik/panda/<endpoint>/<zid>``, the same endpoints under this worker's own
+  keys, also complete: a client that knows the workers picks one with them (to
+  spread its load, or to retry on another worker when one fails);
 * ``qpik/*/*``, declared *not complete*, answers what no queryable of this
   worker serves: ``unknown_robot``, or ``invalid_request`` for an unknown
   endpoint of a served robot;
-* the liveliness token ``qpik/@workers/<zenoh id>``, while the worker lives.
+* the liveliness tokens ``qpik/@workers/<zid>`` while the worker lives, and
+  ``qpik/@workers/<zid>/panda`` for each robot it serves.
 
 Why the wildcard steals nothing: with the default query target
 ``BEST_MATCHING``, zenoh sends a query to one session holding a *complete*
@@ -18,6 +22,16 @@ wildcard, which stays silent for the keys that the worker serves itself. A
 query for a robot nobody serves reaches every worker's wildcard, and each
 worker answers ``unknown_robot`` once.
 
+A query for a robot is not answered on zenoh's callback thread: the callback
+stamps it with its arrival time and queues it for the robot's thread
+(:class:`~qpik.service.executor.Executor`), so a long IK delays only the queries
+for its own robot and every deadline counts from arrival. A payload over the
+byte cap, or a query finding its robot's queue full, is refused at once.
+
+Closing (SIGTERM) first undeclares the tokens and queryables, so that clients
+turn to other workers, then answers the queries already queued (for at most
+:data:`~qpik.service.executor.DRAIN_TIMEOUT`), then closes the session.
+
 Replies go out on the queryable's own key expression, never the query's
 (which may hold wildcards); errors go out with ``reply_err`` and a JSON body.
 """
@@ -25,16 +39,20 @@ Replies go out on the queryable's own key expression, never the query's
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from types import TracebackType
 from typing import Any
 
 import zenoh
 from qpik.robots import Robot
+from qpik.robots.errors import InvalidInput, QpikError
+from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
 from .config import DEFAULT_PREFIX, listen_endpoints
 from .dispatcher import Dispatcher, Reply
+from .executor import DRAIN_TIMEOUT, MAX_QUEUED, Executor, Job
 
 logger = logging.getLogger(__name__)
 
@@ -56,6 +74,8 @@ class Worker:
         prefix: First chunk(s) of every key (default ``"qpik"``).
         debug_fault: Also serve ``<prefix>/<robot>/fault``, which raises on
             purpose (for testing the ``internal`` error path; off by default).
+        max_payload: Largest request payload read [bytes] (default 1 MiB).
+        max_queued: Most queries waiting for one robot; more are refused with ``timeout``.
     """
 
     def __init__(
@@ -65,17 +85,26 @@ class Worker:
         *,
         prefix: str = DEFAULT_PREFIX,
         debug_fault: bool = False,
+        max_payload: int = protocol.MAX_PAYLOAD_BYTES,
+        max_queued: int = MAX_QUEUED,
     ) -> None:
         for part in prefix.split("/"):
             protocol.check_key_chunk(part, "prefix")
+        for name, value in (("max_payload", max_payload), ("max_queued", max_queued)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InvalidInput(name, "an integer >= 1", repr(value))
         self.prefix = prefix
         self._robots = list(robots)
         self._config = config
         self._debug_fault = debug_fault
+        self._max_payload = max_payload
+        self._max_queued = max_queued
         # Checks the robots now, before any network resource exists.
         self._dispatcher = Dispatcher(self._robots, debug_fault=debug_fault)
         self._session: zenoh.Session | None = None
+        self._tokens: list[Any] = []
         self._entities: list[Any] = []
+        self._executors: dict[str, Executor] = {}
         self.zid = ""
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -104,23 +133,39 @@ class Worker:
 
     def _declare_all(self, session: zenoh.Session) -> None:
         self.zid = str(session.zid())
-        self._dispatcher = Dispatcher(self._robots, debug_fault=self._debug_fault, tag=self.zid[:8])
+        self._dispatcher = Dispatcher(
+            self._robots,
+            debug_fault=self._debug_fault,
+            tag=self.zid[:8],
+            max_payload=self._max_payload,
+        )
         dispatcher = self._dispatcher
         dispatcher.warm_up()
         robots_key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
-        self._declare(session, robots_key, None, protocol.ROBOTS_ENDPOINT)
+        self._entities.append(session.declare_queryable(robots_key, self._on_robots, complete=True))
         for robot in dispatcher.robot_names:
+            executor = Executor(robot, self._answerer(robot), self._max_queued)
+            self._executors[robot] = executor
             for endpoint in dispatcher.endpoints:
-                self._declare(session, f"{self.prefix}/{robot}/{endpoint}", robot, endpoint)
+                for key in (
+                    f"{self.prefix}/{robot}/{endpoint}",
+                    protocol.worker_key(self.prefix, robot, endpoint, self.zid),
+                ):
+                    self._declare(session, key, robot, endpoint, executor)
         self._entities.append(
             session.declare_queryable(f"{self.prefix}/*/*", self._on_other, complete=False)
         )
-        self.token = f"{self.prefix}/@workers/{self.zid}"
-        self._entities.append(session.liveliness().declare_token(self.token))
+        # Tokens last: a client that sees one finds the worker's queryables already declared.
+        liveliness = session.liveliness()
+        for robot in dispatcher.robot_names:
+            token = protocol.robot_token(self.prefix, self.zid, robot)
+            self._tokens.append(liveliness.declare_token(token))
+        self.token = protocol.worker_token(self.prefix, self.zid)
+        self._tokens.append(liveliness.declare_token(self.token))
         logger.info(
             "qpik worker %s listening on %s, serving %s under %s/ (endpoints: %s)",
             self.zid,
-            ", ".join(listen_endpoints(self._config)) or "no endpoint (connect only)",
+            ", ".join(listen_endpoints(self._config)) or "no endpoint (it only connects)",
             ", ".join(
                 f"{name} ({dispatcher.robot(name).dof} dof, tip {dispatcher.robot(name).tip_frame})"
                 for name in dispatcher.robot_names
@@ -130,30 +175,81 @@ class Worker:
         )
 
     def close(self) -> None:
-        """Undeclare everything and close the session (idempotent)."""
+        """Leave the network, answer the queries already queued, close the session.
+
+        Idempotent. Tokens go first (clients stop choosing this worker), then the
+        queryables (no new query arrives), then each robot's queue is drained
+        (for at most :data:`~qpik.service.executor.DRAIN_TIMEOUT`).
+        """
         if self._session is None:
             return
-        for entity in reversed(self._entities):
+        for entity in [*reversed(self._tokens), *reversed(self._entities)]:
             try:
                 entity.undeclare()
             except Exception as exc:  # the session may already be going down
                 logger.debug("undeclare failed: %s", exc)
+        self._tokens.clear()
         self._entities.clear()
+        deadline = time.monotonic() + DRAIN_TIMEOUT
+        for name, executor in self._executors.items():
+            if not executor.close(max(0.0, deadline - time.monotonic())):
+                logger.warning("queries for %s still running at shutdown", name)
+        self._executors.clear()
         self._session.close()
         self._session = None
         logger.info("qpik worker %s stopped", self.zid)
 
     # -- queries -----------------------------------------------------------------------------
 
-    def _declare(self, session: zenoh.Session, key: str, robot: str | None, endpoint: str) -> None:
+    def _declare(
+        self,
+        session: zenoh.Session,
+        key: str,
+        robot: str,
+        endpoint: str,
+        executor: Executor,
+    ) -> None:
         dispatcher = self._dispatcher
+        relative = f"{robot}/{endpoint}"
+        cap = self._max_payload
 
         def on_query(query: zenoh.Query) -> None:
+            # zenoh's thread: stamp, queue, return. The robot's thread answers.
+            received = time.perf_counter()
+            payload = query.payload
+            size = 0 if payload is None else len(payload)
+            if size > cap:
+                error: QpikError = InvalidInput(
+                    "request", f"a payload of at most {cap} bytes", f"{size} bytes"
+                )
+            else:
+                body = None if payload is None else payload.to_bytes()
+                if executor.submit(Job(query, key, endpoint, body, received)):
+                    return
+                error = DeadlineExceeded(
+                    f"timeout_ms: the worker's queue for {robot} is full "
+                    f"({executor.capacity} requests waiting)",
+                    field="timeout_ms",
+                )
             with query:
-                reply = dispatcher.handle(robot, endpoint, _payload(query))
-                _send(query, key, reply)
+                _send(query, key, dispatcher.reject(relative, error))
 
         self._entities.append(session.declare_queryable(key, on_query, complete=True))
+
+    def _answerer(self, robot: str) -> Callable[[Job], None]:
+        dispatcher = self._dispatcher
+
+        def answer(job: Job) -> None:
+            with job.query:
+                reply = dispatcher.handle(robot, job.endpoint, job.payload, job.received)
+                _send(job.query, job.key, reply)
+
+        return answer
+
+    def _on_robots(self, query: zenoh.Query) -> None:
+        with query:
+            reply = self._dispatcher.handle(None, protocol.ROBOTS_ENDPOINT, _payload(query))
+            _send(query, f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}", reply)
 
     def _on_other(self, query: zenoh.Query) -> None:
         with query:

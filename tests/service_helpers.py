@@ -55,6 +55,7 @@ def start_worker(
     prefix: str = "qpik",
     listen: bool = True,
     probe: zenoh.Config | None = None,
+    endpoint: str | None = None,
 ) -> WorkerProcess:
     """Start ``qpik serve`` and return once its liveliness token is visible.
 
@@ -66,8 +67,12 @@ def start_worker(
         listen: Listen on a free port of its own (False for ``--mode client``).
         probe: Session config that sees the worker's token (default: a peer
             connected to the worker's own endpoint, or to ``connect``).
+        endpoint: Where to listen (default: ``tcp/127.0.0.1:<free port>``).
     """
-    endpoint = f"tcp/127.0.0.1:{free_port()}" if listen else ""
+    if not listen:
+        endpoint = ""
+    elif endpoint is None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp / f"worker-{endpoint.rsplit(':', 1)[1] if listen else free_port()}.log"
     command = [str(QPIK), "serve", "--prefix", prefix, *args]
     if listen:

@@ -1,0 +1,304 @@
+"""Deadlines and numerical safety: nothing runs past its deadline, nothing returns a NaN.
+
+* ``ik`` spends what is left of its deadline and returns its best iterate with
+  ``success: false``; the reply leaves the dispatcher at most
+  :data:`DEADLINE_MARGIN_MS` after the deadline (median over repeats; a loaded
+  machine may preempt any single one, so the worst case is bounded loosely).
+* A request that waits for its robot past its deadline is answered ``timeout``
+  without being computed; a long IK for one robot does not delay another's.
+* A worker's queue is bounded: past it, requests are refused at once.
+* At and near singular configurations (found for every bundled robot by
+  minimising the smallest singular value within the limits), the step's
+  velocity is finite and within the velocity limits, on several QP backends;
+  a start outside the position limits is recovered and the reply says so.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import zenoh
+from qpik.robots import available, load
+from qpik.service import Client, Worker
+from qpik.service.codec import pose_to_json
+from qpik.service.dispatcher import Dispatcher
+from qpik.solvers import DeadlineExceeded
+from scipy.optimize import minimize
+from service_helpers import WorkerProcess, free_port, session_config, start_worker, stop_worker
+
+#: Documented deadline margin [ms]: how late after its deadline an ``ik`` reply may leave.
+DEADLINE_MARGIN_MS = 5.0
+
+
+def unreachable(robot) -> dict:
+    target = np.eye(4)
+    target[:3, 3] = [10.0, 0.0, 0.0]  # ten metres away: no IK can converge
+    return {"matrix": target.tolist()}
+
+
+@pytest.fixture(scope="module")
+def dispatcher() -> Dispatcher:
+    return Dispatcher([load("ur5"), load("panda")])
+
+
+def timed(
+    dispatcher: Dispatcher, robot: str, endpoint: str, body: dict
+) -> tuple[bool, dict, float]:
+    received = time.perf_counter()
+    reply = dispatcher.handle(robot, endpoint, json.dumps(body).encode(), received)
+    return reply.ok, json.loads(reply.payload), (time.perf_counter() - received) * 1e3
+
+
+@pytest.mark.parametrize("method", ["qp", "pinv", "dls"])
+@pytest.mark.parametrize("budget", [5.0, 30.0])
+def test_ik_returns_its_best_iterate_at_the_deadline(dispatcher, method, budget):
+    robot = load("ur5")
+    overruns = []
+    for _ in range(5):
+        body = {"target": unreachable(robot), "timeout_ms": budget, "method": method}
+        ok, reply, elapsed = timed(dispatcher, "ur5", "ik", body)
+        assert ok, reply
+        assert reply["success"] is False and reply["status"] == "timeout"
+        q = np.array(reply["q"])
+        assert np.all(np.isfinite(q)) and np.all(robot.lower <= q) and np.all(q <= robot.upper)
+        # The best iterate: its error is the reported one, and the target is out of reach.
+        position = np.linalg.norm(robot.fk(q)[:3, 3] - [10.0, 0.0, 0.0])
+        assert reply["position_error"] == pytest.approx(position, rel=1e-9)
+        assert position > 8.0
+        assert elapsed >= budget * 0.999
+        overruns.append(elapsed - budget)
+    print(f"\nik {method} {budget:g} ms: overruns {[round(o, 2) for o in overruns]} ms")
+    assert statistics.median(overruns) < DEADLINE_MARGIN_MS
+    assert max(overruns) < 10 * DEADLINE_MARGIN_MS
+
+
+def test_a_batch_shares_the_deadline(dispatcher):
+    robot = load("ur5")
+    reachable = {"matrix": robot.fk(robot.middle() + 0.2).tolist()}
+    targets = [unreachable(robot), reachable] * 5
+    overruns = []
+    for _ in range(3):
+        ok, reply, elapsed = timed(
+            dispatcher, "ur5", "ik", {"targets": targets, "timeout_ms": 50.0}
+        )
+        assert ok, reply
+        results = reply["results"]
+        assert [r["success"] for r in results] == [False, True] * 5
+        overruns.append(elapsed - 50.0)
+    assert statistics.median(overruns) < DEADLINE_MARGIN_MS
+
+
+def test_a_request_past_its_deadline_is_not_computed(dispatcher):
+    received = time.perf_counter() - 0.2  # it waited 200 ms for its robot
+    body = {"q": [0.0] * 6, "timeout_ms": 100.0}
+    reply = json.loads(dispatcher.handle("ur5", "fk", json.dumps(body).encode(), received).payload)
+    assert reply["error"]["code"] == "timeout" and reply["error"]["field"] == "timeout_ms"
+    assert reply["error"]["message"].startswith(
+        "timeout_ms: the deadline of 100 ms passed before the request started (2"
+    )
+    body["timeout_ms"] = 1000.0
+    reply = json.loads(dispatcher.handle("ur5", "fk", json.dumps(body).encode(), received).payload)
+    assert "poses" in reply
+
+
+# -- over the wire: queueing ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
+    process = start_worker(
+        tmp_path_factory.mktemp("deadlines"), "--robot", "ur5", "--robot", "panda"
+    )
+    yield process
+    stop_worker(process)
+
+
+def test_waiting_counts_against_the_deadline_and_robots_do_not_wait_for_each_other(worker):
+    ur5 = load("ur5")
+    with Client(connect=worker.endpoint, timeout=10.0, discover=False) as client:
+        client.fk("ur5", np.zeros(6))  # the session knows the worker
+        long_ik = threading.Thread(
+            target=lambda: client.ik("ur5", unreachable(ur5), timeout_ms=600.0)
+        )
+        long_ik.start()
+        time.sleep(0.1)  # the IK is running
+        refused: list[BaseException] = []
+
+        def short_deadline() -> None:
+            try:
+                client.request("ur5/fk", {"q": [0.0] * 6, "timeout_ms": 100.0})
+            except DeadlineExceeded as exc:
+                refused.append(exc)
+
+        behind = threading.Thread(target=short_deadline)
+        behind.start()
+        start = time.monotonic()
+        pose = client.fk("panda", np.zeros(7))  # another robot: its own thread
+        other = time.monotonic() - start
+        start = time.monotonic()
+        client.fk("ur5", np.zeros(6))  # default deadline (1 s): waits for the IK, then runs
+        waited = time.monotonic() - start
+        long_ik.join()
+        behind.join()
+    np.testing.assert_allclose(pose, load("panda").fk(np.zeros(7)), atol=1e-12)
+    print(
+        f"\npanda fk during a ur5 IK: {other * 1e3:.1f} ms; ur5 fk behind it: {waited * 1e3:.0f} ms"
+    )
+    assert other < 0.1
+    assert 0.2 < waited < 1.0
+    # The 100 ms request waited past its deadline: refused when its turn came, not computed.
+    assert len(refused) == 1
+    assert str(refused[0]).startswith("timeout_ms: the deadline of 100 ms passed before the")
+
+
+def test_ik_round_trip_is_within_its_deadline(worker):
+    ur5 = load("ur5")
+    with Client(connect=worker.endpoint, timeout=10.0) as client:
+        client.fk("ur5", np.zeros(6))
+        for budget in (10.0, 50.0):
+            start = time.monotonic()
+            reply = client.ik("ur5", unreachable(ur5), timeout_ms=budget)
+            elapsed = (time.monotonic() - start) * 1e3
+            assert reply.success is False and reply.status == "timeout"
+            # The solver gets what is left after the wait and the parsing (on a loaded machine,
+            # milliseconds); the round trip lasts the deadline, plus the network on loopback.
+            assert budget * 0.5 <= reply.time_ms <= budget + DEADLINE_MARGIN_MS
+            assert budget * 0.95 <= elapsed < budget + 100.0
+
+
+def test_a_full_queue_refuses_at_once():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = session_config([])
+    config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    ur5 = load("ur5")
+    with Worker([load("ur5")], config, prefix="queue", max_queued=2) as worker:
+        with zenoh.open(session_config([endpoint])) as session:
+            deadline = time.monotonic() + 10.0
+            while not list(session.liveliness().get(f"queue/@workers/{worker.zid}")):
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            body = json.dumps({"target": unreachable(ur5), "timeout_ms": 400.0}).encode()
+            handles = [session.get("queue/ur5/ik", payload=body, timeout=10.0) for _ in range(6)]
+            outcomes = []
+            for handle in handles:
+                for reply in handle:
+                    if reply.ok is not None:
+                        outcomes.append("ok")
+                    else:
+                        error = json.loads(reply.err.payload.to_bytes())["error"]
+                        outcomes.append(error["code"])
+                        if "queue" in error["message"]:
+                            assert error["message"] == (
+                                "timeout_ms: the worker's queue for ur5 is full "
+                                "(2 requests waiting)"
+                            )
+    # One running, two waiting (the second of which times out before its turn), three refused.
+    assert len(outcomes) == 6
+    assert outcomes.count("ok") >= 1
+    assert outcomes.count("timeout") == 6 - outcomes.count("ok")
+    assert outcomes.count("ok") <= 3
+
+
+# -- numerical safety ----------------------------------------------------------------------------
+
+
+def singular_configuration(robot) -> np.ndarray:
+    """A configuration within the limits where the Jacobian loses rank (sigma_min < 1e-9)."""
+    rank = min(6, robot.dof)
+
+    def sigma_min(q: np.ndarray) -> float:
+        values = np.linalg.svd(
+            robot.jacobian(np.clip(q, robot.lower, robot.upper)), compute_uv=False
+        )
+        return float(values[rank - 1])
+
+    best = None
+    for seed in (robot.neutral(), robot.middle()):
+        found = minimize(
+            sigma_min,
+            seed,
+            method="Nelder-Mead",
+            options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000},
+        )
+        q = np.clip(found.x, robot.lower, robot.upper)
+        if best is None or sigma_min(q) < sigma_min(best):
+            best = q
+    assert best is not None and sigma_min(best) < 1e-9, f"{robot.name}: {sigma_min(best)}"
+    return best
+
+
+@pytest.fixture(scope="module")
+def every_robot() -> Dispatcher:
+    return Dispatcher([load(name) for name in available()])
+
+
+@pytest.mark.parametrize("name", available())
+def test_steps_at_and_near_singularities_stay_within_the_velocity_limits(every_robot, name):
+    robot = load(name)
+    q_singular = singular_configuration(robot)
+    rng = np.random.default_rng(11)
+    J = robot.jacobian(q_singular)
+    lost = np.linalg.svd(J)[0][:, min(6, robot.dof) - 1]  # the direction the arm cannot move in
+    dt = 0.01
+    vmax = np.where(np.isfinite(robot.velocity_limit), robot.velocity_limit, np.inf)
+    checked = 0
+    for distance in (0.0, 1e-6, 1e-3):
+        q = np.clip(
+            q_singular + distance * rng.standard_normal(robot.dof), robot.lower, robot.upper
+        )
+        pose = robot.fk(q)
+        for direction in (lost, rng.standard_normal(6)):
+            target = pose.copy()
+            target[:3, 3] += 0.3 * direction[:3] / max(np.linalg.norm(direction[:3]), 1e-12)
+            for solver, damping in (
+                ("daqp", 0.0),
+                ("daqp", None),
+                ("osqp", None),
+                ("proxqp", None),
+            ):
+                body = {
+                    "q": q.tolist(),
+                    "dt": dt,
+                    "tasks": [{"type": "frame", "target": pose_to_json(target)}],
+                    "solver": solver,
+                }
+                if damping is not None:
+                    body["damping"] = damping
+                ok, reply, _ = timed(every_robot, name, "step", body)
+                assert ok, (distance, solver, reply)
+                velocity = np.array(reply["velocity"])
+                assert np.all(np.isfinite(velocity))
+                assert np.all(np.abs(velocity) <= vmax * (1 + 1e-6) + 1e-9), (solver, velocity)
+                np.testing.assert_allclose(reply["q_next"], q + velocity * dt, atol=1e-12)
+                pinv = np.array(reply["comparison"]["pinv"]["velocity"])
+                assert np.all(np.isfinite(pinv))
+                assert reply["singularity"]["sigma_min"] < (1e-8 if distance == 0.0 else 1e-1)
+                checked += 1
+    assert checked == 24
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_a_start_outside_the_limits_is_recovered_and_said(every_robot, name):
+    robot = load(name)
+    q = robot.middle()
+    q[1] = robot.upper[1] + 0.2  # 0.2 rad beyond the second joint's upper limit
+    body = {
+        "q": q.tolist(),
+        "dt": 0.01,
+        "tasks": [{"type": "posture", "target": robot.middle().tolist()}],
+        "limits": {"velocity": {"max_velocity": 0.5}},
+    }
+    ok, reply, _ = timed(every_robot, name, "step", body)
+    assert ok, reply
+    assert reply["status"] == "recovered"
+    assert reply["outside_limits"] == [robot.joint_names[1]]
+    velocity = np.array(reply["velocity"])
+    assert np.all(np.abs(velocity) <= 0.5 * (1 + 1e-9))
+    assert velocity[1] == pytest.approx(-0.5)  # back toward the range, as fast as allowed
+    assert reply["q_next"][1] < q[1]
