@@ -1,0 +1,316 @@
+"""A secured deployment: user/password authentication, TLS on loopback, access control.
+
+``qpik serve --config`` takes a zenoh config file and passes it to zenoh as
+it is, so qpik's security is zenoh's: the tests prove that the installed
+zenoh build enforces it on a real worker. Every secret is made here, in the
+test's temporary folder (passwords from :mod:`secrets`, a throwaway CA and
+certificate from ``openssl``), and never reaches a log.
+
+* Authentication: the worker listens on TLS and checks user/password against
+  its dictionary file. A client with a valid user and password gets answers;
+  one without credentials, with a wrong password, or without the CA gets no
+  answer (its session opens, zenoh refuses the link, so no worker is ever
+  known) and the Python client raises ``DeadlineExceeded``.
+* TLS: a plain TCP client on the TLS port gets nothing either.
+* Access control: a rule denying ``query`` on ``qpik/*/step/**`` to the
+  user ``alice`` is honoured (her ``step`` gets no answer on the shared key
+  nor on any worker's own key, her ``fk`` works) while ``bob`` keeps ``step``.
+  A second worker runs the default-deny variant, where what is allowed must be
+  listed, declarations and liveliness included.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import shutil
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from qpik.robots import load
+from qpik.service import Client
+from qpik.solvers import DeadlineExceeded
+from service_helpers import WorkerProcess, free_port, start_worker, stop_worker
+
+POSTURE = {"type": "posture", "target": [0.0] * 7}
+
+#: zenoh ACL message kinds a worker and its clients exchange (for default-deny rules).
+SERVICE_MESSAGES = [
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
+
+
+@dataclass(frozen=True)
+class Pki:
+    ca: Path
+    key: Path
+    certificate: Path
+
+
+def make_pki(folder: Path) -> Pki:
+    """A throwaway CA and a certificate for ``localhost`` / 127.0.0.1 signed by it (1 day)."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: cannot make a throwaway CA for the TLS test")
+
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
+
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "1",
+        "-subj", "/CN=qpik test CA")  # fmt: skip
+    run("req", *ec, "-keyout", "key.pem", "-out", "request.pem", "-subj", "/CN=localhost")
+    (folder / "extensions.cnf").write_text(
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
+        "keyUsage=digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n"
+    )
+    run("x509", "-req", "-in", "request.pem", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+        "-CAcreateserial", "-out", "certificate.pem", "-days", "1",
+        "-extfile", "extensions.cnf")  # fmt: skip
+    return Pki(folder / "ca.pem", folder / "key.pem", folder / "certificate.pem")
+
+
+def acl(rules: list[dict], subjects: list[dict], policies: list[dict], default: str) -> dict:
+    return {
+        "enabled": True,
+        "default_permission": default,
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+#: Deny ``alice`` any query on ``step``: the shared key and every worker's own key.
+DENY_STEP_TO_ALICE = acl(
+    rules=[
+        {
+            "id": "no-step",
+            "permission": "deny",
+            "flows": ["ingress", "egress"],
+            "messages": ["query"],
+            "key_exprs": ["qpik/*/step/**"],
+        }
+    ],
+    subjects=[{"id": "alice", "usernames": ["alice"]}],
+    policies=[{"rules": ["no-step"], "subjects": ["alice"]}],
+    default="allow",
+)
+
+
+def client_config(
+    endpoint: str, user: str | None, password: str | None, ca: Path | None
+) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    if user is not None:
+        config.insert_json5(
+            "transport/auth/usrpwd", json.dumps({"user": user, "password": password})
+        )
+    if ca is not None:
+        config.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ca)))
+    return config
+
+
+@dataclass
+class Deployment:
+    worker: WorkerProcess
+    endpoint: str
+    passwords: dict[str, str]
+    pki: Pki | None
+    folder: Path
+
+    def config(
+        self, user: str | None, password: str | None = None, ca: bool = True
+    ) -> zenoh.Config:
+        if user is not None and password is None:
+            password = self.passwords[user]
+        ca_file = self.pki.ca if ca and self.pki is not None else None
+        return client_config(self.endpoint, user, password, ca_file)
+
+    def secrets(self) -> list[str]:
+        return list(self.passwords.values())
+
+
+def deploy(folder: Path, access_control: dict, users: list[str], tls: bool) -> Deployment:
+    """A worker checking user/password (listening on TLS), with an ACL, from its config file."""
+    passwords = {user: secrets.token_urlsafe(16) for user in [*users, "worker"]}
+    dictionary = folder / "credentials.txt"
+    dictionary.write_text("".join(f"{user}:{password}\n" for user, password in passwords.items()))
+    dictionary.chmod(0o600)
+    config: dict = {
+        "mode": "peer",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "auth": {
+                "usrpwd": {
+                    "user": "worker",
+                    "password": passwords["worker"],
+                    "dictionary_file": str(dictionary),
+                }
+            }
+        },
+        "access_control": access_control,
+    }
+    pki = None
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    if tls:
+        pki = make_pki(folder)
+        config["transport"]["link"] = {
+            "tls": {
+                "root_ca_certificate": str(pki.ca),
+                "listen_private_key": str(pki.key),
+                "listen_certificate": str(pki.certificate),
+            }
+        }
+        endpoint = f"tls/localhost:{free_port()}"
+    path = folder / "worker.json5"
+    path.write_text(json.dumps(config, indent=2))
+    path.chmod(0o600)
+    probe = client_config(endpoint, users[-1], passwords[users[-1]], pki.ca if pki else None)
+    worker = start_worker(
+        folder, "--robot", "panda", "--config", str(path), endpoint=endpoint, probe=probe
+    )
+    return Deployment(worker, endpoint, passwords, pki, folder)
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory) -> Iterator[Deployment]:
+    deployment = deploy(
+        tmp_path_factory.mktemp("secured"), DENY_STEP_TO_ALICE, ["alice", "bob"], tls=True
+    )
+    yield deployment
+    stop_worker(deployment.worker)
+
+
+def answers(config: zenoh.Config, timeout: float = 1.5) -> dict[str, object]:
+    """What a client with ``config`` gets from fk and step: a value or the exception's class."""
+    robot = load("panda")
+    got: dict[str, object] = {}
+    with Client(config=config, timeout=timeout) as client:
+        for name, call in (
+            ("fk", lambda: client.fk("panda", np.zeros(7))),
+            ("step", lambda: client.step("panda", robot.middle(), [POSTURE], 0.01).velocity),
+        ):
+            try:
+                got[name] = call()
+            except Exception as exc:  # what the caller sees, asserted on below
+                got[name] = type(exc)
+        got["workers"] = dict(client.directory.workers()) if client.directory else {}
+    return got
+
+
+def test_a_client_with_the_credentials_gets_answers(secured):
+    got = answers(secured.config("bob"))
+    np.testing.assert_allclose(got["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
+    assert isinstance(got["step"], np.ndarray) and got["step"].shape == (7,)
+    assert got["workers"] == {secured.worker.zid: ("panda",)}
+
+
+@pytest.mark.parametrize(
+    ("user", "password", "ca"),
+    [
+        (None, None, True),  # no credentials
+        ("bob", "not-the-password", True),  # a wrong password
+        ("mallory", "anything", True),  # not in the dictionary
+        ("bob", None, False),  # the right password, but no CA to trust the worker's certificate
+    ],
+)
+def test_a_client_without_valid_credentials_gets_no_answer(secured, user, password, ca):
+    start = time.monotonic()
+    got = answers(secured.config(user, password, ca=ca), timeout=1.0)
+    assert got == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}
+    assert time.monotonic() - start < 10.0
+
+
+def test_plain_tcp_on_the_tls_port_gets_nothing(secured):
+    port = secured.endpoint.rsplit(":", 1)[1]
+    config = client_config(f"tcp/127.0.0.1:{port}", "bob", secured.passwords["bob"], None)
+    with zenoh.open(config) as session:
+        time.sleep(0.5)
+        assert list(session.liveliness().get("qpik/@workers/**", timeout=1.0)) == []
+        assert list(session.get("qpik/panda/info", timeout=1.0)) == []
+
+
+def test_access_control_denies_step_to_alice_only(secured):
+    alice = answers(secured.config("alice"), timeout=1.0)
+    np.testing.assert_allclose(alice["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
+    assert alice["step"] is DeadlineExceeded
+    # Neither the shared key nor the worker's own key lets her through.
+    body = json.dumps({"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE]}).encode()
+    with zenoh.open(secured.config("alice")) as session:
+        time.sleep(0.5)
+        for key in ("qpik/panda/step", f"qpik/panda/step/{secured.worker.zid}"):
+            assert list(session.get(key, payload=body, timeout=1.0)) == [], key
+        fk = list(session.get("qpik/panda/fk", payload=b'{"q": [0, 0, 0, 0, 0, 0, 0]}'))
+        assert len(fk) == 1 and fk[0].ok is not None
+    bob = answers(secured.config("bob"))
+    assert isinstance(bob["step"], np.ndarray)
+
+
+def test_no_secret_reaches_a_log(secured, caplog):
+    with caplog.at_level("DEBUG"):
+        answers(secured.config("bob"))
+        answers(secured.config("bob", "not-the-password"), timeout=0.5)
+    logs = secured.worker.log_text() + caplog.text
+    for secret in secured.secrets():
+        assert secret not in logs
+    assert "credentials.txt" not in logs and "key.pem" not in logs
+
+
+@pytest.fixture(scope="module")
+def default_deny(tmp_path_factory) -> Iterator[Deployment]:
+    everything = {
+        "id": "serve",
+        "permission": "allow",
+        "flows": ["ingress", "egress"],
+        "messages": SERVICE_MESSAGES,
+        "key_exprs": ["qpik/**", "qpik/@workers/**"],
+    }
+    fk_only = {
+        "id": "fk-only",
+        "permission": "allow",
+        "flows": ["ingress", "egress"],
+        "messages": SERVICE_MESSAGES,
+        "key_exprs": ["qpik/*/fk/**", "qpik/@workers/**"],
+    }
+    rules = acl(
+        rules=[everything, fk_only],
+        subjects=[
+            {"id": "operators", "usernames": ["operator", "worker"]},
+            {"id": "viewers", "usernames": ["viewer"]},
+        ],
+        policies=[
+            {"rules": ["serve"], "subjects": ["operators"]},
+            {"rules": ["fk-only"], "subjects": ["viewers"]},
+        ],
+        default="deny",
+    )
+    deployment = deploy(
+        tmp_path_factory.mktemp("deny"), rules, ["viewer", "stranger", "operator"], tls=False
+    )
+    yield deployment
+    stop_worker(deployment.worker)
+
+
+def test_default_deny_allows_only_what_is_listed(default_deny):
+    operator = answers(default_deny.config("operator"))
+    assert isinstance(operator["step"], np.ndarray)
+    viewer = answers(default_deny.config("viewer"), timeout=1.0)
+    np.testing.assert_allclose(viewer["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
+    assert viewer["step"] is DeadlineExceeded
+    # Authenticated but in no subject: nothing is allowed, not even seeing the worker.
+    stranger = answers(default_deny.config("stranger"), timeout=1.0)
+    assert stranger == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}
