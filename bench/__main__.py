@@ -1,9 +1,10 @@
 """``python -m bench SUITE [--robots panda,ur5,...] [--quick] [--out DIR]``.
 
 Suites: ``step``, ``ik``, ``agreement``, ``service``, ``scale``, or ``all`` (each in
-turn). Every suite is a module ``bench/<suite>.py`` with
-``run(robots, quick, out) -> rows`` that measures, then writes ``DIR/SUITE.json``
-and ``DIR/SUITE.png`` and rewrites ``DIR/report.md`` through
+turn); ``soak`` (issue 7: 100,000 queries, the worker's memory) runs only when named.
+Every suite is a module ``bench/<suite>.py`` with ``run(robots, quick, out) -> rows``
+that measures, then writes ``DIR/SUITE.json`` and ``DIR/SUITE.png`` and rewrites
+``DIR/report.md`` through
 :func:`bench.report.write_suite`. ``--quick`` is the smoke test (all suites in
 well under two minutes on two cores); without it, the full run the README reports.
 """
@@ -24,6 +25,9 @@ from . import report
 from .common import DEFAULT_ROBOTS
 
 logger = logging.getLogger("bench")
+
+#: Suites that ``all`` leaves out: reliability runs, not speed benchmarks.
+EXTRA_SUITES = ("soak",)
 
 #: Where results go when ``--out`` is not given (the README links the report there).
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
@@ -46,7 +50,7 @@ def parse_robots(text: str | None) -> tuple[str, ...]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the suites asked for; return 0 if every one wrote its results, else 1."""
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n")[0])
-    parser.add_argument("suite", choices=(*report.SUITES, "all"))
+    parser.add_argument("suite", choices=(*report.SUITES, *EXTRA_SUITES, "all"))
     parser.add_argument("--robots", help=f"comma-separated (default: {','.join(DEFAULT_ROBOTS)})")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: the CI smoke test")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default: {DEFAULT_OUT}")
