@@ -23,7 +23,7 @@ Revolute joints whose range spans a full turn or more (UR arms: +-2 pi) get no
 limit in the QP, only the trust region: a step that would take one past a
 limit moves it by 2 pi instead, to the same pose, inside the range. Clamped at
 the limit, such an arm otherwise stalls on targets that lie "the other way
-round" (on UR5, 40 % of the failed attempts ended there).
+round" (on UR5, two thirds of the failed attempts ended against a limit).
 
 An attempt that stops making progress (``STALL_ITERATIONS`` iterations in a
 row each cutting the error by less than ``1 - STALL_RATIO``, or, after
