@@ -17,6 +17,9 @@ Systems:
 * ``qpik <solver>``: :class:`qpik.solvers.DiffIK` ``.step`` with ``compare=False``
   (the planner's path), for the direct backends and two through qpsolvers;
 * ``qpik daqp + pinv``: the same with the pseudo-inverse comparison (the service's path);
+* ``qpik daqp strict``: strict priorities, the posture task a second level (a
+  cascade of two QPs; another problem, so timed but not held to the others);
+* ``qpik daqp, mujoco backend``: the same step on the MuJoCo kinematics backend;
 * ``closed form``: the damped least squares of the same weighted tasks
   (:func:`qpik.solvers.closed_form.step_checked`), which ignores the limits;
 * ``mink <solver>``: ``mink.solve_ik`` on the MuJoCo model compiled from the same
@@ -86,6 +89,9 @@ MINK_SOLVERS = ("daqp", "proxqp", f"proxqp {TIGHT}")
 PINK_SOLVERS = ("daqp", "proxqp")
 
 REFERENCE = "qpik daqp"
+#: The strict-priority cascade answers another problem (posture strictly second):
+#: timed, but not held to the weighted answer.
+STRICT = "qpik daqp strict"
 #: Ratios are given to each of these (mink with its fastest and its issue's solver).
 RATIO_REFERENCES = ("mink daqp", "mink proxqp")
 
@@ -146,11 +152,17 @@ def near_cases(robot: Robot, count: int, offset: float, seed: int) -> list[Case]
 # -- systems ---------------------------------------------------------------------------------
 
 
-def qpik_step(robot: Robot, solver: str, compare: bool) -> Callable[[Case], np.ndarray]:
-    """``DiffIK.step`` with the suite's tasks, limits and damping."""
-    ik = DiffIK(robot, solver, damping=DAMPING, compare=compare)
+def qpik_step(
+    robot: Robot, solver: str, compare: bool, mode: str = "weighted"
+) -> Callable[[Case], np.ndarray]:
+    """``DiffIK.step`` with the suite's tasks, limits and damping.
+
+    In ``strict`` mode the posture task is the second priority level (a cascade
+    of two QPs) instead of a weighted term: another problem, timed for its cost.
+    """
+    ik = DiffIK(robot, solver, damping=DAMPING, compare=compare, mode=mode)  # type: ignore[arg-type]
     frame = FrameTask(robot.tip_frame, np.eye(4), position_cost=1.0, orientation_cost=1.0)
-    posture = PostureTask(robot.middle(), cost=POSTURE_COST)
+    posture = PostureTask(robot.middle(), cost=POSTURE_COST, priority=1 if mode == "strict" else 0)
     tasks = [frame, posture]
 
     def step(case: Case) -> np.ndarray:
@@ -259,6 +271,10 @@ def systems(robot: Robot, quick: bool) -> dict[str, Callable[[Case], np.ndarray]
     for solver in QUICK_QPIK_SOLVERS if quick else QPIK_SOLVERS:
         found[f"qpik {solver}"] = qpik_step(robot.copy(), solver, compare=False)
     found["qpik daqp + pinv"] = qpik_step(robot.copy(), "daqp", compare=True)
+    found[STRICT] = qpik_step(robot.copy(), "daqp", compare=False, mode="strict")
+    found["qpik daqp, mujoco backend"] = qpik_step(
+        load(robot.name, backend="mujoco"), "daqp", compare=False
+    )
     found["closed form"] = closed_form_step(robot.copy())
     for solver in MINK_SOLVERS:
         found[f"mink {solver}"] = MinkStep(robot, solver)
@@ -296,6 +312,8 @@ def agreement_rows(
     """
     rows = []
     for system, (gap, _) in gaps(timed).items():
+        if system == STRICT:
+            continue
         if system == "closed form":
             gap = gap[~limited] if (~limited).any() else np.array([math.nan])
         rows += common.summary_rows(
@@ -303,6 +321,8 @@ def agreement_rows(
         )
     for index, (offset, answers) in enumerate(zip(AGREEMENT_OFFSETS, near, strict=True)):
         for system, (_, relative) in gaps(answers).items():
+            if system == STRICT:
+                continue
             worst = float(np.max(relative))
             metric = f"relative_difference_max_at_{offset:g}_rad"
             rows.append(common.row(SUITE, system, robot, metric, worst, "1"))
