@@ -27,8 +27,9 @@ round" (on UR5, two thirds of the failed attempts ended against a limit).
 
 An attempt that stops making progress (``STALL_ITERATIONS`` iterations in a
 row each cutting the error by less than ``1 - STALL_RATIO``, or, after
-``SLOW_AFTER`` iterations, less than halving it over the last ``SLOW_WINDOW``),
-or runs ``MAX_ATTEMPT_ITERATIONS``, is abandoned for a configuration drawn
+``SLOW_AFTER`` iterations, less than halving it over the last ``SLOW_WINDOW``,
+or a QP step that promises less than ``MIN_PROMISED_DECREASE``), or runs
+``MAX_ATTEMPT_ITERATIONS``, is abandoned for a configuration drawn
 uniformly within the limits, until the budget runs out; the best iterate is
 returned either way. See ``docs/formulation.md`` for the measurements behind
 the rule.
@@ -78,6 +79,13 @@ SLOW_AFTER = 8
 SLOW_WINDOW = 6
 SLOW_FACTOR = 0.5
 SLOW_FACTOR_SQUARED = SLOW_FACTOR * SLOW_FACTOR
+
+#: ... or at once when the QP's step promises to cut ``1/2 ||e||^2`` by less than
+#: this times ``||e||^2`` (to first order; a full Gauss-Newton step promises about 1):
+#: pinned against the limits. Over 4,000 targets x 3 restart seeds, it cut the
+#: Panda's mean iterations by 6 % and its share not solved within 200 iterations
+#: by a third on one target set, by nothing on another; the UR5 is unchanged.
+MIN_PROMISED_DECREASE = 0.2
 
 #: A revolute joint whose range is at least this wide is wrapped rather than clamped [rad].
 FULL_TURN = 2.0 * math.pi
@@ -310,6 +318,14 @@ class _Search:
             y, qp_status, _ = solve_box(H, c, y_lower, y_upper)
             if y is None:  # a numerical failure of the QP: abandon the attempt
                 logger.debug("solve_ik: %s failed on an IK step (%s)", self.backend.name, qp_status)
+                q = self.restart()
+                attempt = stalled = 0
+                previous = math.inf
+                history = []
+                continue
+            # The step promises too little (first order, -c^T y = e^T J_e dq, of 1/2 |e|^2):
+            # the box has pinned the attempt against the limits.
+            if -float(c @ y) < MIN_PROMISED_DECREASE * squared:
                 q = self.restart()
                 attempt = stalled = 0
                 previous = math.inf
