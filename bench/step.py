@@ -16,7 +16,10 @@ Systems:
 
 * ``qpik <solver>``: :class:`qpik.solvers.DiffIK` ``.step`` with ``compare=False``
   (the planner's path), for the direct backends and two through qpsolvers;
-* ``qpik daqp + pinv``: the same with the pseudo-inverse comparison (the service's path);
+* ``qpik daqp + pinv``: the same with the pseudo-inverse comparison (the service's path),
+  its reports left unread (they are computed when first read);
+* ``qpik daqp + pinv + reports``: the same, every report of the result and of the
+  comparison read, as the service does before it encodes the reply;
 * ``qpik daqp strict``: strict priorities, the posture task a second level (a
   cascade of two QPs; another problem, so timed but not held to the others);
 * ``qpik daqp, mujoco backend``: the same step on the MuJoCo kinematics backend;
@@ -54,7 +57,7 @@ import pink
 import pinocchio as pin
 from matplotlib.figure import Figure
 from qpik.robots import PinocchioRobot, Robot, load, mujoco_model
-from qpik.solvers import DiffIK, FrameTask, PostureTask, closed_form
+from qpik.solvers import DiffIK, FrameTask, PostureTask, StepResult, closed_form
 from qpik.solvers.kinematics import Kinematics
 
 from . import common, report
@@ -153,12 +156,13 @@ def near_cases(robot: Robot, count: int, offset: float, seed: int) -> list[Case]
 
 
 def qpik_step(
-    robot: Robot, solver: str, compare: bool, mode: str = "weighted"
+    robot: Robot, solver: str, compare: bool, mode: str = "weighted", reports: bool = False
 ) -> Callable[[Case], np.ndarray]:
     """``DiffIK.step`` with the suite's tasks, limits and damping.
 
     In ``strict`` mode the posture task is the second priority level (a cascade
     of two QPs) instead of a weighted term: another problem, timed for its cost.
+    With ``reports`` every report is read after the step (:func:`read_reports`).
     """
     ik = DiffIK(robot, solver, damping=DAMPING, compare=compare, mode=mode)  # type: ignore[arg-type]
     frame = FrameTask(robot.tip_frame, np.eye(4), position_cost=1.0, orientation_cost=1.0)
@@ -168,9 +172,26 @@ def qpik_step(
     def step(case: Case) -> np.ndarray:
         frame.set_target(case.transform_base_target)
         posture.set_target(case.posture_target)
-        return ik.step(case.q, tasks, DT).velocity
+        result = ik.step(case.q, tasks, DT)
+        if reports:
+            read_reports(result)
+        return result.velocity
 
     return step
+
+
+def read_reports(result: StepResult) -> None:
+    """Read every report a step computes on first access (what the service sends)."""
+    _ = (result.tasks, result.active_limits, result.singularity, result.levels)
+    comparison = result.comparison
+    if comparison is not None:
+        pinv = comparison.pinv
+        _ = (pinv.task_errors, pinv.limit_violations, pinv.residuals)
+        _ = (
+            comparison.qp_task_errors,
+            comparison.qp_limit_violations,
+            comparison.active_constraints,
+        )
 
 
 def closed_form_step(robot: Robot) -> Callable[[Case], np.ndarray]:
@@ -271,6 +292,9 @@ def systems(robot: Robot, quick: bool) -> dict[str, Callable[[Case], np.ndarray]
     for solver in QUICK_QPIK_SOLVERS if quick else QPIK_SOLVERS:
         found[f"qpik {solver}"] = qpik_step(robot.copy(), solver, compare=False)
     found["qpik daqp + pinv"] = qpik_step(robot.copy(), "daqp", compare=True)
+    found["qpik daqp + pinv + reports"] = qpik_step(
+        robot.copy(), "daqp", compare=True, reports=True
+    )
     found[STRICT] = qpik_step(robot.copy(), "daqp", compare=False, mode="strict")
     found["qpik daqp, mujoco backend"] = qpik_step(
         load(robot.name, backend="mujoco"), "daqp", compare=False
@@ -426,7 +450,8 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Ro
         )
     notes = [
         "A step includes setting the new targets, the kinematics at q, building and "
-        "solving the QP; qpik daqp + pinv also computes the pseudo-inverse comparison.",
+        "solving the QP; qpik daqp + pinv also computes the pseudo-inverse comparison "
+        "(its reports are computed when read: + reports reads them all, as the service does).",
         "step_time: all systems interleaved tick by tick (they share the caches); "
         "step_time_alone: each system alone over the whole trajectory, as a control loop "
         "that calls only its solver, three rounds, median per tick.",

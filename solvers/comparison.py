@@ -145,38 +145,35 @@ def limit_violations(
 ) -> tuple[LimitViolation, ...]:
     """Return where ``q_next`` leaves ``[lower, upper]`` or ``|velocity|`` exceeds the limit.
 
-    One vectorised test first (``max(lower - q, q - upper, |v| - v_max) <= tolerance``
-    is the usual answer, an empty tuple); the violations are itemised only when there are any.
+    One vectorised test of the four excesses (an empty tuple is the usual answer);
+    the violations are itemised over Python floats only when there are any.
     """
     lower, upper, v_max = robot.lower, robot.upper, robot.velocity_limit
-    position = np.maximum(lower - q_next, q_next - upper)
-    speed = np.abs(velocity) - v_max
-    if float(position.max()) <= tolerance and float(speed.max()) <= tolerance:
-        return ()
     # Rows: position below, above; velocity below, above (the order of the report).
     excess = np.array([lower - q_next, q_next - upper, -v_max - velocity, velocity - v_max])
-    n = q_next.shape[0]
-    sides = (
-        ("position", "lower", q_next, lower),
-        ("position", "upper", q_next, upper),
-        ("velocity", "lower", velocity, -v_max),
-        ("velocity", "upper", velocity, v_max),
-    )
-    found = []
-    for flat in np.flatnonzero(excess > tolerance).tolist():
-        row, i = divmod(flat, n)
-        limit, side, value, bound = sides[row]
-        found.append(
-            LimitViolation(
-                robot.joint_names[i],
-                limit,
-                side,
-                float(value[i]),
-                float(bound[i]),
-                float(excess[row, i]),
+    rows, joints = np.nonzero(excess > tolerance)
+    if not rows.size:
+        return ()
+    values = (q_next.tolist(), velocity.tolist())
+    bounds = (lower.tolist(), upper.tolist(), (-v_max).tolist(), v_max.tolist())
+    names = robot.joint_names
+    return tuple(
+        [
+            LimitViolation(names[i], *_KINDS[row], values[row >> 1][i], bounds[row][i], amount)
+            for row, i, amount in zip(
+                rows.tolist(), joints.tolist(), excess[rows, joints].tolist(), strict=True
             )
-        )
-    return tuple(found)
+        ]
+    )
+
+
+#: ``(limit, side)`` of each row of the excess in :func:`limit_violations`.
+_KINDS = (
+    ("position", "lower"),
+    ("position", "upper"),
+    ("velocity", "lower"),
+    ("velocity", "upper"),
+)
 
 
 def pseudo_inverse_step(

@@ -71,27 +71,49 @@ class BoxBounds(NamedTuple):
 
     def source(self, joint: int, side: str) -> str:
         """Return the name of the limit that set one bound of one joint."""
+        bounds = self.lower if side == "lower" else self.upper
+        own = [box.lower if side == "lower" else box.upper for box in self.boxes]
+        return self.named_source(joint, side, float(bounds[joint]), own)
+
+    def active(self, x: np.ndarray, tolerance: float) -> tuple[ActiveLimit, ...]:
+        """Return the bounds that ``x`` (n,) touches to ``tolerance``, named after their limit.
+
+        Lower bounds first, then upper, each in joint order; the source of each is
+        found as :meth:`source` does (a relaxation, else the first limit whose own
+        bound equals the merged one), over Python floats.
+        """
+        below = np.flatnonzero(x - self.lower <= tolerance).tolist()
+        above = np.flatnonzero(self.upper - x <= tolerance).tolist()
+        if not below and not above:
+            return ()
+        active: list[ActiveLimit] = []
+        for side, joints, bounds, own in (
+            ("lower", below, self.lower, [box.lower for box in self.boxes]),
+            ("upper", above, self.upper, [box.upper for box in self.boxes]),
+        ):
+            if not joints:
+                continue
+            values = bounds.tolist()
+            for i in joints:
+                active.append(
+                    ActiveLimit(
+                        self.joint_names[i],
+                        self.named_source(i, side, values[i], own),
+                        side,
+                        values[i],
+                    )
+                )
+        return tuple(active)
+
+    def named_source(self, joint: int, side: str, value: float, own: list[np.ndarray]) -> str:
+        """:meth:`source` for a bound ``value`` and each limit's ``own`` bounds of that side."""
         for relaxation in self.relaxed:
             if relaxation.side == side and relaxation.joint == self.joint_names[joint]:
                 return relaxation.limit
-        value = (self.lower if side == "lower" else self.upper)[joint]
-        for name, box in zip(self.limit_names, self.boxes, strict=True):
-            if (box.lower if side == "lower" else box.upper)[joint] == value:
+        for name, bound in zip(self.limit_names, own, strict=True):
+            if bound[joint] == value:
                 return name
         return "bound"
-
-    def active(self, x: np.ndarray, tolerance: float) -> tuple[ActiveLimit, ...]:
-        """Return the bounds that ``x`` (n,) touches to ``tolerance``, named after their limit."""
-        active: list[ActiveLimit] = []
-        for side, touching, bounds in (
-            ("lower", x - self.lower <= tolerance, self.lower),
-            ("upper", self.upper - x <= tolerance, self.upper),
-        ):
-            for i in touching.nonzero()[0]:
-                active.append(
-                    ActiveLimit(self.joint_names[i], self.source(i, side), side, float(bounds[i]))
-                )
-        return tuple(active)
 
 
 @dataclass(eq=False)

@@ -193,9 +193,7 @@ class StepResult:
         for level in self.level_solves:
             squared = 0.0
             for item in level.tasks:
-                A, b = item.residual()
-                rest = A @ self.dq - b
-                squared += float(rest @ rest)
+                squared += item.task.qp_residual_squared(item.error, item.jacobian, self.dq)
             reports.append(
                 LevelReport(
                     priority=level.priority,
@@ -213,9 +211,17 @@ class StepResult:
         """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost)."""
         top = min((item.task.priority for item in self.evaluated), default=0)
         blocks = [
-            item.jacobian[item.rows()] for item in self.evaluated if item.task.priority == top
+            item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
+            for item in self.evaluated
+            if item.task.priority == top
         ]
-        J = np.vstack(blocks) if blocks else np.zeros((0, self.dq.shape[0]))
+        J = (
+            blocks[0]
+            if len(blocks) == 1
+            else np.vstack(blocks)
+            if blocks
+            else np.zeros((0, self.dq.shape[0]))
+        )
         if J.shape[0] == 0:
             return SingularityReport(0.0, math.inf, 0.0, self.damping)
         # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).

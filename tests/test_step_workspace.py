@@ -43,7 +43,7 @@ def every_kind(robot: Robot, rng: np.random.Generator) -> list[Task]:
     ]
 
 
-def test_every_task_writes_the_residual_it_computes(robot, rng):
+def test_every_task_writes_the_residual_it_computes_and_its_norm(robot, rng):
     kinematics = Kinematics(robot, interior(robot, rng))
     for task in every_kind(robot, rng):
         error, jacobian = task.compute_error_and_jacobian(kinematics)
@@ -53,6 +53,10 @@ def test_every_task_writes_the_residual_it_computes(robot, rng):
         task.write_qp_residual(error, jacobian, A_out, b_out)
         np.testing.assert_array_equal(A_out, A)
         np.testing.assert_array_equal(b_out, b)
+        dq = rng.normal(size=robot.dof)
+        assert task.qp_residual_squared(error, jacobian, dq) == pytest.approx(
+            float(np.sum((A @ dq - b) ** 2)), rel=1e-12, abs=1e-15
+        )
 
 
 def test_the_stack_holds_each_task_in_priority_order_and_fills_the_qp(robot, rng):
