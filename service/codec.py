@@ -145,14 +145,16 @@ def none_to_inf(values: list[float | None], sign: float) -> np.ndarray:
 def pose_to_json(transform: np.ndarray) -> dict[str, Any]:
     """Return a 4x4 pose as ``{"position", "orientation": {w, x, y, z}}`` (``w >= 0``).
 
-    The quaternion is Pinocchio's (``pin.Quaternion(R)``, a few times faster
+    The quaternion is Pinocchio's, through ``pin.SE3ToXYZQUAT`` (a few times faster
     than the numpy route on the hot path); the tests hold it equal to
-    :func:`qpik.robots.orientation_rates.matrix_to_quaternion`.
+    :func:`qpik.robots.orientation_rates.matrix_to_quaternion`. Not
+    ``pin.Quaternion(R)``: in pinocchio 4.1 that constructor leaks about 80 bytes
+    per call, which the 100,000-query soak showed as a worker growing without end.
     """
-    x, y, z, w = pin.Quaternion(transform[:3, :3]).coeffs().tolist()
+    px, py, pz, x, y, z, w = pin.SE3ToXYZQUAT(pin.SE3(transform)).tolist()
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
-    return {"position": transform[:3, 3].tolist(), "orientation": {"w": w, "x": x, "y": y, "z": z}}
+    return {"position": [px, py, pz], "orientation": {"w": w, "x": x, "y": y, "z": z}}
 
 
 def pose_from_json(value: Any, field: str) -> np.ndarray:
