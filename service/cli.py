@@ -78,6 +78,20 @@ class _Parser(argparse.ArgumentParser):
         self._negative_number_matcher = _NEGATIVE_NUMBER
 
 
+def _network_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--listen``, ``--connect`` and ``--config``, as ``serve`` and ``router`` take them."""
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="repeatable; default tcp/127.0.0.1:7447",
+    )
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
+    parser.add_argument(
+        "--config", metavar="FILE.json5", help="zenoh config file (instead of the embedded default)"
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="qpik", description="Differential inverse kinematics as a QP, served over zenoh."
@@ -95,16 +109,7 @@ def _parser() -> argparse.ArgumentParser:
         f"bundled: {', '.join(available())})",
     )
     serve.add_argument("--mode", choices=MODES, help="zenoh mode (default: peer)")
-    serve.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="repeatable; default tcp/127.0.0.1:7447",
-    )
-    serve.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
-    serve.add_argument(
-        "--config", metavar="FILE.json5", help="zenoh config file (instead of the embedded default)"
-    )
+    _network_arguments(serve)
     serve.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: qpik)")
     serve.add_argument(
         "--max-payload",
@@ -123,16 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     router = commands.add_parser(
         "router", help="run a zenoh router (no robots) until SIGINT or SIGTERM"
     )
-    router.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="repeatable; default tcp/127.0.0.1:7447",
-    )
-    router.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
-    router.add_argument(
-        "--config", metavar="FILE.json5", help="zenoh config file (instead of the embedded default)"
-    )
+    _network_arguments(router)
     router.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
 
     def query(name: str, help_text: str) -> argparse.ArgumentParser:

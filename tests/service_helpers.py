@@ -37,6 +37,35 @@ def session_config(connect: list[str]) -> zenoh.Config:
     return config
 
 
+def raw_get(
+    session: zenoh.Session, key: str, payload: bytes | None, timeout: float = 20.0
+) -> list[zenoh.Reply]:
+    """All replies to one query (BEST_MATCHING, no consolidation), as any client sees them."""
+    return list(
+        session.get(
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=timeout,
+        )
+    )
+
+
+def only_reply(session: zenoh.Session, key: str, body: dict | bytes | None) -> tuple[bool, dict]:
+    """The one reply to a query (asserted), as ``(ok, JSON body)``; JSON both ways, own key."""
+    payload = body if isinstance(body, bytes) or body is None else json.dumps(body).encode()
+    replies = raw_get(session, key, payload)
+    assert len(replies) == 1, f"{key}: {len(replies)} replies to {payload!r:.200}"
+    reply = replies[0]
+    if reply.ok is not None:
+        assert reply.ok.encoding == zenoh.Encoding.APPLICATION_JSON
+        assert str(reply.ok.key_expr) == key
+        return True, json.loads(reply.ok.payload.to_bytes())
+    assert reply.err is not None and reply.err.encoding == zenoh.Encoding.APPLICATION_JSON
+    return False, json.loads(reply.err.payload.to_bytes())
+
+
 @dataclass
 class WorkerProcess:
     process: subprocess.Popen

@@ -146,6 +146,7 @@ def test_sigkill_of_a_worker_loses_no_request(tmp_path):
         assert worst < 2.0
         # Before the kill the client spread its requests over both workers.
         before = answered_by(first.log_text())
+        print(f"spreading: the first worker answered {before} of the 300 requests before the kill")
         assert 100 <= before <= 200, f"the first worker answered {before} of the first 300"
         assert answered_by(second.log_text()) == 600 - before
     finally:
@@ -178,6 +179,9 @@ def test_a_hung_worker_is_left_after_the_attempt_timeout_then_by_its_lease(tmp_p
 
             seen = stream_fk(client, 250, stop_first)
             gone = wait_for(lambda: directory.serving("panda") == (second.zid,), 10.0, "lease")
+            # Before the client closes: zenoh's TCP reconnection to a stopped process succeeds
+            # (the kernel accepts), and closing would wait for its handshake to time out (10 s).
+            kill(first.process)
         worst = seen.worst_between(stopped_at[0], stopped_at[0] + 5.0)
         print(
             f"\nSIGSTOP failover: {seen.answered}/250 answered, {len(seen.lost)} lost, "
@@ -265,10 +269,13 @@ def test_clients_reconnect_when_the_router_comes_back(tmp_path):
                 client, 20, start_outage, more=lambda: "ready" not in state, period=0.01
             )
             seen_after = stream_fk(client, 20, period=0.01)
+            state["after"] = seen_after.latencies[0][0] + seen_after.latencies[0][1]
             restarter.join()
             router = routers[-1]
-            # The first request sent into the outage waits for the new router, then succeeds.
-            first = next(sent + s for sent, s in seen.latencies if sent >= state["killed"])
+            # No answer while the router is down: the first one after the kill (to the request
+            # that was in flight then, or sent into the outage) comes through the new router.
+            done = [*(sent + s for sent, s in seen.latencies), state["after"]]
+            first = min(t for t in done if t >= state["killed"])
             reconnection = first - state["restarted"]
         print(
             f"\nrouter restart: {seen.answered + seen_after.answered} answered, "

@@ -36,7 +36,7 @@ from qpik.service.codec import pose_from_json, pose_to_json
 from qpik.service.protocol import ERROR_CLASSES, MAX_PAYLOAD_BYTES
 from qpik.service.schemas import COMMON, SCHEMAS
 from referencing import Registry, Resource
-from service_helpers import WorkerProcess, session_config, start_worker, stop_worker
+from service_helpers import WorkerProcess, only_reply, session_config, start_worker, stop_worker
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 VALIDATORS = {
@@ -95,36 +95,13 @@ def session(worker) -> Iterator[zenoh.Session]:
         yield session
 
 
-def replies(session: zenoh.Session, key: str, payload: bytes | None) -> list[zenoh.Reply]:
-    """Every reply to one query, as any client sees them (BEST_MATCHING, no consolidation)."""
-    return list(
-        session.get(
-            key,
-            payload=payload,
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-            consolidation=zenoh.ConsolidationMode.NONE,
-            timeout=20.0,
-        )
-    )
-
-
-def the_reply(session: zenoh.Session, key: str, payload: bytes | None) -> tuple[bool, dict]:
-    got = replies(session, key, payload)
-    assert len(got) == 1, f"{key}: {len(got)} replies to {payload!r:.200}"
-    reply = got[0]
-    if reply.ok is not None:
-        return True, json.loads(reply.ok.payload.to_bytes())
-    assert reply.err is not None and reply.err.encoding == zenoh.Encoding.APPLICATION_JSON
-    return False, json.loads(reply.err.payload.to_bytes())
-
-
 def schema_errors(schema: str, body: dict) -> list[str]:
     return [e.message for e in VALIDATORS[schema].iter_errors(body)]
 
 
 def check_still_serving(session: zenoh.Session) -> None:
     q = PANDA.random(np.random.default_rng(3))
-    ok, body = the_reply(session, "qpik/panda/fk", json.dumps({"q": q.tolist()}).encode())
+    ok, body = only_reply(session, "qpik/panda/fk", json.dumps({"q": q.tolist()}).encode())
     assert ok
     np.testing.assert_allclose(
         pose_from_json(body["poses"]["panda_hand_tcp"], "pose"), PANDA.fk(q), atol=1e-12
@@ -535,7 +512,7 @@ def test_each_bad_input_gets_one_structured_error_in_time(
     session, endpoint, payload, code, field, message
 ):
     start = time.monotonic()
-    ok, reply = the_reply(session, f"qpik/panda/{endpoint}", payload)
+    ok, reply = only_reply(session, f"qpik/panda/{endpoint}", payload)
     elapsed = time.monotonic() - start
     assert not ok, reply
     assert schema_errors("error", reply) == []
@@ -547,7 +524,7 @@ def test_each_bad_input_gets_one_structured_error_in_time(
 
 
 def test_unknown_robot_and_the_worker_goes_on(session, worker):
-    ok, reply = the_reply(session, "qpik/kuka/fk", body("fk"))
+    ok, reply = only_reply(session, "qpik/kuka/fk", body("fk"))
     assert not ok and reply["error"]["code"] == "unknown_robot"
     assert reply["error"]["message"] == "robot: unknown robot 'kuka'; expected one of ['panda']"
     check_still_serving(session)
@@ -650,7 +627,7 @@ SENT = {"valid results": 0, "errors": 0}
 @given(case=requests())
 def test_generated_bad_requests_get_exactly_one_valid_reply(session, case):
     endpoint, payload = case
-    ok, reply = the_reply(session, f"qpik/panda/{endpoint}", payload)
+    ok, reply = only_reply(session, f"qpik/panda/{endpoint}", payload)
     if ok:
         SENT["valid results"] += 1
         assert schema_errors(f"{endpoint}.reply", reply) == [], (payload, reply)

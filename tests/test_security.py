@@ -14,7 +14,9 @@ certificate from ``openssl``), and never reaches a log.
 * TLS: a plain TCP client on the TLS port gets nothing either.
 * Access control: a rule denying ``query`` on ``qpik/*/step/**`` to the
   user ``alice`` is honoured (her ``step`` gets no answer on the shared key
-  nor on any worker's own key, her ``fk`` works) while ``bob`` keeps ``step``.
+  nor on any worker's own key, her ``fk`` works) while ``bob`` keeps ``step``;
+  a rule on ``qpik/*/step`` alone misses the workers' own keys (shown, so that
+  the warning in ``docs/operations.md`` stays true).
   A second worker runs the default-deny variant, where what is allowed must be
   listed, declarations and liveliness included.
 """
@@ -90,8 +92,10 @@ def acl(rules: list[dict], subjects: list[dict], policies: list[dict], default: 
     }
 
 
-#: Deny ``alice`` any query on ``step``: the shared key and every worker's own key.
-DENY_STEP_TO_ALICE = acl(
+#: Deny ``alice`` any query on ``step``: the shared key and every worker's own key
+#: (``**`` matches no chunk or more). ``carol``'s rule names ``qpik/*/step`` alone, which
+#: leaves the workers' own keys ``qpik/<robot>/step/<zid>`` open: docs/operations.md warns.
+DENY_STEP = acl(
     rules=[
         {
             "id": "no-step",
@@ -99,10 +103,20 @@ DENY_STEP_TO_ALICE = acl(
             "flows": ["ingress", "egress"],
             "messages": ["query"],
             "key_exprs": ["qpik/*/step/**"],
-        }
+        },
+        {
+            "id": "no-shared-step",
+            "permission": "deny",
+            "flows": ["ingress", "egress"],
+            "messages": ["query"],
+            "key_exprs": ["qpik/*/step"],
+        },
     ],
-    subjects=[{"id": "alice", "usernames": ["alice"]}],
-    policies=[{"rules": ["no-step"], "subjects": ["alice"]}],
+    subjects=[{"id": "alice", "usernames": ["alice"]}, {"id": "carol", "usernames": ["carol"]}],
+    policies=[
+        {"rules": ["no-step"], "subjects": ["alice"]},
+        {"rules": ["no-shared-step"], "subjects": ["carol"]},
+    ],
     default="allow",
 )
 
@@ -189,27 +203,41 @@ def deploy(folder: Path, access_control: dict, users: list[str], tls: bool) -> D
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory) -> Iterator[Deployment]:
     deployment = deploy(
-        tmp_path_factory.mktemp("secured"), DENY_STEP_TO_ALICE, ["alice", "bob"], tls=True
+        tmp_path_factory.mktemp("secured"), DENY_STEP, ["alice", "carol", "bob"], tls=True
     )
     yield deployment
     stop_worker(deployment.worker)
 
 
-def answers(config: zenoh.Config, timeout: float = 1.5) -> dict[str, object]:
-    """What a client with ``config`` gets from fk and step: a value or the exception's class."""
+def answers(config: zenoh.Config, denied: tuple[str, ...] = ()) -> dict[str, object]:
+    """What a client with ``config`` gets from fk and step: a value or the exception's class.
+
+    A call expected to be ``denied`` waits 1 s for an answer (zenoh refuses a bad handshake
+    at once; the margin is for a loaded machine); the others up to 10 s.
+    """
     robot = load("panda")
     got: dict[str, object] = {}
-    with Client(config=config, timeout=timeout) as client:
+    with Client(config=config) as client:
         for name, call in (
             ("fk", lambda: client.fk("panda", np.zeros(7))),
             ("step", lambda: client.step("panda", robot.middle(), [POSTURE], 0.01).velocity),
         ):
+            client.timeout = 1.0 if name in denied else 10.0
             try:
                 got[name] = call()
             except Exception as exc:  # what the caller sees, asserted on below
                 got[name] = type(exc)
         got["workers"] = dict(client.directory.workers()) if client.directory else {}
     return got
+
+
+def sees_worker(session: zenoh.Session, zid: str) -> None:
+    """Wait until ``session`` sees the worker's token: its link is up (so a silence after it
+    is a denial, not a slow handshake)."""
+    deadline = time.monotonic() + 10.0
+    while not list(session.liveliness().get(f"qpik/@workers/{zid}", timeout=1.0)):
+        assert time.monotonic() < deadline, "the worker's token never showed"
+        time.sleep(0.05)
 
 
 def test_a_client_with_the_credentials_gets_answers(secured):
@@ -230,7 +258,7 @@ def test_a_client_with_the_credentials_gets_answers(secured):
 )
 def test_a_client_without_valid_credentials_gets_no_answer(secured, user, password, ca):
     start = time.monotonic()
-    got = answers(secured.config(user, password, ca=ca), timeout=1.0)
+    got = answers(secured.config(user, password, ca=ca), denied=("fk", "step"))
     assert got == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}
     assert time.monotonic() - start < 10.0
 
@@ -245,13 +273,13 @@ def test_plain_tcp_on_the_tls_port_gets_nothing(secured):
 
 
 def test_access_control_denies_step_to_alice_only(secured):
-    alice = answers(secured.config("alice"), timeout=1.0)
+    alice = answers(secured.config("alice"), denied=("step",))
     np.testing.assert_allclose(alice["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
     assert alice["step"] is DeadlineExceeded
     # Neither the shared key nor the worker's own key lets her through.
     body = json.dumps({"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE]}).encode()
     with zenoh.open(secured.config("alice")) as session:
-        time.sleep(0.5)
+        sees_worker(session, secured.worker.zid)
         for key in ("qpik/panda/step", f"qpik/panda/step/{secured.worker.zid}"):
             assert list(session.get(key, payload=body, timeout=1.0)) == [], key
         fk = list(session.get("qpik/panda/fk", payload=b'{"q": [0, 0, 0, 0, 0, 0, 0]}'))
@@ -260,10 +288,19 @@ def test_access_control_denies_step_to_alice_only(secured):
     assert isinstance(bob["step"], np.ndarray)
 
 
+def test_a_rule_on_the_shared_key_alone_leaves_the_worker_keys_open(secured):
+    body = json.dumps({"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE]}).encode()
+    with zenoh.open(secured.config("carol")) as session:
+        sees_worker(session, secured.worker.zid)
+        assert list(session.get("qpik/panda/step", payload=body, timeout=1.0)) == []
+        own = list(session.get(f"qpik/panda/step/{secured.worker.zid}", payload=body))
+        assert len(own) == 1 and own[0].ok is not None  # why rules must end in /**
+
+
 def test_no_secret_reaches_a_log(secured, caplog):
     with caplog.at_level("DEBUG"):
         answers(secured.config("bob"))
-        answers(secured.config("bob", "not-the-password"), timeout=0.5)
+        answers(secured.config("bob", "not-the-password"), denied=("fk", "step"))
     logs = secured.worker.log_text() + caplog.text
     for secret in secured.secrets():
         assert secret not in logs
@@ -272,22 +309,17 @@ def test_no_secret_reaches_a_log(secured, caplog):
 
 @pytest.fixture(scope="module")
 def default_deny(tmp_path_factory) -> Iterator[Deployment]:
-    everything = {
-        "id": "serve",
-        "permission": "allow",
-        "flows": ["ingress", "egress"],
-        "messages": SERVICE_MESSAGES,
-        "key_exprs": ["qpik/**", "qpik/@workers/**"],
-    }
-    fk_only = {
-        "id": "fk-only",
-        "permission": "allow",
-        "flows": ["ingress", "egress"],
-        "messages": SERVICE_MESSAGES,
-        "key_exprs": ["qpik/*/fk/**", "qpik/@workers/**"],
-    }
+    def allow(rule: str, keys: str) -> dict:
+        return {
+            "id": rule,
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": SERVICE_MESSAGES,
+            "key_exprs": [keys, "qpik/@workers/**"],  # the tokens' @ chunk: only literally
+        }
+
     rules = acl(
-        rules=[everything, fk_only],
+        rules=[allow("serve", "qpik/**"), allow("fk-only", "qpik/*/fk/**")],
         subjects=[
             {"id": "operators", "usernames": ["operator", "worker"]},
             {"id": "viewers", "usernames": ["viewer"]},
@@ -308,9 +340,9 @@ def default_deny(tmp_path_factory) -> Iterator[Deployment]:
 def test_default_deny_allows_only_what_is_listed(default_deny):
     operator = answers(default_deny.config("operator"))
     assert isinstance(operator["step"], np.ndarray)
-    viewer = answers(default_deny.config("viewer"), timeout=1.0)
+    viewer = answers(default_deny.config("viewer"), denied=("step",))
     np.testing.assert_allclose(viewer["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
     assert viewer["step"] is DeadlineExceeded
     # Authenticated but in no subject: nothing is allowed, not even seeing the worker.
-    stranger = answers(default_deny.config("stranger"), timeout=1.0)
+    stranger = answers(default_deny.config("stranger"), denied=("fk", "step"))
     assert stranger == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}

@@ -55,6 +55,8 @@ from service_helpers import (
     START_TIMEOUT,
     WorkerProcess,
     free_port,
+    only_reply,
+    raw_get,
     session_config,
     start_worker,
     stop_worker,
@@ -89,32 +91,6 @@ def client(worker) -> Iterator[Client]:
 def session(worker) -> Iterator[zenoh.Session]:
     with zenoh.open(session_config([worker.endpoint])) as session:
         yield session
-
-
-def raw_get(session: zenoh.Session, key: str, payload: bytes | None) -> list[zenoh.Reply]:
-    """All replies to one query (BEST_MATCHING, no consolidation), as any client sees them."""
-    return list(
-        session.get(
-            key,
-            payload=payload,
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-            consolidation=zenoh.ConsolidationMode.NONE,
-            timeout=10.0,
-        )
-    )
-
-
-def only_reply(session: zenoh.Session, key: str, body: dict | bytes | None) -> tuple[bool, dict]:
-    payload = body if isinstance(body, bytes) or body is None else json.dumps(body).encode()
-    replies = raw_get(session, key, payload)
-    assert len(replies) == 1, f"{key}: {len(replies)} replies"
-    reply = replies[0]
-    if reply.ok is not None:
-        assert reply.ok.encoding == zenoh.Encoding.APPLICATION_JSON
-        assert str(reply.ok.key_expr) == key
-        return True, json.loads(reply.ok.payload.to_bytes())
-    assert reply.err is not None and reply.err.encoding == zenoh.Encoding.APPLICATION_JSON
-    return False, json.loads(reply.err.payload.to_bytes())
 
 
 # -- every endpoint, against the library -----------------------------------------------------
