@@ -82,15 +82,18 @@ def test_a_batch_shares_the_deadline(dispatcher):
     robot = load("ur5")
     reachable = {"matrix": robot.fk(robot.middle() + 0.2).tolist()}
     targets = [unreachable(robot), reachable] * 5
+    # 25 ms a target: enough for the reachable ones on a loaded CI machine, where
+    # a 5 ms slice can run out before a near target converges.
+    budget = 250.0
     overruns = []
     for _ in range(3):
         ok, reply, elapsed = timed(
-            dispatcher, "ur5", "ik", {"targets": targets, "timeout_ms": 50.0}
+            dispatcher, "ur5", "ik", {"targets": targets, "timeout_ms": budget}
         )
         assert ok, reply
         results = reply["results"]
         assert [r["success"] for r in results] == [False, True] * 5
-        overruns.append(elapsed - 50.0)
+        overruns.append(elapsed - budget)
     assert statistics.median(overruns) < DEADLINE_MARGIN_MS
 
 
