@@ -18,7 +18,7 @@ Systems:
 * ``qpik fk``: the same for an ``fk`` request: the service's cost around a
   trivial computation.
 * ``qpik ik``: an ``ik`` request for a reachable target (position IK on the
-  worker, its 5 ms default budget), the third query kind clients make.
+  worker, a budget of :data:`IK_BUDGET_MS`), the third query kind clients make.
 * ``library step``: ``DiffIK.step`` and the same diagnostics in this process,
   no network: how much of ``qpik step`` is the step itself.
 
@@ -60,6 +60,10 @@ WARMUP, QUICK_WARMUP = 200, 10
 DT = 0.01  # [s]
 OFFSET = 0.02  # [m]: the frame target is the current pose moved this far
 POSTURE_COST = 1e-2
+#: The ``ik`` request's budget [ms]: this suite times the round trip, not the 5 ms protocol
+#: (the ``ik`` suite does that). A loaded machine can hold a request in the worker's queue
+#: past 5 ms, which would be refused with ``timeout`` and end the run.
+IK_BUDGET_MS = 200.0
 PREFIX = "bench-service"
 ECHO_KEY = "bench/echo"
 ECHO_TOKEN = "bench/@echo"
@@ -190,7 +194,9 @@ def measure(
             f"{robot_name}/step", {**request, "compare": False}
         ),
         FK: lambda request: client.request(f"{robot_name}/fk", {"q": request["q"]}),
-        IK: lambda request: client.request(f"{robot_name}/ik", {"target": ik_targets[id(request)]}),
+        IK: lambda request: client.request(
+            f"{robot_name}/ik", {"target": ik_targets[id(request)], "timeout_ms": IK_BUDGET_MS}
+        ),
         LIBRARY: library_step(robot_name),
     }
     # Warm-up on its own cases, then the timed ones.
@@ -329,6 +335,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "target_offset_m": OFFSET,
             "posture_cost": POSTURE_COST,
             "solver": "qpik default (daqp)",
+            "ik_timeout_ms": IK_BUDGET_MS,
             "compare": "qpik default (on)",
             "transport": "zenoh peer, loopback TCP, no multicast scouting, no consolidation",
             "rng_seed": seed,
