@@ -2,30 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
-from qpik.robots.errors import InvalidInput
 
-from ..checks import as_cost, as_pose
+from ..checks import as_pose
 from ..kinematics import Kinematics
-from .task import Task
+from .pose_task import PoseOptions, PoseTask
 
-
-def check_frame_name(value: Any, field: str) -> str:
-    """Return a frame name, or raise :class:`InvalidInput` (existence is checked per robot)."""
-    if not isinstance(value, str) or not value:
-        raise InvalidInput(field, "a frame name (non-empty string)", repr(value))
-    return value
-
-
-def frame_costs(position_cost: Any, orientation_cost: Any) -> np.ndarray:
-    """Return the 6 costs ``[position x3, orientation x3]``, each part a scalar or 3 floats."""
-    cost = np.empty(6)
-    cost[:3] = as_cost(position_cost, 3, "position_cost")
-    cost[3:] = as_cost(orientation_cost, 3, "orientation_cost")
-    return cost
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 
 def rotation_error_and_jacobian(
@@ -49,7 +36,7 @@ def rotation_error_and_jacobian(
     np.dot(pin.Jlog3(E), jacobian_angular, out=jacobian_out)
 
 
-class FrameTask(Task):
+class FrameTask(PoseTask):
     """Drive a frame's pose to a target pose, both in the robot's base frame.
 
     Error (6,) [m, rad], in base axes: ``e = [p_t - p; log3(R_t R^T)]``.
@@ -61,11 +48,8 @@ class FrameTask(Task):
     Args:
         frame: Name of the robot frame to move.
         target: 4x4 target pose of that frame in the base frame [m].
-        position_cost: Weight of the position error [1/m] (scalar or 3 floats, >= 0).
-        orientation_cost: Weight of the orientation error [1/rad] (scalar or 3, >= 0).
-        gain: Task gain ``alpha`` in ``[0, 1]``.
-        priority: Priority level, 0 the highest.
-        name: Label in reports (default ``"frame"``).
+        **options: ``position_cost``, ``orientation_cost``, ``gain``, ``priority``,
+            ``name`` (default ``"frame"``), as :class:`~.pose_task.PoseTask` takes them.
 
     Raises:
         InvalidInput: A malformed argument (the field is named).
@@ -74,21 +58,8 @@ class FrameTask(Task):
     kind = "frame"
     checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
-    def __init__(
-        self,
-        frame: str,
-        target: Any,
-        *,
-        position_cost: Any = 1.0,
-        orientation_cost: Any = 1.0,
-        gain: Any = 1.0,
-        priority: Any = 0,
-        name: str | None = None,
-    ) -> None:
-        super().__init__(
-            frame_costs(position_cost, orientation_cost), gain=gain, priority=priority, name=name
-        )
-        self.frame = check_frame_name(frame, "frame")
+    def __init__(self, frame: str, target: Any, **options: Unpack[PoseOptions]) -> None:
+        super().__init__(frame, **options)
         self.set_target(target)
 
     def set_target(self, target: Any) -> None:

@@ -10,7 +10,7 @@ from qpik.robots.errors import InvalidInput
 from ..checks import as_cost, as_scalar
 from ..kinematics import Kinematics
 from ..secondary import jacobian_derivatives, manipulability_and_gradient
-from .frame_task import check_frame_name
+from .pose_task import check_frame_name
 from .task import Task
 
 Part = Literal["full", "position", "orientation"]

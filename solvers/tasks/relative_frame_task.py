@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from qpik.robots.spatial import skew
 
 from ..checks import as_pose
 from ..kinematics import Kinematics
-from .frame_task import check_frame_name, frame_costs, rotation_error_and_jacobian
-from .task import Task
+from .frame_task import rotation_error_and_jacobian
+from .pose_task import PoseOptions, PoseTask, check_frame_name
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 
-class RelativeFrameTask(Task):
+class RelativeFrameTask(PoseTask):
     """Drive the pose of ``frame`` expressed in ``root`` to ``target``.
 
     With ``T_r``, ``T_f`` the poses of root and frame in the base frame,
@@ -29,11 +32,9 @@ class RelativeFrameTask(Task):
         frame: The frame to move.
         root: The frame the target is expressed in (both may move).
         target: 4x4 target pose of ``frame`` in ``root`` [m].
-        position_cost: Weight of the position error [1/m] (scalar or 3, >= 0).
-        orientation_cost: Weight of the orientation error [1/rad] (scalar or 3, >= 0).
-        gain: Task gain ``alpha`` in ``[0, 1]``.
-        priority: Priority level, 0 the highest.
-        name: Label in reports (default ``"relative_frame"``).
+        **options: ``position_cost``, ``orientation_cost``, ``gain``, ``priority``,
+            ``name`` (default ``"relative_frame"``), as :class:`~.pose_task.PoseTask`
+            takes them.
 
     Raises:
         InvalidInput: A malformed argument (the field is named).
@@ -43,21 +44,9 @@ class RelativeFrameTask(Task):
     checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
-        self,
-        frame: str,
-        root: str,
-        target: Any,
-        *,
-        position_cost: Any = 1.0,
-        orientation_cost: Any = 1.0,
-        gain: Any = 1.0,
-        priority: Any = 0,
-        name: str | None = None,
+        self, frame: str, root: str, target: Any, **options: Unpack[PoseOptions]
     ) -> None:
-        super().__init__(
-            frame_costs(position_cost, orientation_cost), gain=gain, priority=priority, name=name
-        )
-        self.frame = check_frame_name(frame, "frame")
+        super().__init__(frame, **options)
         self.root = check_frame_name(root, "root")
         self.target = as_pose(target, "target")
 
