@@ -12,6 +12,10 @@ certificate from ``openssl``), and never reaches a log.
   answer (its session opens, zenoh refuses the link, so no worker is ever
   known) and the Python client raises ``DeadlineExceeded``.
 * TLS: a plain TCP client on the TLS port gets nothing either.
+* Mutual TLS (``enable_mtls``): the worker answers a client presenting a
+  certificate of its CA; one with no certificate, or a certificate of another
+  CA, gets no link; an access-control subject by certificate common name
+  (``cert_common_names``) denies ``step`` to the ``viewer`` certificate.
 * Access control: a rule denying ``query`` on ``qpik/*/step/**`` to the
   user ``alice`` is honoured (her ``step`` gets no answer on the shared key
   nor on any worker's own key, her ``fk`` works) while ``bob`` keeps ``step``;
@@ -60,26 +64,42 @@ class Pki:
     certificate: Path
 
 
-def make_pki(folder: Path) -> Pki:
-    """A throwaway CA and a certificate for ``localhost`` / 127.0.0.1 signed by it (1 day)."""
+def openssl(folder: Path, *args: str) -> None:
     if shutil.which("openssl") is None:
         pytest.skip("openssl is not installed: cannot make a throwaway CA for the TLS test")
+    subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
 
-    def run(*args: str) -> None:
-        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
 
-    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
-    run("req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "1",
-        "-subj", "/CN=qpik test CA")  # fmt: skip
-    run("req", *ec, "-keyout", "key.pem", "-out", "request.pem", "-subj", "/CN=localhost")
+EC = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+
+
+def make_ca(folder: Path, name: str) -> Path:
+    """A throwaway CA ``name.pem`` (key ``name-key.pem``), valid 1 day."""
+    openssl(folder, "req", "-x509", *EC, "-keyout", f"{name}-key.pem", "-out", f"{name}.pem",
+            "-days", "1", "-subj", f"/CN=qpik test CA {name}")  # fmt: skip
+    return folder / f"{name}.pem"
+
+
+def issue(folder: Path, ca: Path, name: str) -> tuple[Path, Path]:
+    """A key and a certificate with common name ``name`` (and SANs localhost, 127.0.0.1),
+    signed by ``ca``, good for a server and a client; returns (key, certificate)."""
+    openssl(folder, "req", *EC, "-keyout", f"{name}-key.pem", "-out", f"{name}.csr",
+            "-subj", f"/CN={name}")  # fmt: skip
     (folder / "extensions.cnf").write_text(
         "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
         "keyUsage=digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\n"
     )
-    run("x509", "-req", "-in", "request.pem", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
-        "-CAcreateserial", "-out", "certificate.pem", "-days", "1",
-        "-extfile", "extensions.cnf")  # fmt: skip
-    return Pki(folder / "ca.pem", folder / "key.pem", folder / "certificate.pem")
+    openssl(folder, "x509", "-req", "-in", f"{name}.csr", "-CA", ca.name,
+            "-CAkey", ca.name.replace(".pem", "-key.pem"), "-CAcreateserial",
+            "-out", f"{name}.pem", "-days", "1", "-extfile", "extensions.cnf")  # fmt: skip
+    return folder / f"{name}-key.pem", folder / f"{name}.pem"
+
+
+def make_pki(folder: Path) -> Pki:
+    """A throwaway CA and a certificate for ``localhost`` / 127.0.0.1 signed by it (1 day)."""
+    ca = make_ca(folder, "ca")
+    key, certificate = issue(folder, ca, "localhost")
+    return Pki(ca, key, certificate)
 
 
 def acl(rules: list[dict], subjects: list[dict], policies: list[dict], default: str) -> dict:
@@ -346,3 +366,102 @@ def test_default_deny_allows_only_what_is_listed(default_deny):
     # Authenticated but in no subject: nothing is allowed, not even seeing the worker.
     stranger = answers(default_deny.config("stranger"), denied=("fk", "step"))
     assert stranger == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}
+
+
+# -- mutual TLS: the worker checks the client's certificate -------------------------------------
+
+
+def mtls_config(endpoint: str, folder: Path, name: str | None, ca: str = "ca") -> zenoh.Config:
+    """A client trusting ``ca``, presenting the certificate ``name`` (None: none)."""
+    config = client_config(endpoint, None, None, folder / f"{ca}.pem")
+    if name is not None:
+        key, certificate = folder / f"{name}-key.pem", folder / f"{name}.pem"
+        config.insert_json5("transport/link/tls/enable_mtls", "true")
+        config.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(key)))
+        config.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(certificate)))
+    return config
+
+
+@dataclass
+class MutualTls:
+    worker: WorkerProcess
+    endpoint: str
+    folder: Path
+
+    def config(self, name: str | None) -> zenoh.Config:
+        return mtls_config(self.endpoint, self.folder, name)
+
+
+#: Deny ``step`` to the holder of the certificate with common name ``viewer``.
+DENY_STEP_BY_CERTIFICATE = acl(
+    rules=[
+        {
+            "id": "no-step",
+            "permission": "deny",
+            "flows": ["ingress", "egress"],
+            "messages": ["query"],
+            "key_exprs": ["qpik/*/step/**"],
+        }
+    ],
+    subjects=[{"id": "viewer", "cert_common_names": ["viewer"]}],
+    policies=[{"rules": ["no-step"], "subjects": ["viewer"]}],
+    default="allow",
+)
+
+
+@pytest.fixture(scope="module")
+def mutual_tls(tmp_path_factory) -> Iterator[MutualTls]:
+    """A worker on TLS with ``enable_mtls``: only certificates of its CA get a link."""
+    folder = tmp_path_factory.mktemp("mtls")
+    ca = make_ca(folder, "ca")
+    key, certificate = issue(folder, ca, "localhost")
+    for name in ("operator", "viewer"):
+        issue(folder, ca, name)
+    issue(folder, make_ca(folder, "other"), "intruder")  # a certificate of another CA
+    config = {
+        "mode": "peer",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "link": {
+                "tls": {
+                    "root_ca_certificate": str(ca),
+                    "listen_private_key": str(key),
+                    "listen_certificate": str(certificate),
+                    "enable_mtls": True,
+                }
+            }
+        },
+        "access_control": DENY_STEP_BY_CERTIFICATE,
+    }
+    path = folder / "worker.json5"
+    path.write_text(json.dumps(config, indent=2))
+    endpoint = f"tls/localhost:{free_port()}"
+    probe = mtls_config(endpoint, folder, "operator")
+    worker = start_worker(
+        folder, "--robot", "panda", "--config", str(path), endpoint=endpoint, probe=probe
+    )
+    deployment = MutualTls(worker, endpoint, folder)
+    yield deployment
+    stop_worker(deployment.worker)
+
+
+def test_mutual_tls_answers_a_client_certificate_of_its_ca(mutual_tls):
+    got = answers(mutual_tls.config("operator"))
+    np.testing.assert_allclose(got["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
+    assert isinstance(got["step"], np.ndarray) and got["step"].shape == (7,)
+    assert got["workers"] == {mutual_tls.worker.zid: ("panda",)}
+
+
+@pytest.mark.parametrize(
+    "name", [None, "intruder"], ids=["no client certificate", "a certificate of another CA"]
+)
+def test_mutual_tls_refuses_a_client_without_a_certificate_of_its_ca(mutual_tls, name):
+    got = answers(mutual_tls.config(name), denied=("fk", "step"))
+    assert got == {"fk": DeadlineExceeded, "step": DeadlineExceeded, "workers": {}}
+
+
+def test_access_control_by_certificate_common_name(mutual_tls):
+    viewer = answers(mutual_tls.config("viewer"), denied=("step",))
+    np.testing.assert_allclose(viewer["fk"], load("panda").fk(np.zeros(7)), atol=1e-12)
+    assert viewer["step"] is DeadlineExceeded
+    assert isinstance(answers(mutual_tls.config("operator"))["step"], np.ndarray)
