@@ -22,6 +22,16 @@ Until it knows a worker for the robot (just after opening, or for a robot no
 worker serves), the client sends on the shared key ``<prefix>/<robot>/<endpoint>``
 with zenoh's ``BEST_MATCHING`` target, once zenoh knows a queryable for it.
 
+Batches. :meth:`Client.ik_many` splits a batch into chunks and spreads them
+over the live workers serving the robot when more than one does (or when the
+batch is larger than one request may be): each worker has ``in_flight``
+chunks outstanding (one computing, one waiting on the worker), a worker that
+answers takes the next chunk, and the results come back in target order,
+each as it would be in one request. The batch keeps its one ``timeout_ms``:
+the budget left is shared out among the targets not yet sent, as a worker
+shares it among a batch's targets (see :meth:`Client.ik_many`). A chunk whose
+worker goes silent is sent to another worker, as :meth:`Client.request` does.
+
 A client is safe to share between threads.
 """
 
@@ -32,7 +42,10 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -46,7 +59,8 @@ from . import protocol
 from .codec import decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config
 from .discovery import WorkerDirectory
-from .ik_request import default_timeout_ms
+from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
+from .ik_request import MAX_TARGETS, default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
 
 logger = logging.getLogger(__name__)
@@ -64,6 +78,20 @@ MATCHING_POLL = 0.002
 #: each round, up to ``MAX_RETRY_PAUSE``.
 RETRY_PAUSE = 0.05
 MAX_RETRY_PAUSE = 0.5
+
+#: Chunks of a spread batch that each worker has outstanding: one computing, one waiting.
+DEFAULT_IN_FLIGHT = 2
+
+#: A spread batch is cut into about this many chunks per worker: enough that a faster
+#: worker takes more of them and the last ones end close together, few enough that the
+#: cost of a request (encoding, the round trip) stays small beside the IK.
+CHUNKS_PER_WORKER = 16
+
+#: Times a chunk refused with ``timeout`` (it waited past its share of the budget) is sent again.
+MAX_CHUNK_REFUSALS = 3
+
+#: How often a spread batch looks for workers that appeared while it waits for replies [s].
+BATCH_POLL = 0.05
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -375,7 +403,7 @@ class Client:
     def ik_many(
         self,
         robot: str,
-        targets: Sequence[Any],
+        targets: Iterable[Any],
         *,
         frame: str | None = None,
         seed: Any = None,
@@ -383,11 +411,290 @@ class Client:
         timeout_ms: float | None = None,
         method: str | None = None,
         solver: str | None = None,
+        spread: bool | None = None,
+        chunk_size: int | None = None,
+        in_flight: int = DEFAULT_IN_FLIGHT,
     ) -> list[IkReply]:
-        """Solve a batch of targets in one request; ``timeout_ms`` is the whole batch's budget."""
+        """Solve a batch of targets, over every worker serving the robot; one reply per target.
+
+        The replies come in target order, each exactly as a one-request batch
+        gives it (``success`` false with the best iterate where a target's
+        share of the budget ran out).
+
+        **Spreading.** With ``spread`` true the batch is cut into chunks of
+        ``chunk_size`` targets, and each live worker serving the robot
+        (:attr:`directory`) is kept busy with ``in_flight`` of them: a worker
+        that answers takes the next chunk, so a faster or less loaded worker
+        takes more. A chunk whose worker goes silent (killed, hung) is sent
+        again to another worker (IK is idempotent), as :meth:`request` does; a
+        worker that appears during the batch gets chunks too. Until it knows a
+        worker for the robot, the client sends chunks on the shared key.
+        ``spread`` None (the default) spreads when discovery is on and more
+        than one worker serves the robot, or when the batch holds more than
+        the 1000 targets one request may; otherwise the batch goes as one
+        request to one worker (:meth:`request`).
+
+        **Budget.** ``timeout_ms`` is the whole batch's budget [ms], as in one
+        request, where target ``k`` of ``N`` gets the time left divided by
+        ``N - k``. Spread, it counts from this call, and each chunk is sent
+        with the deadline of its share: a worker's free time until the batch's
+        deadline, summed over the workers, divided by the targets not yet sent,
+        times the chunk's targets, after what that worker already holds. So
+        when every target spends its whole share, the batch ends at its budget
+        and no target gets more than another. When the budget runs out before
+        a target could start, the call raises :class:`DeadlineExceeded`
+        (``field`` ``"timeout_ms"``), as one request does. A chunk sent again
+        after a silent worker gets the budget of its first attempt again (as a
+        request sent again does), so a failover may make the batch overrun by
+        up to that budget plus ``attempt_margin``.
+
+        Args:
+            robot: The robot's name.
+            targets: 4x4 arrays or wire poses of ``frame`` in the base frame [m].
+            frame: The frame to place (default: the tip).
+            seed: First configuration tried (default: the middle of the ranges).
+            tolerance: One number for both errors, or ``(position [m], orientation [rad])``.
+            timeout_ms: The batch's budget [ms], in (0, 60000] (default: the
+                client's ``deadline_ms``, else 5 ms per target).
+            method: ``"qp"``, ``"pinv"`` or ``"dls"`` (default ``"qp"``).
+            solver: QP backend of ``"qp"``.
+            spread: True to spread (discovery must be on), False for one
+                request, None to decide as above.
+            chunk_size: Targets per chunk, 1 to 1000 (default: about
+                ``N / (16 workers)``).
+            in_flight: Chunks each worker has outstanding, >= 1 (default 2:
+                one computing while the next one travels).
+
+        Raises:
+            InvalidInput: A malformed argument, naming it (``targets[3]``,
+                ``chunk_size``, ...), or a request the worker refused.
+            DeadlineExceeded: The budget ran out before a target could start, or
+                no worker replied within the client's ``timeout``.
+            QpikError: The subclass of a worker's error reply.
+        """
         body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
-        body["targets"] = [_pose(target) for target in targets]
-        return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
+        poses = _targets(targets)
+        if spread is not None and not isinstance(spread, bool):
+            raise InvalidInput("spread", "True, False or None", repr(spread))
+        size = None if chunk_size is None else _count(chunk_size, "chunk_size", MAX_TARGETS)
+        depth = _count(in_flight, "in_flight")
+        directory = self.directory
+        if spread and directory is None:
+            raise InvalidInput("spread", "a client that discovers workers (discover=True)", "True")
+        if spread is None:
+            spread = directory is not None and (
+                len(directory.serving(robot)) > 1 or len(poses) > MAX_TARGETS
+            )
+        if not spread:
+            body["targets"] = poses
+            return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
+        for index, pose in enumerate(poses):
+            pose_from_json(pose, f"targets[{index}]")  # here: a chunk's worker numbers its own
+        budget_ms = protocol.request_timeout_ms(
+            body if "timeout_ms" in body else {"timeout_ms": self.deadline_ms},
+            min(IK_TIMEOUT_MS_PER_TARGET * len(poses), protocol.MAX_TIMEOUT_MS),
+        )
+        body.pop("timeout_ms", None)
+        replies = self._ik_spread(robot, body, poses, budget_ms, size, depth)
+        return [IkReply.from_json(reply) for reply in replies]
+
+    def _ik_spread(
+        self,
+        robot: str,
+        body: dict[str, Any],
+        poses: list[Any],
+        budget_ms: float,
+        chunk_size: int | None,
+        depth: int,
+    ) -> list[dict[str, Any]]:
+        """Solve ``poses`` in chunks over the workers (:meth:`ik_many`); the results in order."""
+        directory = self.directory
+        assert directory is not None  # ik_many checked it
+        key = f"{self.prefix}/{robot}/ik"
+        count = len(poses)
+        start = time.monotonic()
+        call_deadline = start + self.timeout
+        batch_deadline = start + budget_ms * 1e-3
+        size = chunk_size or _chunk_size(count, len(directory.serving(robot)))
+        pending = deque(_Chunk(first, min(size, count - first)) for first in range(0, count, size))
+        results: list[dict[str, Any]] = []
+        results.extend({} for _ in range(count))
+        solved = 0
+        running: dict[Future[list[dict[str, Any]] | None], tuple[_Chunk, str | None, float]] = {}
+        failed: set[str | None] = set()
+        warned: set[str | None] = set()
+        pause = RETRY_PAUSE
+        pool = ThreadPoolExecutor(max_workers=64, thread_name_prefix="qpik-batch")
+        try:
+            while pending or running:
+                now = time.monotonic()
+                if now >= call_deadline:
+                    raise DeadlineExceeded(
+                        f"{key}: no worker replied within {self.timeout:g} s "
+                        f"({solved} of {count} targets solved)"
+                    )
+                if pending and pending[0].allotment is None and now >= batch_deadline:
+                    raise DeadlineExceeded(
+                        f"timeout_ms: the budget of {budget_ms:g} ms ran out after "
+                        f"{solved} of {count} targets",
+                        field="timeout_ms",
+                    )
+                live: list[str | None] = [z for z in directory.serving(robot) if z not in failed]
+                if not live and not directory.serving(robot) and None not in failed:
+                    live = [None]  # no worker known yet: the shared key, as request() does
+                if not live and not running:
+                    # Every worker tried failed once: pause, then try them again, longer each round.
+                    directory.wait(min(pause, call_deadline - now))
+                    pause = min(2.0 * pause, MAX_RETRY_PAUSE)
+                    failed.clear()
+                    continue
+                self._assign(
+                    pending,
+                    running,
+                    live,
+                    depth,
+                    now,
+                    batch_deadline,
+                    pool,
+                    key,
+                    body,
+                    poses,
+                    robot,
+                    call_deadline,
+                )
+                if not running:
+                    directory.wait(min(BATCH_POLL, call_deadline - now))
+                    continue
+                finished, _ = wait(
+                    running,
+                    timeout=max(min(BATCH_POLL, call_deadline - time.monotonic()), 0.0),
+                    return_when=FIRST_COMPLETED,
+                )
+                for future in finished:
+                    chunk, zid, _ = running.pop(future)
+                    try:
+                        replies = future.result()
+                    except DeadlineExceeded as exc:
+                        if exc.field != "timeout_ms":
+                            raise  # not a worker's refusal: no queryable within the timeout
+                        # The worker refused the chunk unstarted: it waited past its share
+                        # (the chunk ahead overran) or the worker's queue was full. Another
+                        # share, while the batch has budget; else the batch has run out.
+                        chunk.refusals += 1
+                        if (
+                            chunk.refusals <= MAX_CHUNK_REFUSALS
+                            and time.monotonic() < batch_deadline
+                        ):
+                            chunk.allotment = None
+                            pending.appendleft(chunk)
+                            continue
+                        raise DeadlineExceeded(
+                            f"timeout_ms: the budget of {budget_ms:g} ms ran out after "
+                            f"{solved} of {count} targets ({exc})",
+                            field="timeout_ms",
+                        ) from exc
+                    if replies is None:
+                        failed.add(zid)
+                        pending.appendleft(chunk)
+                        if zid not in warned:
+                            warned.add(zid)
+                            logger.warning(
+                                "%s: worker %s gave no reply to a chunk of %d targets",
+                                key,
+                                zid or "(shared key)",
+                                chunk.count,
+                            )
+                        continue
+                    if len(replies) != chunk.count:
+                        raise QpikError(
+                            f"{key}: {len(replies)} results for a chunk of {chunk.count} targets"
+                        )
+                    results[chunk.first : chunk.first + chunk.count] = replies
+                    solved += chunk.count
+                    pause = RETRY_PAUSE
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+        return results
+
+    def _assign(
+        self,
+        pending: deque[_Chunk],
+        running: dict[Future[list[dict[str, Any]] | None], tuple[_Chunk, str | None, float]],
+        live: Sequence[str | None],
+        depth: int,
+        now: float,
+        batch_deadline: float,
+        pool: ThreadPoolExecutor,
+        key: str,
+        body: dict[str, Any],
+        poses: list[Any],
+        robot: str,
+        call_deadline: float,
+    ) -> None:
+        """Send chunks to the workers in ``live`` until each has ``depth`` outstanding.
+
+        A first attempt's deadline is its fair share: ``free`` is each worker's
+        time from the end of what it holds to the batch's deadline, summed;
+        a chunk of ``c`` of the ``P`` targets not yet sent gets ``c free / P``,
+        after what its worker holds, and never past the batch's deadline.
+        """
+        held: dict[str | None, list[float]] = {zid: [] for zid in live}
+        for _, zid, deadline in running.values():
+            if zid in held:
+                held[zid].append(deadline)
+        full: set[str | None] = set()
+        while pending:
+            free_workers = [z for z in live if z not in full and len(held[z]) < depth]
+            if not free_workers:
+                return
+            zid = min(free_workers, key=lambda z: len(held[z]))
+            chunk = pending[0]
+            base = max([now, *held[zid]])
+            if chunk.allotment is None:
+                free = sum(max(batch_deadline - max([now, *held[z]]), 0.0) for z in live)
+                unsent = sum(c.count for c in pending if c.allotment is None)
+                deadline = min(batch_deadline, base + chunk.count * free / unsent)
+                if deadline - now < 1e-4:  # this worker's share of the budget is taken
+                    full.add(zid)
+                    continue
+                chunk.allotment = deadline - base
+            else:
+                deadline = base + chunk.allotment
+            pending.popleft()
+            held[zid].append(deadline)
+            request = {
+                **body,
+                "targets": poses[chunk.first : chunk.first + chunk.count],
+                "timeout_ms": min((deadline - now) * 1e3, protocol.MAX_TIMEOUT_MS),
+            }
+            wait_s = min(deadline - now + self.attempt_margin, call_deadline - now)
+            future = pool.submit(
+                self._send_chunk, robot, zid, _payload(request), wait_s, call_deadline
+            )
+            running[future] = (chunk, zid, deadline)
+
+    def _send_chunk(
+        self,
+        robot: str,
+        zid: str | None,
+        payload: bytes | None,
+        wait_s: float,
+        call_deadline: float,
+    ) -> list[dict[str, Any]] | None:
+        """Send one chunk to worker ``zid`` (None: the shared key); None if it gave no reply."""
+        if zid is None or self.directory is None:
+            key = self._ready(f"{self.prefix}/{robot}/ik", deadline=call_deadline)
+            reply = self._attempt(key, payload, wait_s)
+        else:
+            key = protocol.worker_key(self.prefix, robot, "ik", zid)
+            with self.directory.in_flight(zid):
+                reply = self._attempt(key, payload, wait_s)
+        if reply is None:
+            return None
+        results = _body(reply, key).get("results")
+        if not isinstance(results, list):
+            raise QpikError(f"{key}: a batch reply without a list of results")
+        return results
 
     @staticmethod
     def _ik_body(
@@ -424,6 +731,41 @@ class Client:
             none_to_inf([j["upper"] for j in joints], 1.0),
             none_to_inf([j["max_velocity"] for j in joints], 1.0),
         )
+
+
+@dataclass
+class _Chunk:
+    """Targets ``first`` to ``first + count - 1`` of a spread batch, and how it fared."""
+
+    first: int
+    count: int
+    allotment: float | None = None  # its budget [s], fixed by its first attempt
+    refusals: int = 0
+
+
+def _chunk_size(count: int, workers: int) -> int:
+    """Targets per chunk: about ``CHUNKS_PER_WORKER`` chunks per worker, at most one request's."""
+    return max(1, min(MAX_TARGETS, math.ceil(count / (CHUNKS_PER_WORKER * max(workers, 1)))))
+
+
+def _targets(targets: Any) -> list[Any]:
+    """The batch's targets as wire values (a 4x4 array as ``{"matrix"}``), at least one."""
+    if isinstance(targets, (str, bytes, dict)) or not isinstance(targets, Iterable):
+        raise InvalidInput("targets", "a sequence of poses", type(targets).__name__)
+    poses = [_pose(target) for target in targets]
+    if not poses:
+        raise InvalidInput("targets", "a sequence of at least one pose", "none")
+    return poses
+
+
+def _count(value: Any, field: str, most: int | None = None) -> int:
+    """An integer >= 1 (and <= ``most``), or ``InvalidInput`` naming ``field``."""
+    expected = "an integer >= 1" if most is None else f"an integer from 1 to {most}"
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InvalidInput(field, expected, repr(value))
+    if value < 1 or (most is not None and value > most):
+        raise InvalidInput(field, expected, repr(value))
+    return int(value)
 
 
 def _seconds(value: Any, field: str) -> float:
