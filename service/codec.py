@@ -63,12 +63,8 @@ def decode(
             field, f"a payload of at most {max_bytes} bytes", f"{len(payload)} bytes"
         )
     try:
-        value = json.loads(
-            payload,
-            parse_constant=_reject_constant,
-            parse_float=_finite_float,
-            parse_int=_integer,
-        )
+        # What json.loads does with bytes, with a decoder made once.
+        value = _DECODER.decode(payload.decode(json.detect_encoding(payload), "surrogatepass"))
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError, OverflowError) as exc:
         raise InvalidInput(field, "a UTF-8 JSON object", f"invalid JSON ({exc})") from exc
     except RecursionError as exc:
@@ -97,6 +93,12 @@ def _integer(text: str) -> int | float:
         return float(value)
     except OverflowError as exc:
         raise ValueError(f"an integer of {len(text)} digits overflows a float64") from exc
+
+
+#: One decoder for every payload (``json.loads`` with hooks builds a new one per call).
+_DECODER = json.JSONDecoder(
+    parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_integer
+)
 
 
 def check_numbers(value: Any, field: str) -> Any:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -116,6 +117,13 @@ class Dispatcher:
     def robot(self, name: str) -> Robot:
         """Return a served robot (for logging and tests; do not use it concurrently)."""
         return self._served[name].robot
+
+    def robot_lock(self, name: str) -> threading.RLock:
+        """The lock a request for robot ``name`` holds while it runs.
+
+        Re-entrant: a caller may hold it around :meth:`handle`, which takes it again.
+        """
+        return self._served[name].lock
 
     def serves(self, robot: str, endpoint: str) -> bool:
         """Whether ``<prefix>/<robot>/<endpoint>`` is one of this dispatcher's keys."""

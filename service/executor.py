@@ -8,6 +8,11 @@ the query with the time it arrived and puts it here; the robot's thread answers
 the queries in order, and the dispatcher refuses those whose deadline passed
 while they waited. A queue that is full refuses at once instead of growing
 without bound (a flood of requests costs the worker its queue, not its memory).
+
+The hand-over costs a thread switch (about 110 us of a 1 ms ``fk`` round trip on
+a loaded two-core machine), so the worker skips it for a short request that finds
+its robot :meth:`~Executor.idle` and its lock free: it answers on the callback
+thread itself (see :mod:`qpik.service.worker`).
 """
 
 from __future__ import annotations
@@ -63,6 +68,10 @@ class Executor:
         self._thread = threading.Thread(target=self._loop, name=f"qpik-{name}", daemon=True)
         self._thread.start()
 
+    def idle(self) -> bool:
+        """Whether no job is waiting or running (a job counts from ``submit`` until answered)."""
+        return self._queue.unfinished_tasks == 0
+
     @property
     def capacity(self) -> int:
         """Most jobs waiting at once."""
@@ -90,8 +99,11 @@ class Executor:
         while True:
             job = self._queue.get()
             if job is None:
+                self._queue.task_done()
                 return
             try:
                 self._run(job)
             except Exception:  # run() catches everything; this keeps the thread alive regardless
                 logger.exception("unexpected error answering a query on %s", job.key)
+            finally:
+                self._queue.task_done()

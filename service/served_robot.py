@@ -16,7 +16,8 @@ class ServedRobot:
     zenoh calls query callbacks from its own threads, possibly several at
     once, while a :class:`~qpik.robots.Robot` (its Pinocchio workspace) and the
     solvers' warm workspaces are not thread-safe: every handler runs under
-    ``lock``. Requests are independent of each other: nothing a request does
+    ``lock`` (re-entrant: the worker may hold it around a whole request, which
+    the dispatcher then takes again). Requests are independent of each other: nothing a request does
     changes the answer to the next (warm starts only change how fast it comes).
 
     Attributes:
@@ -26,7 +27,7 @@ class ServedRobot:
     """
 
     robot: Robot
-    lock: threading.Lock = field(default_factory=threading.Lock)
+    lock: threading.RLock = field(default_factory=threading.RLock)
     solvers: dict[str, DiffIK] = field(default_factory=dict)
 
     def diff_ik(self, solver: str) -> DiffIK:

@@ -22,11 +22,16 @@ wildcard, which stays silent for the keys that the worker serves itself. A
 query for a robot nobody serves reaches every worker's wildcard, and each
 worker answers ``unknown_robot`` once.
 
-A query for a robot is not answered on zenoh's callback thread: the callback
-stamps it with its arrival time and queues it for the robot's thread
+zenoh-python runs each queryable's callback on a thread of its own. The
+callback stamps a query with its arrival time; an ``ik`` (which may run as long
+as its deadline), or any query whose robot is busy (a query waiting or running,
+or its lock held), is queued for the robot's thread
 (:class:`~qpik.service.executor.Executor`), so a long IK delays only the queries
-for its own robot and every deadline counts from arrival. A payload over the
-byte cap, or a query finding its robot's queue full, is refused at once.
+for its own robot and every deadline counts from arrival. A short query
+(``fk``, ``step``, ...) that finds its robot idle is answered on the callback
+thread at once, which saves the thread switch; a query arriving meanwhile on
+another key of that robot finds it busy and is queued. A payload over the byte
+cap, or a query finding its robot's queue full, is refused at once.
 
 Closing (SIGTERM) first undeclares the tokens and queryables, so that clients
 turn to other workers, then answers the queries already queued (for at most
@@ -58,6 +63,11 @@ logger = logging.getLogger(__name__)
 
 #: Encoding of every payload, request and reply.
 JSON = zenoh.Encoding.APPLICATION_JSON
+
+#: Endpoints always answered on the robot's thread: they may run as long as their deadline.
+#: The others (microseconds to milliseconds) are answered on zenoh's callback thread when
+#: their robot is idle, which saves the thread switch.
+QUEUED_ENDPOINTS = frozenset({"ik"})
 
 
 class Worker:
@@ -212,9 +222,12 @@ class Worker:
         dispatcher = self._dispatcher
         relative = f"{robot}/{endpoint}"
         cap = self._max_payload
+        lock = dispatcher.robot_lock(robot)
+        inline = endpoint not in QUEUED_ENDPOINTS
 
         def on_query(query: zenoh.Query) -> None:
-            # zenoh's thread: stamp, queue, return. The robot's thread answers.
+            # zenoh's thread: stamp, then answer here if the request is short and its robot
+            # idle, else queue it for the robot's thread and return.
             received = time.perf_counter()
             payload = query.payload
             size = 0 if payload is None else len(payload)
@@ -224,6 +237,13 @@ class Worker:
                 )
             else:
                 body = None if payload is None else payload.to_bytes()
+                if inline and executor.idle() and lock.acquire(blocking=False):
+                    try:
+                        with query:
+                            _send(query, key, dispatcher.handle(robot, endpoint, body, received))
+                    finally:
+                        lock.release()
+                    return
                 if executor.submit(Job(query, key, endpoint, body, received)):
                     return
                 error = DeadlineExceeded(

@@ -28,6 +28,7 @@ from qpik.robots import available, load
 from qpik.service import Client, Worker
 from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
+from qpik.service.executor import Executor, Job
 from qpik.solvers import DeadlineExceeded
 from scipy.optimize import minimize
 from service_helpers import WorkerProcess, free_port, session_config, start_worker, stop_worker
@@ -209,6 +210,30 @@ def test_a_full_queue_refuses_at_once():
     assert outcomes.count("ok") >= 1
     assert outcomes.count("timeout") == 6 - outcomes.count("ok")
     assert outcomes.count("ok") <= 3
+
+
+def test_an_executor_is_idle_only_with_nothing_waiting_or_running():
+    # The worker answers a short request on zenoh's thread only when its robot is idle: a job
+    # that was taken off the queue but is still running must keep the robot busy.
+    started, release, answered = threading.Event(), threading.Event(), []
+
+    def run(job: Job) -> None:
+        started.set()
+        release.wait(10.0)
+        answered.append(job.endpoint)
+
+    executor = Executor("idle-test", run, capacity=4)
+    try:
+        assert executor.idle()
+        assert executor.submit(Job(None, "k", "first", None, time.perf_counter()))
+        assert started.wait(10.0)
+        assert not executor.idle()  # running, nothing waiting
+        assert executor.submit(Job(None, "k", "second", None, time.perf_counter()))
+        release.set()
+    finally:
+        assert executor.close(10.0)
+    assert answered == ["first", "second"]
+    assert executor.idle()
 
 
 # -- numerical safety ----------------------------------------------------------------------------
