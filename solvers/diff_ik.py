@@ -457,7 +457,8 @@ def _evaluate_all(
 ) -> tuple[tuple[EvaluatedTask, ...], tuple[int, ...]]:
     """Return every task's error and Jacobian, checked, and each task's number of rows.
 
-    Input errors are renamed ``tasks[i].field``.
+    The output of a task that checks its own (``Task.checks_own_output``: the
+    built-in tasks) is not checked again. Input errors are renamed ``tasks[i].field``.
     """
     evaluated = []
     rows = []
@@ -469,6 +470,10 @@ def _evaluate_all(
         except InvalidInput as exc:
             raise InvalidInput(f"tasks[{index}].{exc.field}", exc.expected, exc.got) from exc
         k = error.shape[0]
+        evaluated.append(EvaluatedTask(task, error, jacobian))
+        rows.append(k)
+        if task.checks_own_output:
+            continue
         if error.ndim != 1 or jacobian.shape != (k, dof):
             raise InvalidInput(
                 f"tasks[{index}]",
@@ -480,6 +485,4 @@ def _evaluate_all(
             raise InvalidInput(
                 f"tasks[{index}].cost", f"one float or {k}", f"{cost.shape[0]} floats"
             )
-        evaluated.append(EvaluatedTask(task, error, jacobian))
-        rows.append(k)
     return tuple(evaluated), tuple(rows)
