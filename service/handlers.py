@@ -103,10 +103,12 @@ def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str
     """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics.
 
     The robot's ``DiffIK`` for the requested solver is kept between requests
-    (its QP workspaces and warm starts); the request's damping rule is set on
-    it before each step, so no setting of one request outlives it.
+    (its QP workspaces and warm starts), and so are the tasks built from the
+    same fields (:class:`~qpik.service.step_request.TaskCache`); the request's
+    damping rule and targets are set on them before each step, so no setting
+    of one request outlives it.
     """
-    request = parse_step(served.robot, body)
+    request = parse_step(served.robot, body, served.tasks)
     ik = served.diff_ik(request.solver)
     ik.damping = request.damping
     result = ik.step(

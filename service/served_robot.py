@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from qpik.robots import Robot
 from qpik.solvers import DiffIK
 
+from .step_request import TaskCache
+
 
 @dataclass
 class ServedRobot:
@@ -24,11 +26,14 @@ class ServedRobot:
         robot: The robot model and its workspace.
         lock: Held while a handler uses ``robot`` or ``solvers``.
         solvers: Differential-IK objects by QP solver name, made on first use.
+        tasks: The tasks built for earlier ``step`` requests, reused when a request's
+            match (see :class:`~qpik.service.step_request.TaskCache`).
     """
 
     robot: Robot
     lock: threading.RLock = field(default_factory=threading.RLock)
     solvers: dict[str, DiffIK] = field(default_factory=dict)
+    tasks: TaskCache = field(default_factory=TaskCache)
 
     def diff_ik(self, solver: str) -> DiffIK:
         """Return this robot's :class:`~qpik.solvers.DiffIK` for ``solver`` (made once).

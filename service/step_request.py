@@ -156,9 +156,90 @@ TASK_TYPES: dict[str, Callable[[Robot, dict[str, Any], str], Task]] = {
     "manipulability": _manipulability_task,
 }
 
+#: Task types whose pose ``target`` is not part of a cached task's key: it is checked
+#: and set (``set_target``) at every request, since it changes at every control tick.
+_RETARGETED = ("frame", "relative_frame")
 
-def parse_tasks(robot: Robot, value: Any) -> tuple[Task, ...]:
+#: Most tasks a :class:`TaskCache` keeps.
+TASK_CACHE_SIZE = 256
+
+
+class TaskCache:
+    """The tasks built for earlier ``step`` requests of one robot, by the fields they came from.
+
+    A control loop sends the same tasks at every tick, only the frame targets
+    change. Building a task checks every option again in the solvers'
+    constructors (costs, gain, priority, name: 15 to 20 us a task); a cached task
+    skips them and, for a frame or relative frame task, gets the request's target
+    (parsed and checked as always) through ``set_target``. The key is the task's
+    fields, each value with its type (``1`` and ``1.0`` are one key only where
+    every solver check reads them alike: inside the lists of numbers), without
+    that target. Only tasks that were built without an error are kept, so a key
+    found stands for fields that passed every check. A task holds no state of
+    its own besides its options and target, so reusing one changes no answer.
+
+    Not thread-safe: a robot's cache is used under its lock, like its solvers.
+
+    Args:
+        capacity: Most tasks kept; the oldest goes when a new one comes.
+    """
+
+    def __init__(self, capacity: int = TASK_CACHE_SIZE) -> None:
+        self.capacity = capacity
+        self._tasks: dict[tuple[Any, ...], Task] = {}
+
+    def __len__(self) -> int:
+        return len(self._tasks)
+
+    def build(self, robot: Robot, task: dict[str, Any], at: str) -> Task:
+        """Return the task of ``task`` (its ``type`` checked), cached or built and kept."""
+        kind = task["type"]
+        retarget = kind in _RETARGETED
+        key = _cache_key(task, "target" if retarget else None)
+        cached = None if key is None else self._tasks.get(key)
+        if cached is None or (retarget and "target" not in task):
+            built = _renamed(at, partial(TASK_TYPES[kind], robot, task, at))
+            if key is not None:
+                if len(self._tasks) >= self.capacity:
+                    del self._tasks[next(iter(self._tasks))]
+                self._tasks[key] = built
+            return built
+        if retarget:
+            target = pose_from_json(task["target"], f"{at}.target")
+            assert isinstance(cached, (FrameTask, RelativeFrameTask))  # _RETARGETED's classes
+            _renamed(at, partial(_retargeted, cached, target))
+        return cached
+
+
+def _retargeted(task: FrameTask | RelativeFrameTask, target: np.ndarray) -> Task:
+    task.set_target(target)
+    return task
+
+
+def _cache_key(task: dict[str, Any], skip: str | None) -> tuple[Any, ...] | None:
+    """Return ``task``'s fields (but ``skip``) with their types, or None if they do not hash."""
+    key = tuple(
+        [
+            (name, type(value), tuple(value) if type(value) is list else value)
+            for name, value in task.items()
+            if name != skip
+        ]
+    )
+    try:
+        hash(key)
+    except TypeError:  # an object or nested lists (a malformed field: the build refuses it)
+        return None
+    return key
+
+
+def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tuple[Task, ...]:
     """Return the tasks of a request's ``tasks`` list (1 to :data:`MAX_TASKS`, none twice).
+
+    Args:
+        robot: The robot the tasks are for.
+        value: The request's ``tasks``.
+        cache: Tasks built for earlier requests of ``robot``, reused where their
+            fields match (None: every task is built anew).
 
     Raises:
         InvalidInput: Besides a malformed task, a second task of one type on the
@@ -188,7 +269,10 @@ def parse_tasks(robot: Robot, value: Any) -> tuple[Task, ...]:
                 check_numbers(task[key], f"{at}.{key}")
         if kind in _NUMERIC_TARGETS and "target" in task:
             check_numbers(task["target"], f"{at}.target")
-        tasks.append(_renamed(at, partial(build, robot, task, at)))
+        if cache is None:
+            tasks.append(_renamed(at, partial(build, robot, task, at)))
+        else:
+            tasks.append(cache.build(robot, task, at))
         signature = _signature(robot, task)
         if signature in seen:
             raise InvalidInput(
@@ -317,8 +401,11 @@ def parse_damping(value: Any) -> Damping:
         raise InvalidInput(field, exc.expected, exc.got) from exc
 
 
-def parse_step(robot: Robot, body: dict[str, Any]) -> StepRequest:
-    """Check a ``step`` request (see the module docstring for the defaults)."""
+def parse_step(robot: Robot, body: dict[str, Any], cache: TaskCache | None = None) -> StepRequest:
+    """Check a ``step`` request (see the module docstring for the defaults).
+
+    ``cache`` holds tasks built for earlier requests of ``robot`` (see :class:`TaskCache`).
+    """
     allowed = (
         "q",
         "dt",
@@ -345,7 +432,7 @@ def parse_step(robot: Robot, body: dict[str, Any]) -> StepRequest:
     return StepRequest(
         q=q,
         dt=check_numbers(body["dt"], "dt"),
-        tasks=parse_tasks(robot, body["tasks"]),
+        tasks=parse_tasks(robot, body["tasks"], cache),
         limits=parse_limits(robot, body.get("limits")),
         velocity_previous=None
         if previous is None

@@ -404,6 +404,74 @@ def step_body(robot, q, **extra) -> dict:
     return {"q": q.tolist(), "dt": 0.01, "tasks": [frame_task(robot, q)], **extra}
 
 
+def test_cached_tasks_answer_as_fresh_ones_and_refuse_what_they_refused(panda, rng):
+    # A robot's tasks are reused from request to request when their fields match (the frame
+    # target set anew): the answers are those of a dispatcher that never saw a request before,
+    # and a field that differs only in its JSON type is checked as if never seen.
+    posture = {"type": "posture", "target": panda.middle().tolist(), "cost": 0.01, "priority": 1}
+    bodies = []
+    for _ in range(3):
+        body = step_body(panda, panda.random(rng))
+        body["tasks"].append(posture)
+        bodies.append(body)
+    warm = Dispatcher([load("panda")])
+    replies = [call(warm, "panda", "step", body) for body in [*bodies, bodies[0]]]
+    assert len(warm._served["panda"].tasks) == 2  # one frame task, one posture task
+    for body, (ok, reply) in zip([*bodies, bodies[0]], replies, strict=True):
+        ok_fresh, fresh = call(Dispatcher([load("panda")]), "panda", "step", body)
+        assert ok and ok_fresh
+        for name in ("velocity", "q_next"):
+            np.testing.assert_allclose(reply[name], fresh[name], rtol=0, atol=1e-12)
+        for mine, theirs in zip(reply["tasks"], fresh["tasks"], strict=True):
+            assert mine["name"] == theirs["name"] and mine["priority"] == theirs["priority"]
+            assert mine["error_after"] == pytest.approx(theirs["error_after"], abs=1e-12)
+    refused = [
+        ({**posture, "priority": 1.0}, "tasks[1].priority", "tasks[1].priority: expected an"),
+        ({**posture, "target": [True] * 7}, "tasks[1].target[0]", "tasks[1].target[0]: expected"),
+        (
+            {**posture, "target": [[0.0]] * 7},
+            "tasks[1].target",
+            "tasks[1].target: expected a vector",
+        ),
+    ]
+    for task, field, message in refused:
+        ok, reply = call(
+            warm, "panda", "step", {**bodies[0], "tasks": [bodies[0]["tasks"][0], task]}
+        )
+        assert not ok
+        assert reply["error"]["field"] == field
+        assert reply["error"]["message"].startswith(message), reply["error"]["message"]
+    frame = bodies[0]["tasks"][0]
+    without_target = {k: v for k, v in frame.items() if k != "target"}
+    bad_target = {
+        **frame,
+        "target": {"position": [0.0, 0.0], "orientation": frame["target"]["orientation"]},
+    }
+    for task, field in (
+        (without_target, "tasks[0].target"),
+        (bad_target, "tasks[0].target.position"),
+    ):
+        ok, reply = call(warm, "panda", "step", {**bodies[0], "tasks": [task]})
+        assert not ok
+        assert reply["error"]["field"] == field, reply
+
+
+def test_task_cache_keeps_at_most_its_capacity(panda):
+    from qpik.service.step_request import TaskCache
+
+    cache = TaskCache(capacity=2)
+    built = [
+        cache.build(panda, {"type": "posture", "target": [float(i)] * 7}, f"tasks[{i}]")
+        for i in range(3)
+    ]
+    assert len(cache) == 2
+    again = cache.build(panda, {"type": "posture", "target": [2.0] * 7}, "tasks[0]")
+    assert again is built[2]  # kept
+    first = cache.build(panda, {"type": "posture", "target": [0.0] * 7}, "tasks[0]")
+    assert first is not built[0]  # the oldest went
+    np.testing.assert_array_equal(first.target, np.zeros(7))
+
+
 @pytest.mark.parametrize(
     ("change", "code", "field", "message"),
     [
