@@ -180,7 +180,7 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
     if set(value) != {"position", "orientation"}:
         raise InvalidInput(field, expected, f"keys {sorted(value)}")
     position = (
-        _floats(value["position"], 3)
+        finite_floats(value["position"], 3)
         or as_vector(
             check_numbers(value["position"], f"{field}.position"), 3, f"{field}.position"
         ).tolist()
@@ -194,7 +194,7 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
         )
     values = [orientation[k] for k in _QUATERNION_KEYS]
     w, x, y, z = (
-        _floats(values, 4)
+        finite_floats(values, 4)
         or as_vector(
             [check_numbers(orientation[k], f"{field}.orientation.{k}") for k in _QUATERNION_KEYS],
             4,
@@ -208,17 +208,29 @@ def pose_from_json(value: Any, field: str) -> np.ndarray:
             f"a unit quaternion (norm within {QUATERNION_NORM_TOLERANCE:g} of 1)",
             f"norm {norm:.6g}",
         )
-    transform = np.eye(4)
-    transform[:3, :3] = pin.Quaternion(w / norm, x / norm, y / norm, z / norm).toRotationMatrix()
-    transform[:3, 3] = position
-    return transform
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    # Eigen's Quaternion::toRotationMatrix, term for term (the same floats), in one array.
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    px, py, pz = position
+    return np.array(
+        [
+            [1.0 - (tyy + tzz), txy - twz, txz + twy, px],
+            [txy + twz, 1.0 - (txx + tzz), tyz - twx, py],
+            [txz - twy, tyz + twx, 1.0 - (txx + tyy), pz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
-def _floats(value: Any, size: int) -> list[float] | None:
+def finite_floats(value: Any, size: int) -> list[float] | None:
     """Return ``value`` as ``size`` finite floats if it is a plain JSON list of them, else None.
 
     The hot path of request parsing, in plain Python (numpy's checks cost more than the
-    work on three numbers); anything else goes to :func:`as_vector` for its error message.
+    work on a handful of numbers); for None, the caller goes on to the full check
+    (:func:`check_numbers`, then :func:`as_vector`), which accepts or names what is wrong.
     """
     if type(value) is not list or len(value) != size:
         return None

@@ -22,7 +22,7 @@ from qpik.robots.robot import Reference
 from qpik.robots.validation import as_vector
 from qpik.solvers.errors import DeadlineExceeded, NoSolution, UnknownSolver
 
-from .codec import check_numbers
+from .codec import check_numbers, finite_floats
 
 #: Endpoints under ``<prefix>/<robot>/``, in the order of the protocol document.
 ROBOT_ENDPOINTS = ("info", "fk", "jacobian", "statics", "step", "ik")
@@ -188,6 +188,9 @@ def configuration(robot: Robot, value: Any, field: str = "q") -> np.ndarray:
     Raises:
         InvalidInput: Wrong length, a NaN or infinity, or a boolean or string entry.
     """
+    values = finite_floats(value, robot.dof)  # the common case, without numpy's checks
+    if values is not None:
+        return np.array(values)
     return robot.check_configuration(check_numbers(value, field), field)
 
 
