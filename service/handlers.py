@@ -14,7 +14,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
 from qpik.robots import Robot, analyze
+from qpik.robots.robot import Reference
 from qpik.robots.statics import joint_torques
 from qpik.solvers import DeadlineExceeded, IKResult, IKSolution, iterative_ik, solve_ik
 from qpik.solvers.backends import DEFAULT_SOLVER
@@ -69,9 +71,15 @@ def info(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str
 
 def fk(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``fk``: ``{"poses": {frame: pose}}``, each pose in the base frame [m]."""
-    request = protocol.parse_fk(served.robot, body)
-    poses = served.robot.fk_many(request.q, list(request.frames))
-    return {"poses": {frame: pose_to_json(pose) for frame, pose in poses.items()}}
+    robot = served.robot
+    request = protocol.parse_fk(robot, body)
+    # q and the frames are checked: the robot's unchecked kinematics, read before the next call.
+    return {
+        "poses": {
+            frame: pose_to_json(robot.unchecked_pose(request.q, robot.frame_id(frame)))
+            for frame in request.frames
+        }
+    }
 
 
 def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
@@ -81,7 +89,7 @@ def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict
     ``condition_number = sigma_max / sigma_min`` (``null`` when infinite).
     """
     request = protocol.parse_jacobian(served.robot, body)
-    J = served.robot.jacobian(request.q, request.frame, request.reference)
+    J = _jacobian(served.robot, request.q, request.frame, request.reference)
     analysis = analyze(J)
     return {
         "jacobian": J.tolist(),
@@ -95,8 +103,19 @@ def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict
 def statics(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``statics``: ``tau = J^T [f; n]`` [N m or N], ``J`` of ``frame`` in ``reference``."""
     request = protocol.parse_statics(served.robot, body)
-    J = served.robot.jacobian(request.q, request.frame, request.reference)
+    J = _jacobian(served.robot, request.q, request.frame, request.reference)
     return {"tau": joint_torques(J, request.wrench).tolist()}
+
+
+def _jacobian(robot: Robot, q: np.ndarray, frame: str, reference: Reference) -> np.ndarray:
+    """``robot.jacobian`` for a request's checked ``q`` and ``frame`` (no second check).
+
+    The array may be the robot's workspace: it is read before the robot is used again.
+    """
+    _, J = robot.unchecked_jacobian_and_pose(
+        q, robot.frame_id(frame), robot.check_reference(reference)
+    )
+    return J
 
 
 def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
