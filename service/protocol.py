@@ -140,7 +140,13 @@ def check_fields(
         if name not in body:
             raise InvalidInput(f"{prefix}{name}", "this required field", "nothing")
     # A nested object (a task, a wrench, ...) takes only its own fields.
-    unknown = sorted(set(body) - set(allowed) - (set() if field else set(COMMON_FIELDS)))
+    common = () if field else COMMON_FIELDS
+    for name in body:  # the common case, no unknown field, without building sets
+        if name not in allowed and name not in common:
+            break
+    else:
+        return
+    unknown = sorted(set(body) - set(allowed) - set(common))
     if unknown:
         name = unknown[0]
         # A key that cannot be read as a path step (empty, spaces, dots...) is quoted.
