@@ -22,6 +22,14 @@ Systems:
 * ``library step``: ``DiffIK.step`` and the same diagnostics in this process,
   no network: how much of ``qpik step`` is the step itself.
 
+In process too, no network, the worker's own time on the same step requests
+(with and without the comparison), stage by stage: ``decode`` (the JSON
+request), ``parse`` (checks and the solver objects), ``step``
+(``DiffIK.step``), ``reply`` (the reports the reply carries and its dict),
+``encode`` (the reply's JSON), and ``handle``, the whole of
+:meth:`qpik.service.dispatcher.Dispatcher.handle` timed on the same case
+(rows ``worker_<stage>_median``, systems ``worker stages, ...``).
+
 Then throughput: 1, 2, 4 and 8 concurrent clients (threads, each with its own
 zenoh session and client) send ``step`` requests back to back for a fixed
 time; ``throughput`` is completed requests per second over all of them, and
@@ -47,7 +55,11 @@ import numpy as np
 import zenoh
 from qpik.robots import load
 from qpik.service import Client
-from qpik.service.codec import pose_from_json, pose_to_json
+from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
+from qpik.service.dispatcher import Dispatcher
+from qpik.service.replies import step_to_json
+from qpik.service.served_robot import ServedRobot
+from qpik.service.step_request import parse_step
 from qpik.solvers import DiffIK, FrameTask, PostureTask
 
 from . import common, processes, report
@@ -161,6 +173,62 @@ def library_step(robot_name: str) -> Any:
     return call
 
 
+def worker_stages(robot_name: str, requests: Sequence[dict[str, Any]], warmup: int) -> list[Row]:
+    """Time the worker's stages of each step request in this process; return median rows.
+
+    The stages are the calls :func:`qpik.service.handlers.step` and the
+    dispatcher make, in their order, on a robot of their own; ``handle`` is a
+    whole :meth:`Dispatcher.handle` of the same payload right after (its own
+    robot, so the two warm the same caches the same way).
+    """
+    robot = load(robot_name)
+    served = ServedRobot(robot)
+    dispatcher = Dispatcher([load(robot_name)])
+    dispatcher.warm_up()
+    rows: list[Row] = []
+    for system, compare in (("worker stages, step", True), ("worker stages, step alone", False)):
+        payloads = [json.dumps({**r, "compare": compare}).encode() for r in requests]
+        stages: dict[str, list[float]] = {
+            name: [] for name in ("decode", "parse", "step", "reply", "encode", "handle")
+        }
+        for index, payload in enumerate(payloads):
+            t0 = time.perf_counter_ns()
+            body = decode(payload)
+            t1 = time.perf_counter_ns()
+            request = parse_step(robot, body, served.tasks)
+            t2 = time.perf_counter_ns()
+            ik = served.diff_ik(request.solver)
+            ik.damping = request.damping
+            result = ik.step(
+                request.q,
+                request.tasks,
+                request.dt,
+                limits=request.limits,
+                velocity_previous=request.velocity_previous,
+                mode=request.mode,  # type: ignore[arg-type]
+                compare=request.compare,
+            )
+            t3 = time.perf_counter_ns()
+            reply = step_to_json(result)
+            t4 = time.perf_counter_ns()
+            encode(reply)
+            t5 = time.perf_counter_ns()
+            if not dispatcher.handle(robot_name, "step", payload).ok:
+                raise RuntimeError(f"step request {index} was refused")
+            t6 = time.perf_counter_ns()
+            if index < warmup:
+                continue
+            for name, (begin, end) in zip(
+                stages, ((t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6)), strict=True
+            ):
+                stages[name].append((end - begin) * 1e-3)
+        for name, values in stages.items():
+            rows += common.summary_rows(
+                SUITE, system, robot_name, f"worker_{name}", values, "us", ("median",)
+            )
+    return rows
+
+
 # -- measuring -------------------------------------------------------------------------------
 
 
@@ -212,6 +280,7 @@ def measure(
     for name in (STEP, STEP_ALONE, FK, IK):
         added = float(np.median(samples[name])) - echo_median
         rows.append(common.row(SUITE, name, robot_name, "added_over_echo_median", added, "us"))
+    rows += worker_stages(robot_name, requests, warmup)
     series: dict[str, Any] = {name: values.tolist() for name, values in samples.items()}
     solve_times = [reply["solve_time_us"] for reply in timed[STEP][1]]
     series["worker_solve_time_us"] = solve_times
@@ -349,6 +418,10 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "the issue's goal is under 100 us for qpik step.",
             "library step is DiffIK.step plus the diagnostics the reply carries, in the client "
             "process: the part of qpik step that is the step itself.",
+            "worker_<stage>_median: the worker's code on the same step requests in the client "
+            "process (decode, parse, step, reply = the reports and the reply dict, encode); "
+            "worker_handle is a whole Dispatcher.handle of the same payload, no zenoh and no "
+            "thread hand-over.",
         ],
     )
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot, figsize=(17.0, 4.5))
