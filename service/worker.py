@@ -30,8 +30,11 @@ or its lock held), is queued for the robot's thread
 for its own robot and every deadline counts from arrival. A short query
 (``fk``, ``step``, ...) that finds its robot idle is answered on the callback
 thread at once, which saves the thread switch; a query arriving meanwhile on
-another key of that robot finds it busy and is queued. A payload over the byte
-cap, or a query finding its robot's queue full, is refused at once.
+another key of that robot finds it busy and is queued. The price: a query that
+zenoh hands to the same callback thread meanwhile waits inside zenoh for that
+answer (tens of microseconds to a few milliseconds) before it is stamped. A
+payload over the byte cap, or a query finding its robot's queue full, is
+refused at once.
 
 Closing (SIGTERM) first undeclares the tokens and queryables, so that clients
 turn to other workers, then answers the queries already queued (for at most
