@@ -31,7 +31,11 @@ row each cutting the error by less than ``1 - STALL_RATIO``, or, after
 or a QP step that promises less than ``MIN_PROMISED_DECREASE``), or runs
 ``MAX_ATTEMPT_ITERATIONS``, is abandoned for a configuration drawn
 uniformly within the limits, until the budget runs out; the best iterate is
-returned either way. See ``docs/formulation.md`` for the measurements behind
+returned either way. An attempt abandoned with a clamped joint of nearly a
+full turn at a limit (``TURN_GAP``: the Panda's joints 1, 3, 5, 7) is first
+followed by one that starts from the same configuration with that joint at
+the other end of its range, the angle the QP was pushing it toward across the
+gap the limits leave out. See ``docs/formulation.md`` for the measurements behind
 the rule.
 """
 
@@ -89,6 +93,21 @@ MIN_PROMISED_DECREASE = 0.2
 
 #: A revolute joint whose range is at least this wide is wrapped rather than clamped [rad].
 FULL_TURN = 2.0 * math.pi
+
+#: A clamped revolute joint whose range falls short of a full turn by at most this
+#: (the Panda's joints 1, 3, 5 and 7: 5.8 rad, short by 0.48) is "turned over" when an
+#: attempt is abandoned with it at a limit: it goes to the other end of its range, the
+#: other joints stay, and a new attempt starts there [rad]. At its lower limit ``l``
+#: the other end ``u = l + range`` is the angle ``l - gap`` (modulo 2 pi): the joint
+#: goes on the way the QP was pushing it, across the gap the limits leave out, which
+#: the iterates may not cross. It is tried once per random start. On the Panda it
+#: took the share of 32,000 targets x seeds solved within 100 iterations from
+#: 99.52 % to 99.65 %, within 150 from 99.84 % to 99.86 %, within 200 from 99.91 % to
+#: 99.93 %, and the mean iterations from 14.6 to 13.7.
+TURN_GAP = 1.0
+
+#: A joint this close to a limit counts as at it (the QP's own tolerance is 1e-9) [rad].
+AT_LIMIT = 1e-7
 
 _WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -216,6 +235,10 @@ class _Search:
         else:
             self.wrapped = None
             self.box_lower, self.box_upper = lower, upper
+        # The clamped near-full-turn joints (TURN_GAP), None when there are none.
+        turnable = (upper - lower >= FULL_TURN - TURN_GAP) & ~wrapped & ~robot.prismatic
+        self.turnable: np.ndarray | None = turnable if _any(turnable) else None
+        self.lm_base, self.lm_scale = self.damping.base, self.damping.scale
         self.trust_upper = np.full(n, max_step)
         self.trust_lower = -self.trust_upper
         self.error = np.empty(6)
@@ -248,6 +271,24 @@ class _Search:
             self.sample_span.shape[0]
         )
 
+    def turn_over(self, q: np.ndarray, probe: np.ndarray) -> np.ndarray | None:
+        """Return ``q``, each near-full-turn joint that ``probe`` has at a limit at its other end.
+
+        ``q`` lies within the limits; ``probe`` is where the attempt ended or was
+        heading (its next step, unclipped). None when no such joint is at a limit
+        (``AT_LIMIT``), or the robot has none (``TURN_GAP``). Every other joint keeps
+        its value in ``q``, so the result lies within the limits too.
+        """
+        turnable = self.turnable
+        if turnable is None:
+            return None
+        lower, upper = self.lower, self.upper
+        at_lower = turnable & (probe <= lower + AT_LIMIT)
+        at_upper = turnable & (probe >= upper - AT_LIMIT)
+        if not _any(at_lower | at_upper):
+            return None
+        return np.where(at_lower, upper, np.where(at_upper, lower, q))
+
     def run(
         self, q: np.ndarray, squared_tolerance: float, deadline: float
     ) -> tuple[str, np.ndarray, float, float]:
@@ -262,13 +303,15 @@ class _Search:
         box_lower, box_upper = self.box_lower, self.box_upper
         trust_lower, trust_upper = self.trust_lower, self.trust_upper
         lower, upper, wrapped = self.lower, self.upper, self.wrapped
-        solve_box, lm = self.backend.solve_box, self.damping.of_squared_error
+        solve_box = self.backend.solve_box
+        lm_base, lm_scale = self.lm_base, self.lm_scale  # ErrorAdaptiveDamping, inlined
         subtract, maximum, minimum, dot = np.subtract, np.maximum, np.minimum, np.dot
         clock = time.perf_counter
         best = (math.inf, q, math.inf, math.inf)
         iterations = attempt = stalled = 0
         previous = math.inf
         history: list[float] = []  # this attempt's squared errors
+        turned = False  # whether this attempt started from a turn-over (TURN_GAP)
         status = "timeout"
         while True:
             pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
@@ -301,7 +344,9 @@ class _Search:
                     and squared > SLOW_FACTOR_SQUARED * history[-1 - SLOW_WINDOW]
                 )
             ):
-                q = self.restart()
+                turned_q = None if turned else self.turn_over(q, q)
+                turned = turned_q is not None
+                q = self.restart() if turned_q is None else turned_q
                 attempt = stalled = 0
                 previous = math.inf
                 history = []
@@ -311,13 +356,14 @@ class _Search:
             # min 1/2 y^T H y + c^T y,  H = J_e^T J_e + lambda I,  c = J_e^T e,
             # max(q - box_upper, -max_step) <= y <= min(q - box_lower, max_step).
             dot(jacobian.T, jacobian, out=H)
-            diagonal += lm(squared)
+            diagonal += lm_base + lm_scale * squared
             dot(error, jacobian, out=c)
             maximum(subtract(q, box_upper, out=y_lower), trust_lower, out=y_lower)
             minimum(subtract(q, box_lower, out=y_upper), trust_upper, out=y_upper)
             y, qp_status, _ = solve_box(H, c, y_lower, y_upper)
             if y is None:  # a numerical failure of the QP: abandon the attempt
                 logger.debug("solve_ik: %s failed on an IK step (%s)", self.backend.name, qp_status)
+                turned = False
                 q = self.restart()
                 attempt = stalled = 0
                 previous = math.inf
@@ -326,7 +372,9 @@ class _Search:
             # The step promises too little (first order, -c^T y = e^T J_e dq, of 1/2 |e|^2):
             # the box has pinned the attempt against the limits.
             if -float(c @ y) < MIN_PROMISED_DECREASE * squared:
-                q = self.restart()
+                turned_q = None if turned else self.turn_over(q, q - y)
+                turned = turned_q is not None
+                q = self.restart() if turned_q is None else turned_q
                 attempt = stalled = 0
                 previous = math.inf
                 history = []

@@ -147,6 +147,25 @@ def test_a_full_turn_joint_is_wrapped_rather_than_clamped(ur5):
     assert shoulder.max() <= ur5.upper[0] and shoulder.min() >= 0.0  # wrapped once, not swept
 
 
+def test_a_near_full_turn_joint_at_a_limit_is_turned_over(panda):
+    # Joint 7 (5.8 rad of range) starts a hair above its lower limit; the target needs it
+    # near the upper one, which is 0.58 rad further down the short way round, across the
+    # 0.48 rad the limits leave out. The attempt is pinned at the lower limit; turned
+    # over to the other end, the joint converges there, without a random restart.
+    recording = RecordingRobot(panda)
+    seed = panda.middle()
+    seed[6] = panda.lower[6] + 0.05
+    goal = seed.copy()
+    goal[6] = panda.upper[6] - 0.1
+    solution = solve_ik(recording, panda.fk(goal), seed=seed, rng=0, timeout_ms=BUDGET_MS)
+    assert solution.success and solution.restarts == 0
+    np.testing.assert_allclose(solution.q, goal, atol=1e-2)
+    wrist = np.array(recording.seen)[:, 6]
+    assert panda.upper[6] in wrist  # the turn-over: the other end, exactly
+    seen = np.array(recording.seen)
+    assert np.all(seen >= panda.lower) and np.all(seen <= panda.upper)
+
+
 def test_wrap_turns_only_the_wrapped_joints_back_inside():
     lower = np.array([-2 * np.pi, -1.0, -np.pi])
     upper = np.array([2 * np.pi, 1.0, np.pi])
