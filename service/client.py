@@ -87,6 +87,15 @@ DEFAULT_IN_FLIGHT = 2
 #: cost of a request (encoding, the round trip) stays small beside the IK.
 CHUNKS_PER_WORKER = 16
 
+#: Most chunks of one batch a worker may have outstanding (``in_flight``).
+MAX_IN_FLIGHT = 16
+
+#: Most threads a client keeps for the replies of spread batches (made as needed).
+BATCH_THREADS = 256
+
+#: A chunk is not sent with less of the budget than this [s]: it would be refused unstarted.
+MIN_CHUNK_BUDGET = 1e-4
+
 #: Times a chunk refused with ``timeout`` (it waited past its share of the budget) is sent again.
 MAX_CHUNK_REFUSALS = 3
 
@@ -140,6 +149,7 @@ class Client:
         self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
         self._lock = threading.Lock()
         self.directory = WorkerDirectory(self._session, prefix) if discover else None
+        self._batch_pool: ThreadPoolExecutor | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -159,6 +169,9 @@ class Client:
         with self._lock:
             if self.directory is not None:
                 self.directory.close()
+            if self._batch_pool is not None:
+                self._batch_pool.shutdown(wait=False, cancel_futures=True)
+                self._batch_pool = None
             for querier in self._queriers.values():
                 querier.undeclare()
             self._queriers.clear()
@@ -248,18 +261,17 @@ class Client:
         None also when zenoh ends the query without a reply: nothing serves the key
         (any more), or the worker's transport closed while it was computing.
         """
-        replies = self._session.get(
+        return _first_reply(self._query(key, payload, wait))
+
+    def _query(self, key: str, payload: bytes | None, wait: float) -> zenoh.Handler[zenoh.Reply]:
+        """Send one query on ``key`` now; return the handler its replies arrive on."""
+        return self._session.get(
             key,
             payload=payload,
             encoding=JSON,
             consolidation=zenoh.ConsolidationMode.NONE,
             timeout=wait,
         )
-        for reply in replies:
-            if reply.ok is None and _is_zenoh_error(reply):
-                return None  # zenoh's own "Timeout": no worker answered in time
-            return reply
-        return None
 
     def _ready(self, key: str, every_worker: bool = False, deadline: float | None = None) -> str:
         """Return ``key`` once this session knows a queryable for it.
@@ -441,9 +453,15 @@ class Client:
         deadline, summed over the workers, divided by the targets not yet sent,
         times the chunk's targets, after what that worker already holds. So
         when every target spends its whole share, the batch ends at its budget
-        and no target gets more than another. When the budget runs out before
-        a target could start, the call raises :class:`DeadlineExceeded`
-        (``field`` ``"timeout_ms"``), as one request does. A chunk sent again
+        and no target gets more than another. The shares are planned on this
+        client's clock, while a worker counts a chunk's deadline from its
+        arrival: a chunk that reaches its worker late (a loaded machine) ends
+        later, and the next chunk on that worker gets less, as a target that
+        overruns leaves less to the next in one request. When the budget runs
+        out before a target could start, the call raises
+        :class:`DeadlineExceeded` (``field`` ``"timeout_ms"``), as one request
+        does; a chunk a worker refuses unstarted (it waited past its share) is
+        sent again with a new share while the budget lasts. A chunk sent again
         after a silent worker gets the budget of its first attempt again (as a
         request sent again does), so a failover may make the batch overrun by
         up to that budget plus ``attempt_margin``.
@@ -462,8 +480,8 @@ class Client:
                 request, None to decide as above.
             chunk_size: Targets per chunk, 1 to 1000 (default: about
                 ``N / (16 workers)``).
-            in_flight: Chunks each worker has outstanding, >= 1 (default 2:
-                one computing while the next one travels).
+            in_flight: Chunks each worker has outstanding, 1 to 16 (default 2:
+                one computing while the next one waits on the worker).
 
         Raises:
             InvalidInput: A malformed argument, naming it (``targets[3]``,
@@ -477,15 +495,13 @@ class Client:
         if spread is not None and not isinstance(spread, bool):
             raise InvalidInput("spread", "True, False or None", repr(spread))
         size = None if chunk_size is None else _count(chunk_size, "chunk_size", MAX_TARGETS)
-        depth = _count(in_flight, "in_flight")
+        depth = _count(in_flight, "in_flight", MAX_IN_FLIGHT)
         directory = self.directory
-        if spread and directory is None:
+        if directory is None and spread:
             raise InvalidInput("spread", "a client that discovers workers (discover=True)", "True")
-        if spread is None:
-            spread = directory is not None and (
-                len(directory.serving(robot)) > 1 or len(poses) > MAX_TARGETS
-            )
-        if not spread:
+        if spread is None and directory is not None:
+            spread = len(directory.serving(robot)) > 1 or len(poses) > MAX_TARGETS
+        if not spread or directory is None:
             body["targets"] = poses
             return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
         for index, pose in enumerate(poses):
@@ -495,200 +511,36 @@ class Client:
             min(IK_TIMEOUT_MS_PER_TARGET * len(poses), protocol.MAX_TIMEOUT_MS),
         )
         body.pop("timeout_ms", None)
-        replies = self._ik_spread(robot, body, poses, budget_ms, size, depth)
+        spread_batch = _SpreadBatch(self, directory, robot, body, poses, budget_ms, size, depth)
+        replies = spread_batch.run()
         return [IkReply.from_json(reply) for reply in replies]
 
-    def _ik_spread(
-        self,
-        robot: str,
-        body: dict[str, Any],
-        poses: list[Any],
-        budget_ms: float,
-        chunk_size: int | None,
-        depth: int,
-    ) -> list[dict[str, Any]]:
-        """Solve ``poses`` in chunks over the workers (:meth:`ik_many`); the results in order."""
-        directory = self.directory
-        assert directory is not None  # ik_many checked it
-        key = f"{self.prefix}/{robot}/ik"
-        count = len(poses)
-        start = time.monotonic()
-        call_deadline = start + self.timeout
-        batch_deadline = start + budget_ms * 1e-3
-        size = chunk_size or _chunk_size(count, len(directory.serving(robot)))
-        pending = deque(_Chunk(first, min(size, count - first)) for first in range(0, count, size))
-        results: list[dict[str, Any]] = []
-        results.extend({} for _ in range(count))
-        solved = 0
-        running: dict[Future[list[dict[str, Any]] | None], tuple[_Chunk, str | None, float]] = {}
-        failed: set[str | None] = set()
-        warned: set[str | None] = set()
-        pause = RETRY_PAUSE
-        pool = ThreadPoolExecutor(max_workers=64, thread_name_prefix="qpik-batch")
-        try:
-            while pending or running:
-                now = time.monotonic()
-                if now >= call_deadline:
-                    raise DeadlineExceeded(
-                        f"{key}: no worker replied within {self.timeout:g} s "
-                        f"({solved} of {count} targets solved)"
-                    )
-                if pending and pending[0].allotment is None and now >= batch_deadline:
-                    raise DeadlineExceeded(
-                        f"timeout_ms: the budget of {budget_ms:g} ms ran out after "
-                        f"{solved} of {count} targets",
-                        field="timeout_ms",
-                    )
-                live: list[str | None] = [z for z in directory.serving(robot) if z not in failed]
-                if not live and not directory.serving(robot) and None not in failed:
-                    live = [None]  # no worker known yet: the shared key, as request() does
-                if not live and not running:
-                    # Every worker tried failed once: pause, then try them again, longer each round.
-                    directory.wait(min(pause, call_deadline - now))
-                    pause = min(2.0 * pause, MAX_RETRY_PAUSE)
-                    failed.clear()
-                    continue
-                self._assign(
-                    pending,
-                    running,
-                    live,
-                    depth,
-                    now,
-                    batch_deadline,
-                    pool,
-                    key,
-                    body,
-                    poses,
-                    robot,
-                    call_deadline,
+    def _pool(self) -> ThreadPoolExecutor:
+        """The threads that wait for the chunks of spread batches (made on first use)."""
+        with self._lock:
+            if self._batch_pool is None:
+                # Threads are made as chunks need them, one per chunk in flight at most.
+                self._batch_pool = ThreadPoolExecutor(
+                    max_workers=BATCH_THREADS, thread_name_prefix="qpik-batch"
                 )
-                if not running:
-                    directory.wait(min(BATCH_POLL, call_deadline - now))
-                    continue
-                finished, _ = wait(
-                    running,
-                    timeout=max(min(BATCH_POLL, call_deadline - time.monotonic()), 0.0),
-                    return_when=FIRST_COMPLETED,
-                )
-                for future in finished:
-                    chunk, zid, _ = running.pop(future)
-                    try:
-                        replies = future.result()
-                    except DeadlineExceeded as exc:
-                        if exc.field != "timeout_ms":
-                            raise  # not a worker's refusal: no queryable within the timeout
-                        # The worker refused the chunk unstarted: it waited past its share
-                        # (the chunk ahead overran) or the worker's queue was full. Another
-                        # share, while the batch has budget; else the batch has run out.
-                        chunk.refusals += 1
-                        if (
-                            chunk.refusals <= MAX_CHUNK_REFUSALS
-                            and time.monotonic() < batch_deadline
-                        ):
-                            chunk.allotment = None
-                            pending.appendleft(chunk)
-                            continue
-                        raise DeadlineExceeded(
-                            f"timeout_ms: the budget of {budget_ms:g} ms ran out after "
-                            f"{solved} of {count} targets ({exc})",
-                            field="timeout_ms",
-                        ) from exc
-                    if replies is None:
-                        failed.add(zid)
-                        pending.appendleft(chunk)
-                        if zid not in warned:
-                            warned.add(zid)
-                            logger.warning(
-                                "%s: worker %s gave no reply to a chunk of %d targets",
-                                key,
-                                zid or "(shared key)",
-                                chunk.count,
-                            )
-                        continue
-                    if len(replies) != chunk.count:
-                        raise QpikError(
-                            f"{key}: {len(replies)} results for a chunk of {chunk.count} targets"
-                        )
-                    results[chunk.first : chunk.first + chunk.count] = replies
-                    solved += chunk.count
-                    pause = RETRY_PAUSE
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
-        return results
+            return self._batch_pool
 
-    def _assign(
-        self,
-        pending: deque[_Chunk],
-        running: dict[Future[list[dict[str, Any]] | None], tuple[_Chunk, str | None, float]],
-        live: Sequence[str | None],
-        depth: int,
-        now: float,
-        batch_deadline: float,
-        pool: ThreadPoolExecutor,
-        key: str,
-        body: dict[str, Any],
-        poses: list[Any],
-        robot: str,
-        call_deadline: float,
-    ) -> None:
-        """Send chunks to the workers in ``live`` until each has ``depth`` outstanding.
-
-        A first attempt's deadline is its fair share: ``free`` is each worker's
-        time from the end of what it holds to the batch's deadline, summed;
-        a chunk of ``c`` of the ``P`` targets not yet sent gets ``c free / P``,
-        after what its worker holds, and never past the batch's deadline.
-        """
-        held: dict[str | None, list[float]] = {zid: [] for zid in live}
-        for _, zid, deadline in running.values():
-            if zid in held:
-                held[zid].append(deadline)
-        full: set[str | None] = set()
-        while pending:
-            free_workers = [z for z in live if z not in full and len(held[z]) < depth]
-            if not free_workers:
-                return
-            zid = min(free_workers, key=lambda z: len(held[z]))
-            chunk = pending[0]
-            base = max([now, *held[zid]])
-            if chunk.allotment is None:
-                free = sum(max(batch_deadline - max([now, *held[z]]), 0.0) for z in live)
-                unsent = sum(c.count for c in pending if c.allotment is None)
-                deadline = min(batch_deadline, base + chunk.count * free / unsent)
-                if deadline - now < 1e-4:  # this worker's share of the budget is taken
-                    full.add(zid)
-                    continue
-                chunk.allotment = deadline - base
-            else:
-                deadline = base + chunk.allotment
-            pending.popleft()
-            held[zid].append(deadline)
-            request = {
-                **body,
-                "targets": poses[chunk.first : chunk.first + chunk.count],
-                "timeout_ms": min((deadline - now) * 1e3, protocol.MAX_TIMEOUT_MS),
-            }
-            wait_s = min(deadline - now + self.attempt_margin, call_deadline - now)
-            future = pool.submit(
-                self._send_chunk, robot, zid, _payload(request), wait_s, call_deadline
-            )
-            running[future] = (chunk, zid, deadline)
-
-    def _send_chunk(
-        self,
-        robot: str,
-        zid: str | None,
-        payload: bytes | None,
-        wait_s: float,
-        call_deadline: float,
+    def _chunk_results(
+        self, replies: zenoh.Handler[zenoh.Reply], key: str, zid: str | None
     ) -> list[dict[str, Any]] | None:
-        """Send one chunk to worker ``zid`` (None: the shared key); None if it gave no reply."""
+        """Wait for the reply to a chunk sent to worker ``zid`` (None: the shared key).
+
+        Returns:
+            The chunk's results, or None when the worker gave no reply in time.
+
+        Raises:
+            QpikError: The subclass of the worker's error reply.
+        """
         if zid is None or self.directory is None:
-            key = self._ready(f"{self.prefix}/{robot}/ik", deadline=call_deadline)
-            reply = self._attempt(key, payload, wait_s)
+            reply = _first_reply(replies)
         else:
-            key = protocol.worker_key(self.prefix, robot, "ik", zid)
             with self.directory.in_flight(zid):
-                reply = self._attempt(key, payload, wait_s)
+                reply = _first_reply(replies)
         if reply is None:
             return None
         results = _body(reply, key).get("results")
@@ -743,6 +595,180 @@ class _Chunk:
     refusals: int = 0
 
 
+#: What waits for a chunk's reply: the chunk, its worker (None: the shared key), its deadline.
+_Sent = tuple[_Chunk, str | None, float]
+
+
+class _SpreadBatch:
+    """One ``ik_many`` call spread over the workers: the chunks, who holds what, the budget.
+
+    Runs in the caller's thread; the client's batch threads only wait for replies.
+    See :meth:`Client.ik_many` for the rules.
+    """
+
+    def __init__(
+        self,
+        client: Client,
+        directory: WorkerDirectory,
+        robot: str,
+        body: dict[str, Any],
+        poses: list[Any],
+        budget_ms: float,
+        chunk_size: int | None,
+        depth: int,
+    ) -> None:
+        self.client = client
+        self.directory = directory
+        self.robot = robot
+        self.key = f"{client.prefix}/{robot}/ik"
+        self.body = body
+        self.poses = poses
+        self.budget_ms = budget_ms
+        self.depth = depth
+        start = time.monotonic()
+        self.call_deadline = start + client.timeout
+        self.batch_deadline = start + budget_ms * 1e-3
+        count = len(poses)
+        size = chunk_size or _chunk_size(count, len(directory.serving(robot)))
+        self.pending = deque(
+            _Chunk(first, min(size, count - first)) for first in range(0, count, size)
+        )
+        self.running: dict[Future[list[dict[str, Any]] | None], _Sent] = {}
+        self.results: list[dict[str, Any]] = [{} for _ in range(count)]
+        self.solved = 0
+        self.failed: set[str | None] = set()  # silent during this call (cleared each round)
+        self.warned: set[str | None] = set()
+        self.pause = RETRY_PAUSE
+
+    def run(self) -> list[dict[str, Any]]:
+        """Send every chunk, retrying as needed; return the results in target order."""
+        while self.pending or self.running:
+            now = time.monotonic()
+            if now >= self.call_deadline:
+                raise DeadlineExceeded(
+                    f"{self.key}: no worker replied within {self.client.timeout:g} s "
+                    f"({self.solved} of {len(self.poses)} targets solved)"
+                )
+            if self.pending and self.pending[0].allotment is None and now >= self.batch_deadline:
+                raise self._ran_out()
+            serving = self.directory.serving(self.robot)
+            live: list[str | None] = [zid for zid in serving if zid not in self.failed]
+            if not serving and None not in self.failed:
+                live = [None]  # no worker known yet: the shared key, as request() does
+            if not live and not self.running:
+                # Every worker tried went silent once: pause, then try them all again.
+                self.directory.wait(min(self.pause, self.call_deadline - now))
+                self.pause = min(2.0 * self.pause, MAX_RETRY_PAUSE)
+                self.failed.clear()
+                continue
+            self._assign(live, now)
+            if not self.running:  # every worker's share of the budget is taken
+                self.directory.wait(min(BATCH_POLL, self.call_deadline - now))
+                continue
+            # Wake up at the latest every BATCH_POLL, to give chunks to workers that appeared.
+            finished, _ = wait(
+                self.running,
+                timeout=max(min(BATCH_POLL, self.call_deadline - time.monotonic()), 0.0),
+                return_when=FIRST_COMPLETED,
+            )
+            for future in finished:
+                self._settle(future)
+        return self.results
+
+    def _assign(self, live: Sequence[str | None], now: float) -> None:
+        """Send chunks to the workers in ``live`` until each has ``depth`` outstanding.
+
+        A first attempt's deadline is its fair share of the budget: with
+        ``free`` the workers' time from the end of what each holds to the
+        batch's deadline, summed, a chunk of ``c`` of the ``P`` targets not yet
+        sent gets ``c free / P``, after what its worker holds, never past the
+        batch's deadline. A chunk sent again after a silent worker gets its
+        first budget again.
+        """
+        held: dict[str | None, list[float]] = {zid: [] for zid in live}
+        for _, zid, deadline in self.running.values():
+            if zid in held:
+                held[zid].append(deadline)
+        full: set[str | None] = set()
+        while self.pending:
+            free_workers = [z for z in live if z not in full and len(held[z]) < self.depth]
+            if not free_workers:
+                return
+            zid = min(free_workers, key=lambda z: len(held[z]))
+            chunk = self.pending[0]
+            start = max([now, *held[zid]])
+            if chunk.allotment is None:
+                free = sum(max(self.batch_deadline - max([now, *held[z]]), 0.0) for z in live)
+                unsent = sum(c.count for c in self.pending if c.allotment is None)
+                deadline = min(self.batch_deadline, start + chunk.count * free / unsent)
+                if deadline - now < MIN_CHUNK_BUDGET:  # this worker's share is taken
+                    full.add(zid)
+                    continue
+                chunk.allotment = deadline - start
+            else:
+                deadline = start + chunk.allotment
+            self.pending.popleft()
+            held[zid].append(deadline)
+            request = {
+                **self.body,
+                "targets": self.poses[chunk.first : chunk.first + chunk.count],
+                "timeout_ms": min((deadline - now) * 1e3, protocol.MAX_TIMEOUT_MS),
+            }
+            wait_s = min(deadline - now + self.client.attempt_margin, self.call_deadline - now)
+            if zid is None:
+                key = self.client._ready(self.key, deadline=self.call_deadline)
+            else:
+                key = protocol.worker_key(self.client.prefix, self.robot, "ik", zid)
+            # Sent here, in order: a worker answers its chunks in the order their deadlines
+            # were shared out (sent from threads, a later chunk could overtake an earlier one).
+            replies = self.client._query(key, _payload(request), wait_s)
+            future = self.client._pool().submit(self.client._chunk_results, replies, key, zid)
+            self.running[future] = (chunk, zid, deadline)
+
+    def _settle(self, future: Future[list[dict[str, Any]] | None]) -> None:
+        """Take a chunk's outcome: its results, or back to the queue, or the batch's error."""
+        chunk, zid, _ = self.running.pop(future)
+        try:
+            replies = future.result()
+        except DeadlineExceeded as exc:
+            if exc.field != "timeout_ms":
+                raise  # not a worker's refusal: no queryable within the timeout
+            # The worker refused the chunk unstarted: it waited past its share (the chunk
+            # ahead overran it) or the worker's queue was full. Another share while the
+            # batch has budget; else the batch has run out, as one request would.
+            chunk.refusals += 1
+            if chunk.refusals > MAX_CHUNK_REFUSALS or time.monotonic() >= self.batch_deadline:
+                raise self._ran_out(exc) from exc
+            chunk.allotment = None
+            self.pending.appendleft(chunk)
+            return
+        if replies is None:  # silence: another worker takes the chunk
+            self.failed.add(zid)
+            self.pending.appendleft(chunk)
+            if zid not in self.warned:  # once per worker and call
+                self.warned.add(zid)
+                logger.warning(
+                    "%s: worker %s gave no reply to a chunk of %d targets",
+                    self.key,
+                    zid or "(shared key)",
+                    chunk.count,
+                )
+            return
+        if len(replies) != chunk.count:
+            raise QpikError(f"{self.key}: {len(replies)} results for a chunk of {chunk.count}")
+        self.results[chunk.first : chunk.first + chunk.count] = replies
+        self.solved += chunk.count
+        self.pause = RETRY_PAUSE
+
+    def _ran_out(self, cause: DeadlineExceeded | None = None) -> DeadlineExceeded:
+        because = "" if cause is None else f" ({cause})"
+        return DeadlineExceeded(
+            f"timeout_ms: the budget of {self.budget_ms:g} ms ran out after "
+            f"{self.solved} of {len(self.poses)} targets{because}",
+            field="timeout_ms",
+        )
+
+
 def _chunk_size(count: int, workers: int) -> int:
     """Targets per chunk: about ``CHUNKS_PER_WORKER`` chunks per worker, at most one request's."""
     return max(1, min(MAX_TARGETS, math.ceil(count / (CHUNKS_PER_WORKER * max(workers, 1)))))
@@ -785,6 +811,15 @@ def _budget_ms(endpoint: str, body: dict[str, Any] | None) -> float:
     if endpoint == "ik" and body is not None:
         return default_timeout_ms(body)
     return protocol.DEFAULT_TIMEOUT_MS
+
+
+def _first_reply(replies: zenoh.Handler[zenoh.Reply]) -> zenoh.Reply | None:
+    """The first reply on a query's handler; None if zenoh ended it without one, or timed out."""
+    for reply in replies:
+        if reply.ok is None and _is_zenoh_error(reply):
+            return None  # zenoh's own "Timeout": no worker answered in time
+        return reply
+    return None
 
 
 def _is_zenoh_error(reply: zenoh.Reply) -> bool:

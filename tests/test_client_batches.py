@@ -107,8 +107,9 @@ def test_the_default_spreads_over_both_workers_and_one_request_does_not(pair, cl
     replies = client.ik_many("panda", targets, timeout_ms=GENEROUS_MS * 64)
     chunks = [answered(worker) - b for worker, b in zip(pair, before, strict=True)]
     assert [r.success for r in replies] == [True] * 64
-    # The default chunk size (2 targets for 64 over 2 workers) gives each worker several.
-    assert sum(chunks) == 32 and min(chunks) >= 4, chunks
+    # The default chunk size (2 targets for 64 over 2 workers): each worker is given two
+    # at once, then one more each time it answers.
+    assert sum(chunks) == 32 and min(chunks) >= 2, chunks
     before = [answered(worker) for worker in pair]
     client.ik_many("panda", targets[:8], timeout_ms=GENEROUS_MS * 8, spread=False)
     assert sum(answered(worker) - b for worker, b in zip(pair, before, strict=True)) == 1
@@ -131,9 +132,12 @@ def test_the_budget_is_shared_among_the_targets_over_the_workers(client):
     elapsed = time.monotonic() - start
     assert [(r.success, r.status) for r in replies] == [(False, "timeout")] * 20
     # Two workers, 2000 ms each, 20 targets: a share of 200 ms each, the batch about 2 s.
+    # A chunk that reaches its worker late (a loaded machine) runs later, and the next one
+    # on that worker gets less: so the median, and the total the workers spent.
     times = np.array([r.time_ms for r in replies])
-    assert np.all((times > 100.0) & (times < 400.0)), times
-    assert elapsed >= 1.9, elapsed
+    assert 150.0 < np.median(times) < 250.0, times
+    assert times.sum() < 1.25 * 2 * 2000.0, times
+    assert 1.9 <= elapsed < 5.0, elapsed
 
 
 def test_a_budget_that_runs_out_raises_deadline_exceeded(client, panda):
@@ -144,11 +148,11 @@ def test_a_budget_that_runs_out_raises_deadline_exceeded(client, panda):
     assert "the budget of 1 ms ran out after" in str(info.value)
 
 
-def test_killing_a_worker_mid_batch_still_returns_every_result(tmp_path, panda):
+def test_killing_a_worker_mid_batch_still_returns_every_result(tmp_path, panda, caplog):
     first, second = start_pair(tmp_path)
     try:
         with discovering(first, second) as client:
-            targets = reachable(panda, 300, seed=11)
+            targets = reachable(panda, 400, seed=11)
             killed: list[int] = []
 
             def kill_first_once_busy() -> None:
@@ -158,20 +162,22 @@ def test_killing_a_worker_mid_batch_still_returns_every_result(tmp_path, panda):
 
             killer = threading.Thread(target=kill_first_once_busy)
             killer.start()
-            replies = client.ik_many("panda", targets, timeout_ms=GENEROUS_MS * 300, chunk_size=5)
+            replies = client.ik_many("panda", targets, timeout_ms=60_000.0, chunk_size=5)
             killer.join(30.0)
             directory = client.directory
             assert directory is not None
             wait_for(lambda: directory.serving("panda") == (second.zid,), 5.0, "token gone")
         assert killed and first.process.poll() is not None
-        assert len(replies) == 300
+        assert len(replies) == 400
         for index, reply in enumerate(replies):
             assert reply.success, index
             np.testing.assert_allclose(panda.fk(reply.q)[:3, 3], targets[index][:3, 3], atol=1e-4)
-        # The killed worker answered a few of the 60 chunks; the other all the rest,
-        # the chunks in flight on the killed worker included.
-        assert 3 <= killed[0] < 60, killed
-        assert answered(second) >= 60 - killed[0]
+        # The killed worker answered a few of the 80 chunks; the other all the rest, the
+        # chunks in flight on the killed worker included (the client said so, once).
+        assert 3 <= killed[0] < 80, killed
+        assert answered(second) >= 80 - killed[0]
+        silent = [r for r in caplog.records if "gave no reply to a chunk" in r.getMessage()]
+        assert len(silent) == 1 and first.zid in silent[0].getMessage()
     finally:
         kill(first.process)
         stop_worker(second)
@@ -228,4 +234,4 @@ def test_spreading_needs_discovery(pair, panda):
             plain.ik_many("panda", [panda.fk(panda.middle())], spread=True)
         assert info.value.field == "spread"
         # Without spreading, the same client solves the batch in one request.
-        assert plain.ik_many("panda", [panda.fk(panda.middle())])[0].success
+        assert plain.ik_many("panda", [panda.fk(panda.middle())], timeout_ms=GENEROUS_MS)[0].success
