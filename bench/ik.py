@@ -27,8 +27,10 @@ published and not measured here: TRAC-IK is C++ on ROS, not installed.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -67,6 +69,11 @@ MINK_DT = 1.0  # [s]: a trust region in rad is then a velocity limit in rad/s.
 #: Bins of the time histograms the plot draws (kept in ``ik.json``'s series) [ms].
 TIME_BINS = np.logspace(math.log10(0.05), math.log10(4 * BUDGET_MS), 61)
 HISTOGRAM_RANGE = (float(TIME_BINS[0]), float(TIME_BINS[-1]) * (1 - 1e-12))
+
+#: The untimed pass of ``qpik QP`` (iterations do not depend on the machine's load): a
+#: budget no target needs, and the iteration counts its rows report success within.
+UNTIMED_BUDGET_MS = 2000.0
+ITERATION_BUDGETS = (100, 150, 200, 250)
 
 #: A returned configuration may lie this far outside the joint limits and still count [rad].
 LIMIT_TOLERANCE = 1e-9
@@ -322,7 +329,45 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
         solved, _ = np.histogram(np.clip(ms[success], *HISTOGRAM_RANGE), TIME_BINS)
         failed, _ = np.histogram(np.clip(ms[~success], *HISTOGRAM_RANGE), TIME_BINS)
         series[f"{robot_name}/{system}"] = {"solved": solved.tolist(), "failed": failed.tolist()}
+    rows += untimed_rows(robot, robot_name, cases, seed + 1)
     return rows, series
+
+
+def untimed_rows(robot: Robot, robot_name: str, cases: Sequence[Case], seed: int) -> list[Row]:
+    """``qpik QP`` once more on the same targets, untimed: success within N iterations.
+
+    Each target gets ``UNTIMED_BUDGET_MS``, so every one converges and its iteration
+    count says how it would fare with any budget: success within ``N`` iterations is
+    the share converged (and verified) within ``N``, whatever the machine's load.
+    """
+    rng = np.random.default_rng(seed)
+    iterations = np.empty(len(cases))
+    for k, case in enumerate(cases):
+        result = solve_ik(
+            robot,
+            case.transform_base_target,
+            tolerance=TOLERANCE,
+            timeout_ms=UNTIMED_BUDGET_MS,
+            rng=rng,
+        )
+        ok, _, _ = verify(robot, case, Answer(result.q, result.iterations))
+        iterations[k] = result.iterations if ok else math.inf
+    rows = [
+        common.row(
+            SUITE,
+            QP,
+            robot_name,
+            f"success_within_{budget}_iterations",
+            100.0 * float(np.mean(iterations <= budget)),
+            "%",
+        )
+        for budget in ITERATION_BUDGETS
+    ]
+    solved = iterations[np.isfinite(iterations)]
+    rows.append(
+        common.row(SUITE, QP, robot_name, "iterations_untimed_mean", float(solved.mean()), "1")
+    )
+    return rows
 
 
 def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
@@ -353,9 +398,18 @@ def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
     right.set_title("time per target (all targets)", fontsize=9)
 
 
-def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Row]:
-    """Measure every system on every robot; write ``ik.json``, ``ik.png`` and the report."""
-    count = QUICK_TARGETS if quick else TARGETS
+def run(
+    robots: Sequence[str],
+    quick: bool,
+    out: Path,
+    seed: int = 6,
+    targets_per_robot: int | None = None,
+) -> list[Row]:
+    """Measure every system on every robot; write ``ik.json``, ``ik.png`` and the report.
+
+    ``targets_per_robot`` overrides the count of targets (``TARGETS``, or ``QUICK_TARGETS``).
+    """
+    count = targets_per_robot or (QUICK_TARGETS if quick else TARGETS)
     warmup = QUICK_WARMUP if quick else WARMUP
     rows: list[Row] = []
     series: dict[str, Any] = {}
@@ -402,3 +456,30 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
     }
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot)
     return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m bench.ik [--robots a,b] [--quick] [--targets N] [--out DIR]``."""
+    from .__main__ import DEFAULT_OUT, parse_robots
+
+    parser = argparse.ArgumentParser(prog="python -m bench.ik", description=__doc__.split("\n")[0])
+    parser.add_argument("--robots", help="comma-separated (default: the bench's robots)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: the CI smoke test")
+    parser.add_argument("--targets", type=int, help=f"targets per robot (default {TARGETS:,})")
+    parser.add_argument("--seed", type=int, default=6, help="seed of the targets and restarts")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default: {DEFAULT_OUT}")
+    args = parser.parse_args(argv)
+    if args.targets is not None and args.targets < 1:
+        parser.error("--targets: at least 1")
+    try:
+        robots = parse_robots(args.robots)
+    except argparse.ArgumentTypeError as exc:
+        parser.error(str(exc))
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    run(robots, args.quick, args.out, seed=args.seed, targets_per_robot=args.targets)
+    print(f"report: {report.write_report(args.out)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
