@@ -636,6 +636,7 @@ class _SpreadBatch:
         self.running: dict[Future[list[dict[str, Any]] | None], _Sent] = {}
         self.results: list[dict[str, Any]] = [{} for _ in range(count)]
         self.solved = 0
+        self.unsent = count  # targets of the chunks not sent yet (first attempts)
         self.failed: set[str | None] = set()  # silent during this call (cleared each round)
         self.warned: set[str | None] = set()
         self.pause = RETRY_PAUSE
@@ -699,12 +700,12 @@ class _SpreadBatch:
             start = max([now, *held[zid]])
             if chunk.allotment is None:
                 free = sum(max(self.batch_deadline - max([now, *held[z]]), 0.0) for z in live)
-                unsent = sum(c.count for c in self.pending if c.allotment is None)
-                deadline = min(self.batch_deadline, start + chunk.count * free / unsent)
+                deadline = min(self.batch_deadline, start + chunk.count * free / self.unsent)
                 if deadline - now < MIN_CHUNK_BUDGET:  # this worker's share is taken
                     full.add(zid)
                     continue
                 chunk.allotment = deadline - start
+                self.unsent -= chunk.count
             else:
                 deadline = start + chunk.allotment
             self.pending.popleft()
@@ -740,6 +741,7 @@ class _SpreadBatch:
             if chunk.refusals > MAX_CHUNK_REFUSALS or time.monotonic() >= self.batch_deadline:
                 raise self._ran_out(exc) from exc
             chunk.allotment = None
+            self.unsent += chunk.count
             self.pending.appendleft(chunk)
             return
         if replies is None:  # silence: another worker takes the chunk
