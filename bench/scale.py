@@ -1,30 +1,31 @@
-"""A batch of IK targets spread over 1 and 2 worker processes: targets per second.
+"""A batch of IK targets spread over 1 and 2 worker processes, through discovery: targets/s.
 
-Two ``qpik serve`` processes on loopback TCP serve the robots, each under its
-own key prefix. The client process holds one :class:`qpik.service.Client` per
-worker and ``IN_FLIGHT`` threads per worker used; the threads take targets
-from one shared queue (whoever is free takes the next), so the work spreads
-over the workers in use as fast as each one answers. "1 worker" and
-"2 workers" run the same batch against the same two processes (with one, the
-other idles); for reference, "in process" solves the same batch with
-:func:`qpik.solvers.solve_ik` in the bench process, without the network. Each
-round runs the batch on all three, the order rotated per round; the figure is
-the median over the rounds.
+Three ``qpik serve`` processes on loopback TCP serve the robots: one alone
+under the prefix ``bench-scale-1``, two together under ``bench-scale-2``. The
+bench process holds one discovering :class:`qpik.service.Client` per prefix
+(connected to that prefix's workers, following their liveliness tokens) and
+solves the whole batch with one :meth:`~qpik.service.Client.ik_many` call,
+``spread=True``: the client cuts it into chunks (its default size) and keeps
+each worker it found busy with two chunks in flight. "1 worker" and "2
+workers" thus run the very same client code, discovery included, and differ
+only in how many workers the directory finds. "1 worker, one request" sends
+the batch unsplit to the lone worker (``spread=False``, the cost of chunking);
+"in process" solves the same targets with :func:`qpik.solvers.solve_ik` in the
+bench process, without the network. Each round runs the batch on every
+system, the order rotated per round; the figure is the median over the rounds.
 
 The targets follow the ``ik`` suite's protocol (FK poses of random
-configurations within the limits, 1e-5, 5 ms budget), and each answer is
-checked here by Pinocchio FK, not by the worker's word.
+configurations within the limits, 1e-5, 5 ms per target): the batch's budget
+is 5 ms times the targets over the workers, so that each target's share is
+5 ms, as in process. Each answer is checked here by Pinocchio FK, not by the
+worker's word.
 
-What this is not (yet): the issue asks for the spreading to go "through the
-client's worker discovery" (issue 7), which the service does not have. Here the
-client addresses each worker explicitly by its prefix; a zenoh query to one
-shared prefix goes to a single worker (``BEST_MATCHING``), which would not
-spread anything.
+The machine's cores bound what two workers can add: the bench process (JSON,
+zenoh) and the workers share them, with whatever else runs.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -32,8 +33,9 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
-from qpik.robots import QpikError, load
+from qpik.robots import load
 from qpik.service import Client
+from qpik.service.client import DEFAULT_IN_FLIGHT
 from qpik.solvers import DeadlineExceeded
 
 from . import common, processes, report
@@ -44,122 +46,101 @@ SUITE = "scale"
 
 BATCH, QUICK_BATCH = 1000, 30
 ROUNDS, QUICK_ROUNDS = 5, 1
-#: Requests each worker has outstanding: one computing, one on the wire.
-IN_FLIGHT = 2
 WORKERS = 2
 PREFIX = "bench-scale"
-TIMEOUT_S = 10.0
+TIMEOUT_S = 30.0
+#: How long the clients may take to see every worker's token [s].
+DISCOVERY_TIMEOUT_S = 30.0
 
 IN_PROCESS = "qpik QP in process"
+ONE_REQUEST = "qpik service, 1 worker, one request"
 
 
 def system_name(count: int) -> str:
-    """Return the row's system name for ``count`` workers."""
+    """Return the row's system name for a batch spread over ``count`` workers."""
     return f"qpik service, {count} worker{'s' if count > 1 else ''}"
 
 
-def spread(
-    clients: Sequence[Client], robot: str, cases: Sequence[Case]
-) -> tuple[np.ndarray, list[Answer | None]]:
-    """Solve ``cases`` over ``clients`` with ``IN_FLIGHT`` threads each.
-
-    Returns:
-        Each target's round-trip time [s], and the answers in target order (None
-        where the worker replied ``timeout``: its budget ran out before it started).
-
-    Raises:
-        RuntimeError: Some request failed (the count and the first error are given).
-    """
-    answers: list[Answer | None] = [None] * len(cases)
-    latency = np.full(len(cases), np.nan)
-    taken = iter(range(len(cases)))
-    lock = threading.Lock()
-    errors: list[BaseException] = []
-
-    def work(client: Client) -> None:
-        while True:
-            with lock:
-                index = next(taken, None)
-            if index is None:
-                return
-            start = time.perf_counter()
-            try:
-                reply = client.ik(
-                    robot,
-                    cases[index].transform_base_target,
-                    tolerance=TOLERANCE,
-                    timeout_ms=BUDGET_MS,
-                )
-            except DeadlineExceeded:
-                # The worker's budget ran out before it could start (the request waited
-                # behind another): a failed target, not a failed run.
-                latency[index] = time.perf_counter() - start
-                continue
-            except QpikError as exc:  # reported below, with the count
-                errors.append(exc)
-                continue
-            latency[index] = time.perf_counter() - start
-            answers[index] = Answer(reply.q, reply.iterations)
-
-    threads = [
-        threading.Thread(target=work, args=(client,), daemon=True)
-        for client in clients
-        for _ in range(IN_FLIGHT)
-    ]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    if errors:
-        raise RuntimeError(
-            f"{len(errors)} of {len(cases)} ik requests failed; first: {errors[0]!r}"
-        ) from errors[0]
-    return latency, answers
+def prefix(count: int) -> str:
+    """Return the key prefix of the ``count`` workers that serve together."""
+    return f"{PREFIX}-{count}"
 
 
 def over(
-    clients: Sequence[Client], robot: str
-) -> Callable[[Sequence[Case]], tuple[np.ndarray, list[Answer | None]]]:
-    """Return a batch runner that spreads targets over ``clients`` (:func:`spread`)."""
+    client: Client, robot: str, workers: int, spread: bool = True
+) -> Callable[[Sequence[Case]], list[Answer | None]]:
+    """Return a batch runner: one ``ik_many`` call on ``client`` (None: the batch timed out).
 
-    def solve_all(cases: Sequence[Case]) -> tuple[np.ndarray, list[Answer | None]]:
-        return spread(clients, robot, cases)
+    The batch's budget is ``BUDGET_MS`` per target over ``workers``: a 5 ms share each.
+    """
+
+    def solve_all(cases: Sequence[Case]) -> list[Answer | None]:
+        try:
+            replies = client.ik_many(
+                robot,
+                [case.transform_base_target for case in cases],
+                tolerance=TOLERANCE,
+                timeout_ms=BUDGET_MS * len(cases) / workers,
+                spread=spread,
+            )
+        except DeadlineExceeded:  # the budget ran out before some target started
+            return [None] * len(cases)
+        return [Answer(reply.q, reply.iterations) for reply in replies]
 
     return solve_all
 
 
-def in_process(robot_name: str) -> Callable[[Sequence[Case]], tuple[None, list[Answer]]]:
+def in_process(robot_name: str) -> Callable[[Sequence[Case]], list[Answer | None]]:
     """Return a batch runner that solves targets one after the other in this process."""
     solve = qpik_qp(load(robot_name), seed=0)
 
-    def solve_all(cases: Sequence[Case]) -> tuple[None, list[Answer]]:
-        return None, [solve(case) for case in cases]
+    def solve_all(cases: Sequence[Case]) -> list[Answer | None]:
+        return [solve(case) for case in cases]
 
     return solve_all
+
+
+def await_workers(clients: dict[int, Client], robots: Sequence[str]) -> None:
+    """Return once each client's directory lists its prefix's workers for every robot."""
+    deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
+    for count, client in clients.items():
+        directory = client.directory
+        assert directory is not None  # the clients discover
+        for robot in robots:
+            while len(directory.serving(robot)) < count:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{prefix(count)}: fewer than {count} workers serve {robot}")
+                directory.wait(0.1)
 
 
 def measure(
     robots: Sequence[str], batch: int, rounds: int, seed: int
 ) -> tuple[list[Row], dict[str, Any]]:
     """Time the batch over 1 worker, 2 workers and in process, interleaved by round."""
-    prefixes = [f"{PREFIX}-{i}" for i in range(WORKERS)]
+    counts = (1, WORKERS)
+    prefixes = [prefix(count) for count in counts for _ in range(count)]
     rows: list[Row] = []
     series: dict[str, Any] = {}
     with processes.workers(robots, prefixes) as endpoints:
-        clients = [
-            Client(connect=[endpoint], prefix=prefix, timeout=TIMEOUT_S)
-            for endpoint, prefix in zip(endpoints, prefixes, strict=True)
-        ]
+        clients = {
+            count: Client(
+                connect=[e for e, p in zip(endpoints, prefixes, strict=True) if p == prefix(count)],
+                prefix=prefix(count),
+                timeout=TIMEOUT_S,
+            )
+            for count in counts
+        }
         try:
+            await_workers(clients, robots)
             for offset, name in enumerate(robots):
                 robot = load(name)
                 cases = targets(robot, batch, seed + 100 * offset)
-                runners: dict[str, Callable[[Sequence[Case]], tuple[Any, list[Any]]]] = {
-                    system_name(count): over(clients[:count], name)
-                    for count in range(1, WORKERS + 1)
+                runners = {
+                    system_name(count): over(clients[count], name, count) for count in counts
                 }
+                runners[ONE_REQUEST] = over(clients[1], name, 1, spread=False)
                 runners[IN_PROCESS] = in_process(name)
-                warm = targets(robot, 4 * WORKERS * IN_FLIGHT, seed + 7)
+                warm = targets(robot, 8 * WORKERS * DEFAULT_IN_FLIGHT, seed + 7)
                 for runner in runners.values():
                     runner(warm)
                 # Each round runs the whole batch on every system, the order rotated per round.
@@ -169,8 +150,9 @@ def measure(
                 rates = {}
                 for system, (seconds, outcomes) in timed.items():
                     rates[system] = (len(cases) / seconds).tolist()
-                    passed = [rate_ok(robot, cases, answers) for _, answers in outcomes]
-                    rows.append(
+                    passed = [rate_ok(robot, cases, answers) for answers in outcomes]
+                    timed_out = [all(a is None for a in answers) for answers in outcomes]
+                    rows += [
                         common.row(
                             SUITE,
                             system,
@@ -178,30 +160,22 @@ def measure(
                             "targets_per_second",
                             float(np.median(rates[system])),
                             "1/s",
-                        )
-                    )
-                    rows.append(
-                        common.row(SUITE, system, name, "success_rate", float(np.mean(passed)), "%")
-                    )
-                    if system != IN_PROCESS:
-                        timeouts = [sum(a is None for a in answers) for _, answers in outcomes]
-                        rows.append(
-                            common.row(
-                                SUITE,
-                                system,
-                                name,
-                                "timeout_reply_rate",
-                                100.0 * float(np.sum(timeouts)) / (len(cases) * rounds),
-                                "%",
-                            )
-                        )
-                        trips = np.concatenate([latency for latency, _ in outcomes]) * 1e3
-                        rows += common.summary_rows(
-                            SUITE, system, name, "round_trip", trips, "ms", ("median", "p90", "p99")
-                        )
+                        ),
+                        common.row(
+                            SUITE, system, name, "success_rate", float(np.mean(passed)), "%"
+                        ),
+                        common.row(
+                            SUITE,
+                            system,
+                            name,
+                            "batch_timeout_rate",
+                            100.0 * float(np.mean(timed_out)),
+                            "%",
+                        ),
+                    ]
                 series[name] = {"rates": rates}
         finally:
-            for client in clients:
+            for client in clients.values():
                 client.close()
     rows += common.ratio_rows(rows, system_name(1), ["targets_per_second"])
     return rows, series
@@ -219,7 +193,8 @@ def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
     report.grouped_bars(ax, [r for r in rows if r["metric"] == "targets_per_second"])
     ax.set_ylabel("IK targets per second")
     ax.set_title(
-        f"batch IK throughput ({IN_FLIGHT} requests in flight per worker, loopback TCP)",
+        f"batch IK throughput, Client.ik_many through discovery "
+        f"({DEFAULT_IN_FLIGHT} chunks in flight per worker, loopback TCP)",
         fontsize=9,
     )
     ax.legend(fontsize=7)
@@ -237,17 +212,22 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "quick": quick,
             "batch": batch,
             "rounds": rounds,
-            "in_flight_per_worker": IN_FLIGHT,
+            "in_flight_per_worker": DEFAULT_IN_FLIGHT,
+            "chunk_size": "the client's default: ceil(batch / (16 x workers))",
             "tolerance": TOLERANCE,
-            "budget_ms": BUDGET_MS,
+            "budget_ms_per_target": BUDGET_MS,
             "rng_seed": seed,
         },
         notes=[
-            "Workers are addressed explicitly, one key prefix each: the service has no "
-            "worker discovery yet (issue 7), so this measures explicit spreading, not it.",
-            "targets_per_second is the median over the rounds; success is checked here by "
-            "Pinocchio FK. timeout_reply_rate: targets the worker refused with 'timeout' "
-            "because the 5 ms budget ran out while the request waited behind another.",
+            "One Client.ik_many call per batch and system, through the client's worker "
+            "discovery: 1 worker alone under one prefix, 2 workers together under another; "
+            "the client cuts the batch into chunks and keeps two in flight per worker. "
+            "'1 worker, one request' sends the batch unsplit (spread=False).",
+            "The batch's budget is 5 ms per target over the workers (a 5 ms share per target, "
+            "as in process). targets_per_second is the median over the rounds; success is "
+            "checked here by Pinocchio FK. batch_timeout_rate: rounds whose call raised "
+            "DeadlineExceeded (the budget ran out before a target started).",
+            "Client, workers and whatever else runs share the machine's cores.",
         ],
     )
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot)
