@@ -57,6 +57,7 @@ from qpik.robots import load
 from qpik.service import Client
 from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
 from qpik.service.dispatcher import Dispatcher
+from qpik.service.handlers import solve_step
 from qpik.service.replies import step_to_json
 from qpik.service.served_robot import ServedRobot
 from qpik.service.step_request import parse_step
@@ -177,7 +178,7 @@ def worker_stages(robot_name: str, requests: Sequence[dict[str, Any]], warmup: i
     """Time the worker's stages of each step request in this process; return median rows.
 
     The stages are the calls :func:`qpik.service.handlers.step` and the
-    dispatcher make, in their order, on a robot of their own; ``handle`` is a
+    dispatcher make, in their order (the same functions), on a robot of their own; ``handle`` is a
     whole :meth:`Dispatcher.handle` of the same payload right after (its own
     robot, so the two warm the same caches the same way).
     """
@@ -197,17 +198,7 @@ def worker_stages(robot_name: str, requests: Sequence[dict[str, Any]], warmup: i
             t1 = time.perf_counter_ns()
             request = parse_step(robot, body, served.tasks)
             t2 = time.perf_counter_ns()
-            ik = served.diff_ik(request.solver)
-            ik.damping = request.damping
-            result = ik.step(
-                request.q,
-                request.tasks,
-                request.dt,
-                limits=request.limits,
-                velocity_previous=request.velocity_previous,
-                mode=request.mode,  # type: ignore[arg-type]
-                compare=request.compare,
-            )
+            result = solve_step(served, request)
             t3 = time.perf_counter_ns()
             reply = step_to_json(result)
             t4 = time.perf_counter_ns()

@@ -18,7 +18,14 @@ import numpy as np
 from qpik.robots import Robot, analyze
 from qpik.robots.robot import Reference
 from qpik.robots.statics import joint_torques
-from qpik.solvers import DeadlineExceeded, IKResult, IKSolution, iterative_ik, solve_ik
+from qpik.solvers import (
+    DeadlineExceeded,
+    IKResult,
+    IKSolution,
+    StepResult,
+    iterative_ik,
+    solve_ik,
+)
 from qpik.solvers.backends import DEFAULT_SOLVER
 
 from . import protocol
@@ -26,7 +33,7 @@ from .codec import finite_or_none, pose_to_json
 from .ik_request import IkRequest, parse_ik
 from .replies import ik_to_json, step_to_json
 from .served_robot import ServedRobot
-from .step_request import parse_step
+from .step_request import StepRequest, parse_step
 
 
 def robot_info(robot: Robot) -> dict[str, Any]:
@@ -119,7 +126,12 @@ def _jacobian(robot: Robot, q: np.ndarray, frame: str, reference: Reference) -> 
 
 
 def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
-    """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics.
+    """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics."""
+    return step_to_json(solve_step(served, parse_step(served.robot, body, served.tasks)))
+
+
+def solve_step(served: ServedRobot, request: StepRequest) -> StepResult:
+    """Solve a checked ``step`` request with the robot's ``DiffIK`` for its solver.
 
     The robot's ``DiffIK`` for the requested solver is kept between requests
     (its QP workspaces and warm starts), and so are the tasks built from the
@@ -127,10 +139,9 @@ def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str
     damping rule and targets are set on them before each step, so no setting
     of one request outlives it.
     """
-    request = parse_step(served.robot, body, served.tasks)
     ik = served.diff_ik(request.solver)
     ik.damping = request.damping
-    result = ik.step(
+    return ik.step(
         request.q,
         request.tasks,
         request.dt,
@@ -139,7 +150,6 @@ def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str
         mode=request.mode,  # type: ignore[arg-type]
         compare=request.compare,
     )
-    return step_to_json(result)
 
 
 def ik(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
