@@ -377,10 +377,14 @@ DAMPING_TYPES: dict[str, tuple[type[Damping], tuple[str, ...]]] = {
 }
 
 
+#: The rule of a request without ``"damping"`` (a damping rule holds only its options).
+_DEFAULT_DAMPING = ConstantDamping(DEFAULT_DAMPING)
+
+
 def parse_damping(value: Any) -> Damping:
     """Return the damping rule of ``"damping"``: a number (constant) or ``{"type", ...}``."""
     if value is None:
-        return ConstantDamping(DEFAULT_DAMPING)
+        return _DEFAULT_DAMPING
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return ConstantDamping(value)
     if not isinstance(value, dict):
