@@ -32,13 +32,18 @@ _QUATERNION_KEYS = ("w", "x", "y", "z")
 _EXACT_INTEGER = 2**53
 
 
+#: One encoder for every reply (``json.dumps`` with options builds one per call). A body is
+#: built afresh from plain values, so it holds no cycle: the check for one is left out.
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"), check_circular=False)
+
+
 def encode(body: dict[str, Any]) -> bytes:
     """Return ``body`` as compact UTF-8 JSON.
 
     Raises:
         ValueError: ``body`` holds a NaN or an infinity (never valid JSON).
     """
-    return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+    return _ENCODER.encode(body).encode()
 
 
 def decode(
