@@ -37,6 +37,21 @@ def session_config(connect: list[str]) -> zenoh.Config:
     return config
 
 
+#: The zenoh lease [ms] of the workers that ``peer_config_file`` configures: a hung worker
+#: is declared gone after about this long.
+LEASE_MS = 1000
+
+
+def peer_config_file(tmp: Path, name: str, lease_ms: int = LEASE_MS) -> Path:
+    """A worker's zenoh config: a peer, no multicast, a short lease (endpoints from flags)."""
+    path = tmp / f"{name}.json5"
+    path.write_text(
+        "{ mode: 'peer', listen: { endpoints: [] }, scouting: { multicast: { enabled: false } },\n"
+        f"  transport: {{ link: {{ tx: {{ lease: {lease_ms}, keep_alive: 4 }} }} }} }}\n"
+    )
+    return path
+
+
 def raw_get(
     session: zenoh.Session, key: str, payload: bytes | None, timeout: float = 20.0
 ) -> list[zenoh.Reply]:

@@ -9,6 +9,7 @@ Pinocchio's FK; which worker did what is read from the workers' own DEBUG logs
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,7 +19,7 @@ import pytest
 from qpik.robots import InvalidInput, Robot, UnknownFrame
 from qpik.service import Client
 from qpik.solvers import DeadlineExceeded
-from service_helpers import WorkerProcess, kill, start_worker, stop_worker
+from service_helpers import WorkerProcess, kill, peer_config_file, start_worker, stop_worker
 
 ARGS = ("--robot", "panda", "--log-level", "DEBUG")
 #: A budget per target far above what a reachable panda target needs [ms]: the answers
@@ -44,10 +45,10 @@ def reachable(robot: Robot, count: int, seed: int) -> list[np.ndarray]:
     return [robot.fk(robot.random(rng)) for _ in range(count)]
 
 
-def start_pair(tmp_path) -> tuple[WorkerProcess, WorkerProcess]:
-    first = start_worker(tmp_path, *ARGS)
+def start_pair(tmp_path, *more: str) -> tuple[WorkerProcess, WorkerProcess]:
+    first = start_worker(tmp_path, *ARGS, *more)
     try:
-        second = start_worker(tmp_path, *ARGS, connect=first.endpoint)
+        second = start_worker(tmp_path, *ARGS, *more, connect=first.endpoint)
     except BaseException:
         stop_worker(first)
         raise
@@ -178,6 +179,33 @@ def test_killing_a_worker_mid_batch_still_returns_every_result(tmp_path, panda, 
         assert answered(second) >= 80 - killed[0]
         silent = [r for r in caplog.records if "gave no reply to a chunk" in r.getMessage()]
         assert len(silent) == 1 and first.zid in silent[0].getMessage()
+    finally:
+        kill(first.process)
+        stop_worker(second)
+
+
+def test_a_worker_hung_mid_batch_is_left_and_every_result_returned(tmp_path, panda):
+    # A short lease (1 s): the hung worker's link, its token and its queries end after it.
+    first, second = start_pair(tmp_path, "--config", str(peer_config_file(tmp_path, "lease")))
+    try:
+        with discovering(first, second, attempt_margin=0.2) as client:
+            targets = reachable(panda, 400, seed=13)
+
+            def stop_first_once_busy() -> None:
+                wait_for(lambda: answered(first) >= 3, 30.0, "the first worker answered")
+                first.process.send_signal(signal.SIGSTOP)
+
+            stopper = threading.Thread(target=stop_first_once_busy)
+            stopper.start()
+            replies = client.ik_many("panda", targets, timeout_ms=20.0 * 400, chunk_size=5)
+            stopper.join(30.0)
+            # Before the client closes: see test_reliability_failover (a stopped process's
+            # kernel accepts zenoh's reconnections, and closing would wait for them).
+            kill(first.process)
+        assert len(replies) == 400
+        for index, reply in enumerate(replies):
+            assert reply.success, index
+            np.testing.assert_allclose(panda.fk(reply.q)[:3, 3], targets[index][:3, 3], atol=1e-4)
     finally:
         kill(first.process)
         stop_worker(second)

@@ -17,27 +17,20 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
 from qpik.robots import load
 from qpik.service import Client
-from service_helpers import kill, start_router, start_worker, stop_worker
-
-#: The workers' zenoh lease [ms]: a hung worker is declared gone after about this long.
-LEASE_MS = 1000
-
-
-def peer_config_file(tmp: Path, name: str, lease_ms: int = LEASE_MS) -> Path:
-    """A worker's zenoh config: a peer, no multicast, a short lease (endpoints from flags)."""
-    path = tmp / f"{name}.json5"
-    path.write_text(
-        "{ mode: 'peer', listen: { endpoints: [] }, scouting: { multicast: { enabled: false } },\n"
-        f"  transport: {{ link: {{ tx: {{ lease: {lease_ms}, keep_alive: 4 }} }} }} }}\n"
-    )
-    return path
+from service_helpers import (
+    LEASE_MS,
+    kill,
+    peer_config_file,
+    start_router,
+    start_worker,
+    stop_worker,
+)
 
 
 def client_mode_config(endpoint: str) -> zenoh.Config:
