@@ -40,6 +40,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -95,6 +96,9 @@ BATCH_THREADS = 256
 
 #: A chunk is not sent with less of the budget than this [s]: it would be refused unstarted.
 MIN_CHUNK_BUDGET = 1e-4
+
+#: A field naming one target of a batch, as workers name them (``targets[3].matrix``).
+_TARGET_FIELD = re.compile(r"targets\[(\d+)\]")
 
 #: Times a chunk refused with ``timeout`` (it waited past its share of the budget) is sent again.
 MAX_CHUNK_REFUSALS = 3
@@ -504,8 +508,6 @@ class Client:
         if not spread or directory is None:
             body["targets"] = poses
             return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
-        for index, pose in enumerate(poses):
-            pose_from_json(pose, f"targets[{index}]")  # here: a chunk's worker numbers its own
         budget_ms = protocol.request_timeout_ms(
             body if "timeout_ms" in body else {"timeout_ms": self.deadline_ms},
             min(IK_TIMEOUT_MS_PER_TARGET * len(poses), protocol.MAX_TIMEOUT_MS),
@@ -744,6 +746,8 @@ class _SpreadBatch:
             self.unsent += chunk.count
             self.pending.appendleft(chunk)
             return
+        except QpikError as exc:
+            raise _renumbered(exc, chunk.first) from None
         if replies is None:  # silence: another worker takes the chunk
             self.failed.add(zid)
             self.pending.appendleft(chunk)
@@ -769,6 +773,25 @@ class _SpreadBatch:
             f"{self.solved} of {len(self.poses)} targets{because}",
             field="timeout_ms",
         )
+
+
+def _renumbered(exc: QpikError, first: int) -> QpikError:
+    """A chunk's error about its target ``targets[i]`` as the batch's ``targets[first + i]``.
+
+    The worker numbers the targets of the chunk it was sent; the caller knows the batch.
+    """
+    given = exc.field or ""
+    match = _TARGET_FIELD.match(given)
+    if match is None or first == 0:
+        return exc
+    target = f"targets[{int(match.group(1)) + first}]"
+    message = exc.message
+    if message.startswith(match.group(0)):
+        message = target + message[match.end() :]
+    field = target + given[match.end() :]
+    return protocol.error_from_body(
+        {"error": {"code": exc.code, "message": message, "field": field}}
+    )
 
 
 def _chunk_size(count: int, workers: int) -> int:

@@ -241,12 +241,18 @@ def test_bad_options_are_refused_naming_the_field(client, panda, options, field)
         (42, "targets"),
         ([np.eye(4), {"position": [0.0, 0.0]}, np.eye(4)], "targets[1]"),
         ([np.eye(4)] * 5 + [{"matrix": (2.0 * np.eye(4)).tolist()}], "targets[5].matrix"),
+        (
+            [np.eye(4)] * 40 + [{"position": [0, 0, 0], "orientation": {"w": 2}}],
+            "targets[40].orientation",
+        ),
     ],
 )
 def test_bad_targets_are_refused_naming_the_target(client, targets, field):
     with pytest.raises(InvalidInput) as info:
         client.ik_many("panda", targets, spread=True, chunk_size=2)
+    # The worker that refused a chunk named the target in it; the client, in the batch.
     assert info.value.field == field
+    assert str(info.value).startswith(f"{field}: expected")
 
 
 def test_an_unknown_frame_is_the_workers_typed_error(client, panda):
