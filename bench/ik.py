@@ -73,6 +73,10 @@ HISTOGRAM_RANGE = (float(TIME_BINS[0]), float(TIME_BINS[-1]) * (1 - 1e-12))
 #: The untimed pass of ``qpik QP`` (iterations do not depend on the machine's load): a
 #: budget no target needs, and the iteration counts its rows report success within.
 UNTIMED_BUDGET_MS = 2000.0
+
+#: A failure after fewer iterations than this was starved of the CPU, not beaten by the
+#: target: 5 ms hold about 250 iterations of qpik QP on an idle core.
+STARVED = 50
 ITERATION_BUDGETS = (100, 150, 200, 250)
 
 #: A returned configuration may lie this far outside the joint limits and still count [rad].
@@ -326,6 +330,15 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
             ),
             common.row(SUITE, system, robot_name, "iterations_mean", iterations.mean(), "1"),
         ]
+        if system == QP:
+            # Failures whose budget held fewer than STARVED iterations (a fifth of what 5 ms
+            # hold on an idle core): the process was descheduled, on a shared machine.
+            starved = 100.0 * float(np.mean(~success & (iterations < STARVED)))
+            rows.append(
+                common.row(
+                    SUITE, system, robot_name, f"failed_within_{STARVED}_iterations", starved, "%"
+                )
+            )
         solved, _ = np.histogram(np.clip(ms[success], *HISTOGRAM_RANGE), TIME_BINS)
         failed, _ = np.histogram(np.clip(ms[~success], *HISTOGRAM_RANGE), TIME_BINS)
         series[f"{robot_name}/{system}"] = {"solved": solved.tolist(), "failed": failed.tolist()}
