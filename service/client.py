@@ -464,8 +464,9 @@ class Client:
         overruns leaves less to the next in one request. When the budget runs
         out before a target could start, the call raises
         :class:`DeadlineExceeded` (``field`` ``"timeout_ms"``), as one request
-        does; a chunk a worker refuses unstarted (it waited past its share) is
-        sent again with a new share while the budget lasts. A chunk sent again
+        does; a chunk a worker answers ``timeout`` (it waited past its share,
+        or its targets overran it, on a loaded machine) is sent again with a
+        new share while the budget lasts. A chunk sent again
         after a silent worker gets the budget of its first attempt again (as a
         request sent again does), so a failover may make the batch overrun by
         up to that budget plus ``attempt_margin``.
@@ -736,9 +737,11 @@ class _SpreadBatch:
         except DeadlineExceeded as exc:
             if exc.field != "timeout_ms":
                 raise  # not a worker's refusal: no queryable within the timeout
-            # The worker refused the chunk unstarted: it waited past its share (the chunk
-            # ahead overran it) or the worker's queue was full. Another share while the
-            # batch has budget; else the batch has run out, as one request would.
+            # The chunk's share ran out before one of its targets started: it waited past
+            # it (the chunk ahead overran), its own targets overran it, or the worker's
+            # queue was full. A worker returns nothing of such a request, so the whole chunk
+            # again, with a new share, while the batch has budget; else the batch has run
+            # out, as one request would.
             chunk.refusals += 1
             if chunk.refusals > MAX_CHUNK_REFUSALS or time.monotonic() >= self.batch_deadline:
                 raise self._ran_out(exc) from exc
