@@ -241,11 +241,12 @@ class Worker:
             else:
                 body = None if payload is None else payload.to_bytes()
                 if inline and executor.idle() and lock.acquire(blocking=False):
-                    try:
-                        with query:
-                            _send(query, key, dispatcher.handle(robot, endpoint, body, received))
-                    finally:
-                        lock.release()
+                    with query:
+                        try:
+                            reply = dispatcher.handle(robot, endpoint, body, received)
+                        finally:
+                            lock.release()  # before the reply leaves: the next query may follow
+                        _send(query, key, reply)
                     return
                 if executor.submit(Job(query, key, endpoint, body, received)):
                     return
