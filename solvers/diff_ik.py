@@ -210,26 +210,27 @@ class DiffIK:
         box = problem.box
         assert box is not None  # set by _bounds
         relaxed = box.relaxed
+        # Positional, in the fields' order: matching 19 keywords costs 0.8 us a step.
         result = StepResult(
-            velocity=dq / dt,
-            dq=dq,
-            q=q,
-            q_next=q + dq,
-            dt=dt,
-            status="recovered" if relaxed or outside else "ok",
-            mode=chosen_mode,
-            solver=self.solver,
-            solver_status=solver_status,
-            iterations=iterations,
-            solve_time_us=solve_time_us,
-            time_us=0.0,
-            damping=damping,
-            relaxed_limits=relaxed,
-            outside_limits=outside,
-            box=box,
-            tolerance=self.backend.tolerance,
-            evaluated=evaluated,
-            level_solves=level_solves,
+            dq / dt,  # velocity
+            dq,  # dq
+            q,  # q
+            q + dq,  # q_next
+            dt,  # dt
+            "recovered" if relaxed or outside else "ok",  # status
+            chosen_mode,  # mode
+            self.solver,  # solver
+            solver_status,  # solver_status
+            iterations,  # iterations
+            solve_time_us,  # solve_time_us
+            0.0,  # time_us
+            damping,  # damping
+            relaxed,  # relaxed_limits
+            outside,  # outside_limits
+            box,  # box
+            self.backend.tolerance,  # tolerance
+            evaluated,  # evaluated
+            level_solves,  # level_solves
         )
         if relaxed or outside:
             logger.info(

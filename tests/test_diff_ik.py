@@ -116,6 +116,13 @@ def test_step_result_carries_what_the_service_sends(panda, rng):
     assert result.iterations is not None and result.iterations >= 0
     assert 0.0 < result.solve_time_us < result.time_us
     assert result.damping == pytest.approx(1e-6)
+    # every field under its own name (the step builds the result positionally)
+    np.testing.assert_array_equal(result.q, q)
+    assert result.dt == DT and result.tolerance == ik.backend.tolerance
+    assert result.relaxed_limits == () and result.outside_limits == ()
+    assert result.box.limit_names == ("configuration", "velocity")
+    assert [item.task for item in result.evaluated] == [frame, posture]
+    assert [solve.priority for solve in result.level_solves] == [0]
     # tasks: error before, and the first-order error after
     reach, rest = result.tasks
     assert (reach.name, reach.kind, reach.priority) == ("reach", "frame", 0)
