@@ -100,10 +100,10 @@ FULL_TURN = 2.0 * math.pi
 #: other joints stay, and a new attempt starts there [rad]. At its lower limit ``l``
 #: the other end ``u = l + range`` is the angle ``l - gap`` (modulo 2 pi): the joint
 #: goes on the way the QP was pushing it, across the gap the limits leave out, which
-#: the iterates may not cross. It is tried once per random start. On the Panda it
-#: took the share of 32,000 targets x seeds solved within 100 iterations from
-#: 99.52 % to 99.65 %, within 150 from 99.84 % to 99.86 %, within 200 from 99.91 % to
-#: 99.93 %, and the mean iterations from 14.6 to 13.7.
+#: the iterates may not cross. It is tried once per random start. On the Panda
+#: (64,000 runs: 8 sets of 4,000 targets, 2 restart seeds each) it took the share
+#: solved within 100 iterations from 99.52 % to 99.66 %, within 150 from 99.83 % to
+#: 99.88 %, within 200 from 99.92 % to 99.93 %, and the mean iterations from 14.7 to 13.8.
 TURN_GAP = 1.0
 
 #: A joint this close to a limit counts as at it (the QP's own tolerance is 1e-9) [rad].
