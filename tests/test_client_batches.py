@@ -228,9 +228,16 @@ def test_a_worker_hung_mid_batch_is_left_and_every_result_returned(tmp_path, pan
 )
 def test_bad_options_are_refused_naming_the_field(client, panda, options, field):
     with pytest.raises(InvalidInput) as info:
-        client.ik_many("panda", [panda.fk(panda.middle())] * 4, **options)
+        # A generous budget unless the case is about it: refused for its field, not for time.
+        client.ik_many(
+            "panda", [panda.fk(panda.middle())] * 4, **{"timeout_ms": GENEROUS_MS * 4, **options}
+        )
     assert info.value.field == field
     assert str(info.value).startswith(f"{field}: expected")
+
+
+#: Stands for a reachable target in the parameters below (the robot loads in a fixture).
+EASY = "easy"
 
 
 @pytest.mark.parametrize(
@@ -239,17 +246,19 @@ def test_bad_options_are_refused_naming_the_field(client, panda, options, field)
         ([], "targets"),
         ("not poses", "targets"),
         (42, "targets"),
-        ([np.eye(4), {"position": [0.0, 0.0]}, np.eye(4)], "targets[1]"),
-        ([np.eye(4)] * 5 + [{"matrix": (2.0 * np.eye(4)).tolist()}], "targets[5].matrix"),
+        ([EASY, {"position": [0.0, 0.0]}, EASY], "targets[1]"),
+        ([EASY] * 5 + [{"matrix": (2.0 * np.eye(4)).tolist()}], "targets[5].matrix"),
         (
-            [np.eye(4)] * 40 + [{"position": [0, 0, 0], "orientation": {"w": 2}}],
+            [EASY] * 40 + [{"position": [0, 0, 0], "orientation": {"w": 2}}],
             "targets[40].orientation",
         ),
     ],
 )
-def test_bad_targets_are_refused_naming_the_target(client, targets, field):
+def test_bad_targets_are_refused_naming_the_target(client, panda, targets, field):
+    if isinstance(targets, list):
+        targets = [panda.fk(panda.middle()) if t == EASY else t for t in targets]
     with pytest.raises(InvalidInput) as info:
-        client.ik_many("panda", targets, spread=True, chunk_size=2)
+        client.ik_many("panda", targets, spread=True, chunk_size=2, timeout_ms=GENEROUS_MS * 41)
     # The worker that refused a chunk named the target in it; the client, in the batch.
     assert info.value.field == field
     assert str(info.value).startswith(f"{field}: expected")
@@ -257,7 +266,13 @@ def test_bad_targets_are_refused_naming_the_target(client, targets, field):
 
 def test_an_unknown_frame_is_the_workers_typed_error(client, panda):
     with pytest.raises(UnknownFrame) as info:
-        client.ik_many("panda", [panda.fk(panda.middle())] * 6, frame="nope", chunk_size=2)
+        client.ik_many(
+            "panda",
+            [panda.fk(panda.middle())] * 6,
+            frame="nope",
+            chunk_size=2,
+            timeout_ms=GENEROUS_MS * 6,
+        )
     assert info.value.field == "frame"
 
 
