@@ -2,8 +2,12 @@
 
 * ``ik`` spends what is left of its deadline and returns its best iterate with
   ``success: false``; the reply leaves the dispatcher at most
-  :data:`DEADLINE_MARGIN_MS` after the deadline (median over repeats; a loaded
-  machine may preempt any single one, so the worst case is bounded loosely).
+  :data:`DEADLINE_MARGIN_MS` after the deadline, beyond what the machine's
+  scheduling adds to any CPU-bound loop that watches the clock: :func:`spin`,
+  run alternately with the IK, measures that (on a loaded 2-core machine a
+  thread that computes for 5 ms is often preempted and resumes a few ms after
+  its deadline, whatever it computes). Medians over repeats; the worst case is
+  bounded loosely.
 * A request that waits for its robot past its deadline is answered ``timeout``
   without being computed; a long IK for one robot does not delay another's.
 * A worker's queue is bounded: past it, requests are refused at once.
@@ -48,6 +52,28 @@ def dispatcher() -> Dispatcher:
     return Dispatcher([load("ur5"), load("panda")])
 
 
+def spin(budget_ms: float) -> float:
+    """Compute until ``budget_ms`` [ms] passed, checking the clock as the IK loops do.
+
+    Returns the overrun [ms]: how late after the deadline the loop saw it, which is
+    the machine's scheduling (the IK's own overrun is measured against it).
+    """
+    deadline = time.perf_counter() + budget_ms * 1e-3
+    a = np.eye(6)
+    while time.perf_counter() < deadline:
+        a = 0.5 * (a @ a.T) + np.eye(6)  # a few microseconds of numpy, like an IK iteration
+    return (time.perf_counter() - deadline) * 1e3
+
+
+def within_margin(overruns: list[float], machine: list[float]) -> None:
+    """The documented margin over the machine's own lateness: the median, and the
+    second worst (one preemption of any length is the machine's, not the IK's)."""
+    lateness = statistics.median(machine)
+    excess = sorted(overrun - lateness for overrun in overruns)
+    assert excess[len(excess) // 2] < DEADLINE_MARGIN_MS
+    assert excess[-2] < 10 * DEADLINE_MARGIN_MS
+
+
 def timed(
     dispatcher: Dispatcher, robot: str, endpoint: str, body: dict
 ) -> tuple[bool, dict, float]:
@@ -60,8 +86,9 @@ def timed(
 @pytest.mark.parametrize("budget", [5.0, 30.0])
 def test_ik_returns_its_best_iterate_at_the_deadline(dispatcher, method, budget):
     robot = load("ur5")
-    overruns = []
-    for _ in range(5):
+    overruns, machine = [], []
+    for _ in range(7):
+        machine.append(spin(budget))
         body = {"target": unreachable(robot), "timeout_ms": budget, "method": method}
         ok, reply, elapsed = timed(dispatcher, "ur5", "ik", body)
         assert ok, reply
@@ -74,28 +101,32 @@ def test_ik_returns_its_best_iterate_at_the_deadline(dispatcher, method, budget)
         assert position > 8.0
         assert elapsed >= budget * 0.999
         overruns.append(elapsed - budget)
-    print(f"\nik {method} {budget:g} ms: overruns {[round(o, 2) for o in overruns]} ms")
-    assert statistics.median(overruns) < DEADLINE_MARGIN_MS
-    assert max(overruns) < 10 * DEADLINE_MARGIN_MS
+    print(
+        f"\nik {method} {budget:g} ms: overruns {[round(o, 2) for o in overruns]} ms, "
+        f"the machine's {[round(o, 2) for o in machine]} ms"
+    )
+    within_margin(overruns, machine)
 
 
 def test_a_batch_shares_the_deadline(dispatcher):
     robot = load("ur5")
     reachable = {"matrix": robot.fk(robot.middle() + 0.2).tolist()}
-    targets = [unreachable(robot), reachable] * 5
-    # 25 ms a target: enough for the reachable ones on a loaded CI machine, where
-    # a 5 ms slice can run out before a near target converges.
-    budget = 250.0
-    overruns = []
+    # The last target is out of reach, so the batch spends the whole budget; a reachable
+    # target after an unreachable one still gets its share.
+    targets = [reachable, unreachable(robot)] * 5
+    budget = 250.0  # 25 ms a target: a near target converges even on a loaded machine
+    overruns, machine = [], []
     for _ in range(3):
+        machine.append(spin(budget))
         ok, reply, elapsed = timed(
             dispatcher, "ur5", "ik", {"targets": targets, "timeout_ms": budget}
         )
         assert ok, reply
         results = reply["results"]
-        assert [r["success"] for r in results] == [False, True] * 5
+        assert [r["success"] for r in results] == [True, False] * 5
+        assert elapsed >= budget * 0.999
         overruns.append(elapsed - budget)
-    assert statistics.median(overruns) < DEADLINE_MARGIN_MS
+    within_margin(overruns, machine)
 
 
 def test_a_request_past_its_deadline_is_not_computed(dispatcher):
