@@ -61,7 +61,7 @@ def spin(budget_ms: float) -> float:
     deadline = time.perf_counter() + budget_ms * 1e-3
     a = np.eye(6)
     while time.perf_counter() < deadline:
-        a = 0.5 * (a @ a.T) + np.eye(6)  # a few microseconds of numpy, like an IK iteration
+        a = np.cos(a @ a.T)  # a few microseconds of numpy, like an IK iteration (bounded)
     return (time.perf_counter() - deadline) * 1e3
 
 
