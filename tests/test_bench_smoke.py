@@ -95,3 +95,27 @@ def test_report_gathers_every_suite(quick_run: tuple[Path, subprocess.CompletedP
         assert f"![{suite}]({suite}.png)" in text
     assert "published (TRAC-IK README v1.5.1), not measured" in text
     assert text.count("| robot | metric | unit |") >= len(SUITES)
+
+
+def summary(folder: Path | None = None) -> str:
+    """What ``python -m bench.summary [folder]`` prints: the README's headline table."""
+    command = [sys.executable, "-m", "bench.summary", *([str(folder)] if folder else [])]
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_the_summary_of_a_quick_run_has_a_line_of_every_suite(quick_run):
+    out, _ = quick_run
+    lines = summary(out).splitlines()
+    assert lines[0] == "| suite | what | system | panda | ur5 |"
+    assert {line.split(" | ")[0].lstrip("| ") for line in lines[2:]} == set(SUITES)
+
+
+def test_the_readme_shows_the_committed_full_run():
+    # The README's table is bench/results/ as bench.summary prints it, not a copy by hand.
+    readme = (REPO / "README.md").read_text()
+    start, end = "<!-- python -m bench.summary -->", "<!-- end of python -m bench.summary -->"
+    assert start in readme and end in readme
+    shown = readme.split(start, 1)[1].split(end, 1)[0].strip()
+    assert shown == summary()
