@@ -341,10 +341,10 @@ def step_checked(
         lam2 = damping * damping
         if m <= n:
             A = J_scaled @ J_scaled.T
-            A.flat[:: m + 1] += lam2
+            A.ravel()[:: m + 1] += lam2  # a view of the fresh C-ordered product
             return J_scaled.T @ linalg.solve_positive_definite(A, b)
         A = J_scaled.T @ J_scaled
-        A.flat[:: n + 1] += lam2
+        A.ravel()[:: n + 1] += lam2
         return linalg.solve_positive_definite(A, J_scaled.T @ b)
     return _svd_solve(
         J_scaled,
@@ -536,6 +536,17 @@ def prioritized_step_checked(
 ) -> np.ndarray:
     """Return only ``dq`` of :func:`solve_prioritized` for checked levels: the lean path.
 
+    See :func:`prioritized_step_and_spectrum`, which also returns the first
+    level's singular values.
+    """
+    return prioritized_step_and_spectrum(levels, damping=damping)[0]
+
+
+def prioritized_step_and_spectrum(
+    levels: Sequence[tuple[np.ndarray, np.ndarray]], *, damping: float
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Return ``dq`` of :func:`solve_prioritized` for checked levels, and ``J_0``'s spectrum.
+
     What the QP's pseudo-inverse comparison needs, per step: the same recursion
     and rank tolerance as :func:`solve_prioritized_checked`, with one SVD for each
     level but the last (it gives that level's step and the null space left to
@@ -548,6 +559,11 @@ def prioritized_step_checked(
     values at or below the rank tolerance ``t`` changes the last level's step by
     at most ``t ||r|| / lambda^2``.
 
+    The second value is the singular values of the first level's ``J_0``
+    (descending, ``min(m, n)`` of them) from the SVD the recursion computed
+    anyway, for a caller that reports them (the step's singularity report);
+    None when the first level is also the last one and was solved by Cholesky.
+
     Args:
         levels: Checked float64 ``(J_k, dx_k)``, highest priority first (see
             :func:`solve_prioritized_checked`).
@@ -557,6 +573,7 @@ def prioritized_step_checked(
     n = levels[0][0].shape[1]
     dq: np.ndarray | None = None
     Z: np.ndarray | None = None
+    spectrum: np.ndarray | None = None
     last = len(levels) - 1
     for k, (J_k, dx_k) in enumerate(levels):
         P = J_k if Z is None else J_k @ Z
@@ -567,23 +584,27 @@ def prioritized_step_checked(
             step = step_checked(P, r, damping=damping)
             null = None
         else:
+            # _svd_solve's truncated damped step, its gains over Python floats (the
+            # same IEEE operations as its arrays, without their per-call overhead).
+            U, s, Vt = linalg.svd(P, full_matrices=J_k.shape[0] < P.shape[1])
             tol = max(J_k.shape[0], n) * _EPS * math.sqrt(float(np.vdot(J_k, J_k)))
-            svd = _svd_solve(
-                P,
-                r,
-                tolerance=tol,
-                damping=damping,
-                adaptive=None,
-                filtering=None,
-                full_matrices=J_k.shape[0] < P.shape[1],
-            )
-            step, null = svd.y, svd.Vt[svd.rank :].T
+            kept = [x for x in s.tolist() if x > tol]  # s descending: the leading rank values
+            rank = len(kept)
+            if damping > 0.0:
+                lam2 = damping * damping
+                gains = np.array([x / (x * x + lam2) for x in kept])
+            else:
+                gains = 1.0 / s[:rank]
+            step = Vt[:rank].T @ (gains * (U.T @ r)[:rank])
+            null = Vt[rank:].T
+            if k == 0:
+                spectrum = s
         if Z is not None:
             step = Z @ step
         dq = step if dq is None else dq + step
         if null is not None:
             Z = null if Z is None else Z @ null
-    return np.zeros(n) if dq is None else dq
+    return (np.zeros(n) if dq is None else dq), spectrum
 
 
 # -- internals -------------------------------------------------------------------------------

@@ -53,7 +53,8 @@ class LimitViolation(NamedTuple):
 class PseudoInverseAnswer:
     """The closed-form answer for the step's tasks (treat as read-only).
 
-    ``task_errors`` and ``limit_violations`` are computed on first access.
+    ``task_errors``, ``limit_violations`` and ``residuals`` are computed on first
+    access, from the tasks' own errors and Jacobians (not the step's workspace).
 
     Attributes:
         velocity: Joint velocity (n,) [rad/s].
@@ -62,6 +63,9 @@ class PseudoInverseAnswer:
         task_errors: Per task (order given), ``||e - J dq||`` predicted after the step.
         limit_violations: Where it breaks the robot's position or velocity limits.
         residuals: Per priority level, ``||A_p dq - b_p||`` [cost].
+        top_singular_values: The singular values of the priority-0 level's stacked
+            weighted Jacobian ``A_0`` (descending), from the SVD the closed form
+            computed for its null space; None when it needed none (one level only).
     """
 
     def __init__(
@@ -71,14 +75,16 @@ class PseudoInverseAnswer:
         dq: np.ndarray,
         velocity: np.ndarray,
         q_next: np.ndarray,
-        residuals: tuple[float, ...],
+        levels: Sequence[Sequence[EvaluatedTask]],
+        top_singular_values: np.ndarray | None = None,
     ) -> None:
         self._robot = robot
         self._evaluated = evaluated
+        self._levels = levels
         self.dq = dq
         self.velocity = velocity
         self.q_next = q_next
-        self.residuals = residuals
+        self.top_singular_values = top_singular_values
 
     def __repr__(self) -> str:
         return f"PseudoInverseAnswer(velocity={self.velocity!r}, residuals={self.residuals!r})"
@@ -86,12 +92,31 @@ class PseudoInverseAnswer:
     @lazy_property
     def task_errors(self) -> tuple[float, ...]:
         """Per task (order given), ``||e - J dq||`` over the rows with non-zero cost."""
-        return tuple([item.predicted_error(self.dq) for item in self._evaluated])
+        dq = self.dq
+        return tuple([item.predicted_error(dq) for item in self._evaluated])
 
     @lazy_property
     def limit_violations(self) -> tuple[LimitViolation, ...]:
         """Where ``q_next`` leaves the position range or ``velocity`` the velocity limit."""
         return limit_violations(self._robot, self.q_next, self.velocity)
+
+    @lazy_property
+    def residuals(self) -> tuple[float, ...]:
+        """Per priority level, ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over its tasks."""
+        dq = self.dq
+        return tuple(
+            [
+                math.sqrt(
+                    sum(
+                        [
+                            item.task.qp_residual_squared(item.error, item.jacobian, dq)
+                            for item in level
+                        ]
+                    )
+                )
+                for level in self._levels
+            ]
+        )
 
 
 class Comparison:
@@ -145,35 +170,38 @@ def limit_violations(
 ) -> tuple[LimitViolation, ...]:
     """Return where ``q_next`` leaves ``[lower, upper]`` or ``|velocity|`` exceeds the limit.
 
-    One vectorised test of the four excesses (an empty tuple is the usual answer);
-    the violations are itemised over Python floats only when there are any.
+    One pass over Python floats (for a handful of joints cheaper than the numpy
+    calls of a vectorised test; the excesses are the same IEEE differences). The
+    order: position below, above, then velocity below, above, each in joint order.
     """
-    lower, upper, v_max = robot.lower, robot.upper, robot.velocity_limit
-    # Rows: position below, above; velocity below, above (the order of the report).
-    excess = np.array([lower - q_next, q_next - upper, -v_max - velocity, velocity - v_max])
-    rows, joints = np.nonzero(excess > tolerance)
-    if not rows.size:
-        return ()
-    values = (q_next.tolist(), velocity.tolist())
-    bounds = (lower.tolist(), upper.tolist(), (-v_max).tolist(), v_max.tolist())
     names = robot.joint_names
-    return tuple(
-        [
-            LimitViolation(names[i], *_KINDS[row], values[row >> 1][i], bounds[row][i], amount)
-            for row, i, amount in zip(
-                rows.tolist(), joints.tolist(), excess[rows, joints].tolist(), strict=True
+    position_low: list[LimitViolation] = []
+    position_high: list[LimitViolation] = []
+    velocity_low: list[LimitViolation] = []
+    velocity_high: list[LimitViolation] = []
+    for i, (x, v, lo, hi, v_max) in enumerate(
+        zip(
+            q_next.tolist(),
+            velocity.tolist(),
+            robot.lower.tolist(),
+            robot.upper.tolist(),
+            robot.velocity_limit.tolist(),
+            strict=True,
+        )
+    ):
+        if lo - x > tolerance:
+            position_low.append(LimitViolation(names[i], "position", "lower", x, lo, lo - x))
+        if x - hi > tolerance:
+            position_high.append(LimitViolation(names[i], "position", "upper", x, hi, x - hi))
+        if -v_max - v > tolerance:
+            velocity_low.append(
+                LimitViolation(names[i], "velocity", "lower", v, -v_max, -v_max - v)
             )
-        ]
-    )
-
-
-#: ``(limit, side)`` of each row of the excess in :func:`limit_violations`.
-_KINDS = (
-    ("position", "lower"),
-    ("position", "upper"),
-    ("velocity", "lower"),
-    ("velocity", "upper"),
-)
+        if v - v_max > tolerance:
+            velocity_high.append(LimitViolation(names[i], "velocity", "upper", v, v_max, v - v_max))
+    if not (position_low or position_high or velocity_low or velocity_high):
+        return ()
+    return (*position_low, *position_high, *velocity_low, *velocity_high)
 
 
 def pseudo_inverse_step(
@@ -194,26 +222,36 @@ def pseudo_inverse_step(
 
 
 def compare_with_pseudo_inverse(
-    result: StepResult, levels: Sequence[tuple[np.ndarray, np.ndarray]], robot: Robot
+    result: StepResult,
+    levels: Sequence[tuple[np.ndarray, np.ndarray]],
+    robot: Robot,
+    members: Sequence[Sequence[int]] | None = None,
 ) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
+
+    Only ``dq`` (and what costs one vector operation: the velocity, ``q_next``,
+    the velocity difference) is computed here; every other report waits for
+    its first reading and reads the tasks' own arrays, never ``levels``.
 
     Args:
         result: The QP step (its configuration, duration, damping, tasks and answer).
         levels: Per priority level, highest first, the stacked ``(A_p, b_p)`` of the
             step (checked arrays: the step's own, see :func:`pseudo_inverse_step`);
-            they may be the step's workspace: only the residuals are read from them,
-            here, not later.
+            they may be the step's workspace: they are read here, not later.
         robot: The robot (joint names, limits).
+        members: Per level, the indices (in ``result.evaluated``) of its tasks;
+            None: every task is in the one level.
     """
-    dq = pseudo_inverse_step(levels, result.damping)
-    residuals = []
-    for A_p, b_p in levels:
-        r = A_p @ dq - b_p
-        residuals.append(math.sqrt(float(r @ r)))
-    velocity = dq / result.dt
-    pinv = PseudoInverseAnswer(
-        robot, result.evaluated, dq, velocity, result.q + dq, tuple(residuals)
+    dq, spectrum = closed_form.prioritized_step_and_spectrum(
+        levels, damping=math.sqrt(result.damping)
     )
+    evaluated = result.evaluated
+    level_tasks = (
+        (evaluated,)
+        if members is None
+        else tuple([tuple([evaluated[k] for k in level]) for level in members])
+    )
+    velocity = dq / result.dt
+    pinv = PseudoInverseAnswer(robot, evaluated, dq, velocity, result.q + dq, level_tasks, spectrum)
     difference = result.velocity - velocity
     return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)

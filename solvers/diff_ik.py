@@ -239,8 +239,12 @@ class DiffIK:
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if self.compare if compare is None else compare:
+            levels = layout.levels
             result.comparison = compare_with_pseudo_inverse(
-                result, [(A_p, b_p) for _, A_p, b_p, _ in layout.levels], self.robot
+                result,
+                [(A_p, b_p) for _, A_p, b_p, _ in levels],
+                self.robot,
+                [members for _, _, _, members in levels],
             )
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -80,33 +81,39 @@ class BoxBounds(NamedTuple):
 
         Lower bounds first, then upper, each in joint order; the source of each is
         found as :meth:`source` does (a relaxation, else the first limit whose own
-        bound equals the merged one), over Python floats.
+        bound equals the merged one). All over Python floats: for a handful of
+        joints one pass over three lists costs less than the numpy calls of a
+        vectorised test, and the differences are the same IEEE operations.
         """
-        below = np.flatnonzero(x - self.lower <= tolerance).tolist()
-        above = np.flatnonzero(self.upper - x <= tolerance).tolist()
+        values = x.tolist()
+        lower = self.lower.tolist()
+        upper = self.upper.tolist()
+        indices = range(len(values))
+        below = [i for i, v, lo in zip(indices, values, lower, strict=True) if v - lo <= tolerance]
+        above = [i for i, v, hi in zip(indices, values, upper, strict=True) if hi - v <= tolerance]
         if not below and not above:
             return ()
         active: list[ActiveLimit] = []
-        for side, joints, bounds, own in (
-            ("lower", below, self.lower, [box.lower for box in self.boxes]),
-            ("upper", above, self.upper, [box.upper for box in self.boxes]),
-        ):
+        for side, joints, bounds, end in (("lower", below, lower, 0), ("upper", above, upper, 1)):
             if not joints:
                 continue
-            values = bounds.tolist()
+            own = [box[end].tolist() for box in self.boxes]  # Bounds: (lower, upper)
             for i in joints:
                 active.append(
                     ActiveLimit(
                         self.joint_names[i],
-                        self.named_source(i, side, values[i], own),
+                        self.named_source(i, side, bounds[i], own),
                         side,
-                        values[i],
+                        bounds[i],
                     )
                 )
         return tuple(active)
 
-    def named_source(self, joint: int, side: str, value: float, own: list[np.ndarray]) -> str:
-        """:meth:`source` for a bound ``value`` and each limit's ``own`` bounds of that side."""
+    def named_source(self, joint: int, side: str, value: float, own: Sequence[Any]) -> str:
+        """:meth:`source` for a bound ``value`` and each limit's ``own`` bounds of that side.
+
+        ``own`` holds one array or list of floats per limit.
+        """
         for relaxation in self.relaxed:
             if relaxation.side == side and relaxation.joint == self.joint_names[joint]:
                 return relaxation.limit

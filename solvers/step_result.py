@@ -174,17 +174,28 @@ class StepResult:
 
     @lazy_property
     def tasks(self) -> tuple[TaskReport, ...]:
-        """Per task (in the order given): error before and predicted error after."""
-        return tuple(
-            TaskReport(
-                name=item.task.name,
-                kind=item.task.kind,
-                priority=item.task.priority,
-                error_before=item.current_error(),
-                error_after=item.predicted_error(self.dq),
+        """Per task (in the order given): error before and predicted error after.
+
+        ``EvaluatedTask.current_error`` and ``predicted_error``, inlined: one mask
+        per task for both, the reports built positionally.
+        """
+        dq = self.dq
+        reports = []
+        for task, error, jacobian in self.evaluated:
+            rest = error - jacobian @ dq
+            if not task.weighs_every_row:
+                rows = task.weights(error.shape[0]) > 0.0
+                error, rest = error[rows], rest[rows]
+            reports.append(
+                TaskReport(
+                    task.name,  # name
+                    task.kind,  # kind
+                    task.priority,  # priority
+                    math.sqrt(error @ error),  # error_before
+                    math.sqrt(rest @ rest),  # error_after
+                )
             )
-            for item in self.evaluated
-        )
+        return tuple(reports)
 
     @lazy_property
     def levels(self) -> tuple[LevelReport, ...]:
@@ -208,28 +219,52 @@ class StepResult:
 
     @lazy_property
     def singularity(self) -> SingularityReport:
-        """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost)."""
-        top = min((item.task.priority for item in self.evaluated), default=0)
-        blocks = [
-            item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
-            for item in self.evaluated
-            if item.task.priority == top
-        ]
-        J = (
-            blocks[0]
-            if len(blocks) == 1
-            else np.vstack(blocks)
-            if blocks
-            else np.zeros((0, self.dq.shape[0]))
-        )
-        if J.shape[0] == 0:
-            return SingularityReport(0.0, math.inf, 0.0, self.damping)
-        # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).
-        s = linalg.singular_values(J)
-        sigma_max, sigma_min = float(s[0]), float(s[-1])
+        """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost).
+
+        When the pseudo-inverse comparison already has the singular values of the
+        primary level's weighted ``A_0`` and every primary task weighs all its rows
+        with one same cost ``c`` (the usual frame task: costs 1), ``A_0 = c J``, so
+        its values divided by ``c`` are ``J``'s and no second SVD is made.
+        """
+        evaluated = self.evaluated
+        top = min([item.task.priority for item in evaluated], default=0)
+        primary = [item for item in evaluated if item.task.priority == top]
+        s = self._shared_primary_spectrum(primary)
+        if s is None:
+            blocks = [
+                item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
+                for item in primary
+            ]
+            J = (
+                blocks[0]
+                if len(blocks) == 1
+                else np.vstack(blocks)
+                if blocks
+                else np.zeros((0, self.dq.shape[0]))
+            )
+            if J.shape[0] == 0:
+                return SingularityReport(0.0, math.inf, 0.0, self.damping)
+            # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).
+            s = linalg.singular_values(J)
+        values = s.tolist()
+        sigma_max, sigma_min = values[0], values[-1]
         return SingularityReport(
-            manipulability=float(np.prod(s)),
+            manipulability=math.prod(values),  # np.prod's call costs 4 us, this 0.2
             condition_number=sigma_max / sigma_min if sigma_min > 0.0 else math.inf,
             sigma_min=sigma_min,
             damping=self.damping,
         )
+
+    def _shared_primary_spectrum(self, primary: list[EvaluatedTask]) -> np.ndarray | None:
+        """The primary Jacobian's singular values from the comparison's SVD, if it has them."""
+        comparison = self.comparison
+        spectrum = None if comparison is None else comparison.pinv.top_singular_values
+        if spectrum is None or not primary:
+            return None
+        cost = primary[0].task.uniform_cost
+        if cost is None:
+            return None
+        for item in primary[1:]:
+            if item.task.uniform_cost != cost:
+                return None
+        return spectrum if cost == 1.0 else spectrum / cost

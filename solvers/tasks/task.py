@@ -119,11 +119,23 @@ class Task(abc.ABC):
             float(cost) if cost.ndim == 0 else cost
         )
         self._weighs_every_row = bool(np.all(cost > 0.0))
+        first = float(cost) if cost.ndim == 0 else float(cost[0]) if cost.size else 0.0
+        self._uniform_cost: float | None = (
+            first if first > 0.0 and (cost.ndim == 0 or bool(np.all(cost == first))) else None
+        )
 
     @property
     def weighs_every_row(self) -> bool:
         """Whether every error coordinate has a non-zero cost (no row is left out)."""
         return self._weighs_every_row
+
+    @property
+    def uniform_cost(self) -> float | None:
+        """The one cost of every error coordinate when they all share one ``> 0``, else None.
+
+        Then ``A = c J``: the singular values of ``A`` are ``c`` times ``J``'s.
+        """
+        return self._uniform_cost
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, priority={self.priority})"
