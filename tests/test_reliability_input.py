@@ -151,13 +151,19 @@ BAD: list[tuple[str, bytes | None, str, str | None, str]] = [
     ("fk", b'{"q": NaN}', "invalid_request", "request", "request: expected a UTF-8 JSON object"),
     ("fk", b'{"q": [Infinity]}', "invalid_request", "request", "request: expected a UTF-8 JSON"),
     ("fk", b'{"q": [-Infinity]}', "invalid_request", "request", "request: expected a UTF-8 JSON"),
-    ("fk", b'{"q": [1e400, 0, 0, 0, 0, 0, 0]}', "invalid_request", "request", "request: expected"),
+    (
+        "fk",
+        b'{"q": [1e400, 0, 0, 0, 0, 0, 0]}',
+        "invalid_request",
+        "request",
+        "request: expected a UTF-8 JSON object, got invalid JSON (a number that overflows a float",
+    ),
     (
         "fk",
         f'{{"q": [{BIG_INTEGER}, 0, 0, 0, 0, 0, 0]}}'.encode(),
         "invalid_request",
         "request",
-        "request: expected a UTF-8 JSON object, got invalid JSON (an integer of 401 digits",
+        "request: expected a UTF-8 JSON object, got invalid JSON (a number that overflows a float",
     ),
     (
         "fk",
@@ -165,6 +171,14 @@ BAD: list[tuple[str, bytes | None, str, str | None, str]] = [
         "invalid_request",
         "request",
         "request: expected a UTF-8 JSON object, got JSON nested too deeply",
+    ),
+    # deeper than the codec's limit but within the parser's: refused before any field's check
+    (
+        "fk",
+        b'{"q": ' + b"[" * 1000 + b"]" * 1000 + b"}",
+        "invalid_request",
+        "request",
+        "request: expected a UTF-8 JSON object, got JSON nested too deeply (over 512 levels)",
     ),
     (
         "fk",
