@@ -118,7 +118,7 @@ class DiffIK:
         self._outside_lower = (robot.lower - OUTSIDE_TOLERANCE).tolist()
         self._outside_upper = (robot.upper + OUTSIDE_TOLERANCE).tolist()
         self._joints = range(n)
-        self._checked_tasks: list[Task] = []
+        self._checked_tasks: tuple[Task, ...] = ()
         self._frame_ids: dict[str, int] = {}  # each task frame's id, looked up once
 
     def __repr__(self) -> str:
@@ -316,11 +316,17 @@ class DiffIK:
         )
 
     def _check_tasks(self, tasks: Any) -> Sequence[Task]:
-        """Return ``tasks`` checked; the same list as the previous step's passes at once."""
-        if type(tasks) is list and tasks == self._checked_tasks:  # Task compares by identity
+        """Return ``tasks`` checked; the same tasks as the previous step's pass at once.
+
+        "The same": a list or tuple of the very objects the last step checked, in
+        order (``Task`` compares by identity), as a control loop or the service's
+        task cache hands them over at every tick.
+        """
+        kind = type(tasks)
+        if (kind is tuple or kind is list) and tuple(tasks) == self._checked_tasks:
             return tasks
         checked = _check_tasks(tasks)
-        self._checked_tasks = list(checked)
+        self._checked_tasks = tuple(checked)
         return checked
 
     def _check_limits(self, limits: Any) -> tuple[Limit, ...]:
@@ -416,6 +422,11 @@ class DiffIK:
         ):
             q = self.robot.check_configuration(q)
             values = q.tolist()
+        for x, lo, hi in zip(values, self._outside_lower, self._outside_upper, strict=True):
+            if not lo <= x <= hi:
+                break
+        else:
+            return q, ()  # the usual case: one pass that stops at nothing
         outside = [
             i
             for i, x, lo, hi in zip(
@@ -423,8 +434,6 @@ class DiffIK:
             )
             if not lo <= x <= hi
         ]
-        if not outside:
-            return q, ()
         return q, tuple(self.robot.joint_names[i] for i in outside)
 
 

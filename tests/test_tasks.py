@@ -318,6 +318,36 @@ def test_frame_task_set_target_replaces_and_checks(panda):
     assert pin.log3(task.target[:3, :3]) is not None
 
 
+@pytest.mark.parametrize("kind", ["frame", "relative_frame"])
+def test_a_checked_target_is_kept_as_given_and_anything_else_is_checked(panda, rng, kind):
+    def build() -> FrameTask | RelativeFrameTask:
+        if kind == "frame":
+            return FrameTask(panda.tip_frame, np.eye(4))
+        return RelativeFrameTask(panda.tip_frame, panda.base_frame, np.eye(4))
+
+    q = panda.random(rng)
+    target = panda.fk(panda.random(rng))
+    checked, copied = build(), build()
+    checked.set_target(target, checked=True)
+    copied.set_target(target)
+    assert checked.target is target  # handed over, not copied
+    assert copied.target is not target
+    kinematics = Kinematics(panda, q)
+    for got, expected in zip(
+        checked.compute_error_and_jacobian(kinematics),
+        copied.compute_error_and_jacobian(kinematics),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got, expected)
+    # what is not a float64 4x4 array is checked whatever the caller says
+    for bad in (np.zeros((4, 4)).tolist(), np.eye(3), np.eye(4, dtype=np.float32) * 2):
+        with pytest.raises(InvalidInput) as info:
+            checked.set_target(bad, checked=True)
+        assert info.value.field == "target"
+    checked.set_target(np.eye(4).tolist(), checked=True)  # a good list: checked, converted
+    np.testing.assert_array_equal(checked.target, np.eye(4))
+
+
 def test_the_fast_pose_check_accepts_and_rejects_what_as_transform_does(rng):
     from qpik.robots.validation import as_transform
     from qpik.solvers.checks import as_pose

@@ -7,9 +7,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from ..checks import as_pose
 from ..kinematics import Kinematics
-from .pose_task import PoseOptions, PoseTask
+from .pose_task import PoseOptions, PoseTask, target_pose
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -62,9 +61,21 @@ class FrameTask(PoseTask):
         super().__init__(frame, **options)
         self.set_target(target)
 
-    def set_target(self, target: Any) -> None:
-        """Replace the target pose (4x4, base frame) [m]."""
-        self.target = as_pose(target, "target")  # a copy the task owns: views of it follow it
+    def set_target(self, target: Any, *, checked: bool = False) -> None:
+        """Replace the target pose (4x4, base frame) [m].
+
+        Args:
+            target: The pose, checked as a rigid transform and copied unless ``checked``.
+            checked: The caller has already checked ``target`` as ``as_pose`` does
+                (a request parser) and hands the array over: if it is a float64
+                4x4 array the task keeps it as it is, without testing its rotation
+                or copying it, so the caller must not change it afterwards. Anything
+                else is checked as usual.
+
+        Raises:
+            InvalidInput: ``target`` is not a rigid transform.
+        """
+        self.target = target_pose(target, checked)  # a copy the task owns: views of it follow it
         self._position_target = self.target[:3, 3]
         self._rotation_target = self.target[:3, :3]
 

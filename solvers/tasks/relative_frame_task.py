@@ -10,7 +10,7 @@ from qpik.robots.spatial import skew
 from ..checks import as_pose
 from ..kinematics import Kinematics
 from .frame_task import rotation_error_and_jacobian
-from .pose_task import PoseOptions, PoseTask, check_frame_name
+from .pose_task import PoseOptions, PoseTask, check_frame_name, target_pose
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -50,9 +50,13 @@ class RelativeFrameTask(PoseTask):
         self.root = check_frame_name(root, "root")
         self.target = as_pose(target, "target")
 
-    def set_target(self, target: Any) -> None:
-        """Replace the target pose of ``frame`` in ``root`` [m]."""
-        self.target = as_pose(target, "target")
+    def set_target(self, target: Any, *, checked: bool = False) -> None:
+        """Replace the target pose of ``frame`` in ``root`` [m].
+
+        ``checked`` as :meth:`FrameTask.set_target <qpik.solvers.FrameTask.set_target>`
+        takes it: True hands over a target the caller has already checked.
+        """
+        self.target = target_pose(target, checked)
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[p_t - p_rf; log3(R_t R_rf^T)]`` (6,) [m, rad], root axes."""
