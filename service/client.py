@@ -22,15 +22,9 @@ Until it knows a worker for the robot (just after opening, or for a robot no
 worker serves), the client sends on the shared key ``<prefix>/<robot>/<endpoint>``
 with zenoh's ``BEST_MATCHING`` target, once zenoh knows a queryable for it.
 
-Batches. :meth:`Client.ik_many` splits a batch into chunks and spreads them
-over the live workers serving the robot when more than one does (or when the
-batch is larger than one request may be): each worker has ``in_flight``
-chunks outstanding (one computing, one waiting on the worker), a worker that
-answers takes the next chunk, and the results come back in target order,
-each as it would be in one request. The batch keeps its one ``timeout_ms``:
-the budget left is shared out among the targets not yet sent, as a worker
-shares it among a batch's targets (see :meth:`Client.ik_many`). A chunk whose
-worker goes silent is sent to another worker, as :meth:`Client.request` does.
+Batches. :meth:`Client.ik_many` spreads a batch over the live workers serving
+the robot when more than one does (or when the batch is larger than one
+request may be), by the rules of :mod:`qpik.service.batches`.
 
 A client is safe to share between threads.
 """
@@ -40,13 +34,10 @@ from __future__ import annotations
 import json
 import logging
 import math
-import re
 import threading
 import time
-from collections import deque
 from collections.abc import Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -57,9 +48,10 @@ from qpik.robots.errors import InvalidInput, QpikError
 from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
+from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
 from .codec import decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config
-from .discovery import WorkerDirectory
+from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .ik_request import MAX_TARGETS, default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
@@ -75,36 +67,8 @@ DEFAULT_ATTEMPT_MARGIN = 0.5
 #: How often a query waits for a worker to become known [s] (only while none is).
 MATCHING_POLL = 0.002
 
-#: Pause before trying again the workers that all failed once already [s]; it doubles
-#: each round, up to ``MAX_RETRY_PAUSE``.
-RETRY_PAUSE = 0.05
-MAX_RETRY_PAUSE = 0.5
-
-#: Chunks of a spread batch that each worker has outstanding: one computing, one waiting.
-DEFAULT_IN_FLIGHT = 2
-
-#: A spread batch is cut into about this many chunks per worker: enough that a faster
-#: worker takes more of them and the last ones end close together, few enough that the
-#: cost of a request (encoding, the round trip) stays small beside the IK.
-CHUNKS_PER_WORKER = 16
-
-#: Most chunks of one batch a worker may have outstanding (``in_flight``).
-MAX_IN_FLIGHT = 16
-
 #: Most threads a client keeps for the replies of spread batches (made as needed).
 BATCH_THREADS = 256
-
-#: A chunk is not sent with less of the budget than this [s]: it would be refused unstarted.
-MIN_CHUNK_BUDGET = 1e-4
-
-#: A field naming one target of a batch, as workers name them (``targets[3].matrix``).
-_TARGET_FIELD = re.compile(r"targets\[(\d+)\]")
-
-#: Times a chunk refused with ``timeout`` (it waited past its share of the budget) is sent again.
-MAX_CHUNK_REFUSALS = 3
-
-#: How often a spread batch looks for workers that appeared while it waits for replies [s].
-BATCH_POLL = 0.05
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -439,37 +403,21 @@ class Client:
 
         **Spreading.** With ``spread`` true the batch is cut into chunks of
         ``chunk_size`` targets, and each live worker serving the robot
-        (:attr:`directory`) is kept busy with ``in_flight`` of them: a worker
-        that answers takes the next chunk, so a faster or less loaded worker
-        takes more. A chunk whose worker goes silent (killed, hung) is sent
-        again to another worker (IK is idempotent), as :meth:`request` does; a
-        worker that appears during the batch gets chunks too. Until it knows a
-        worker for the robot, the client sends chunks on the shared key.
-        ``spread`` None (the default) spreads when discovery is on and more
-        than one worker serves the robot, or when the batch holds more than
-        the 1000 targets one request may; otherwise the batch goes as one
-        request to one worker (:meth:`request`).
+        (:attr:`directory`) is kept busy with ``in_flight`` of them; a chunk
+        whose worker goes silent is sent again to another worker. ``spread``
+        None (the default) spreads when discovery is on and more than one
+        worker serves the robot, or when the batch holds more than the 1000
+        targets one request may; otherwise the batch goes as one request to
+        one worker (:meth:`request`). The rules of chunks, shares of the
+        budget and failover are in :mod:`qpik.service.batches`.
 
         **Budget.** ``timeout_ms`` is the whole batch's budget [ms], as in one
         request, where target ``k`` of ``N`` gets the time left divided by
-        ``N - k``. Spread, it counts from this call, and each chunk is sent
-        with the deadline of its share: a worker's free time until the batch's
-        deadline, summed over the workers, divided by the targets not yet sent,
-        times the chunk's targets, after what that worker already holds. So
-        when every target spends its whole share, the batch ends at its budget
-        and no target gets more than another. The shares are planned on this
-        client's clock, while a worker counts a chunk's deadline from its
-        arrival: a chunk that reaches its worker late (a loaded machine) ends
-        later, and the next chunk on that worker gets less, as a target that
-        overruns leaves less to the next in one request. When the budget runs
-        out before a target could start, the call raises
-        :class:`DeadlineExceeded` (``field`` ``"timeout_ms"``), as one request
-        does; a chunk a worker answers ``timeout`` (it waited past its share,
-        or its targets overran it, on a loaded machine) is sent again with a
-        new share while the budget lasts. A chunk sent again
-        after a silent worker gets the budget of its first attempt again (as a
-        request sent again does), so a failover may make the batch overrun by
-        up to that budget plus ``attempt_margin``.
+        ``N - k``; spread, it counts from this call and is shared out among
+        the chunks. When the budget runs out before a target could start, the
+        call raises :class:`DeadlineExceeded` (``field`` ``"timeout_ms"``), as
+        one request does; a failover may make a spread batch overrun by up to
+        the chunk's budget plus ``attempt_margin``.
 
         Args:
             robot: The robot's name.
@@ -514,7 +462,7 @@ class Client:
             min(IK_TIMEOUT_MS_PER_TARGET * len(poses), protocol.MAX_TIMEOUT_MS),
         )
         body.pop("timeout_ms", None)
-        spread_batch = _SpreadBatch(self, directory, robot, body, poses, budget_ms, size, depth)
+        spread_batch = SpreadBatch(self, directory, robot, body, poses, budget_ms, size, depth)
         replies = spread_batch.run()
         return [IkReply.from_json(reply) for reply in replies]
 
@@ -528,9 +476,20 @@ class Client:
                 )
             return self._batch_pool
 
+    def send_chunk(
+        self, robot: str, zid: str | None, request: dict[str, Any], wait: float, deadline: float
+    ) -> Future[ChunkResults]:
+        """Send one chunk of a spread batch now; see :class:`~qpik.service.batches.ChunkSender`."""
+        if zid is None:
+            key = self._ready(f"{self.prefix}/{robot}/ik", deadline=deadline)
+        else:
+            key = protocol.worker_key(self.prefix, robot, "ik", zid)
+        replies = self._query(key, _payload(request), wait)
+        return self._pool().submit(self._chunk_results, replies, key, zid)
+
     def _chunk_results(
         self, replies: zenoh.Handler[zenoh.Reply], key: str, zid: str | None
-    ) -> list[dict[str, Any]] | None:
+    ) -> ChunkResults:
         """Wait for the reply to a chunk sent to worker ``zid`` (None: the shared key).
 
         Returns:
@@ -586,220 +545,6 @@ class Client:
             none_to_inf([j["upper"] for j in joints], 1.0),
             none_to_inf([j["max_velocity"] for j in joints], 1.0),
         )
-
-
-@dataclass
-class _Chunk:
-    """Targets ``first`` to ``first + count - 1`` of a spread batch, and how it fared."""
-
-    first: int
-    count: int
-    allotment: float | None = None  # its budget [s], fixed by its first attempt
-    refusals: int = 0
-
-
-#: What waits for a chunk's reply: the chunk, its worker (None: the shared key), its deadline.
-_Sent = tuple[_Chunk, str | None, float]
-
-
-class _SpreadBatch:
-    """One ``ik_many`` call spread over the workers: the chunks, who holds what, the budget.
-
-    Runs in the caller's thread; the client's batch threads only wait for replies.
-    See :meth:`Client.ik_many` for the rules.
-    """
-
-    def __init__(
-        self,
-        client: Client,
-        directory: WorkerDirectory,
-        robot: str,
-        body: dict[str, Any],
-        poses: list[Any],
-        budget_ms: float,
-        chunk_size: int | None,
-        depth: int,
-    ) -> None:
-        self.client = client
-        self.directory = directory
-        self.robot = robot
-        self.key = f"{client.prefix}/{robot}/ik"
-        self.body = body
-        self.poses = poses
-        self.budget_ms = budget_ms
-        self.depth = depth
-        start = time.monotonic()
-        self.call_deadline = start + client.timeout
-        self.batch_deadline = start + budget_ms * 1e-3
-        count = len(poses)
-        size = chunk_size or _chunk_size(count, len(directory.serving(robot)))
-        self.pending = deque(
-            _Chunk(first, min(size, count - first)) for first in range(0, count, size)
-        )
-        self.running: dict[Future[list[dict[str, Any]] | None], _Sent] = {}
-        self.results: list[dict[str, Any]] = [{} for _ in range(count)]
-        self.solved = 0
-        self.unsent = count  # targets of the chunks not sent yet (first attempts)
-        self.failed: set[str | None] = set()  # silent during this call (cleared each round)
-        self.warned: set[str | None] = set()
-        self.pause = RETRY_PAUSE
-
-    def run(self) -> list[dict[str, Any]]:
-        """Send every chunk, retrying as needed; return the results in target order."""
-        while self.pending or self.running:
-            now = time.monotonic()
-            if now >= self.call_deadline:
-                raise DeadlineExceeded(
-                    f"{self.key}: no worker replied within {self.client.timeout:g} s "
-                    f"({self.solved} of {len(self.poses)} targets solved)"
-                )
-            if self.pending and self.pending[0].allotment is None and now >= self.batch_deadline:
-                raise self._ran_out()
-            serving = self.directory.serving(self.robot)
-            live: list[str | None] = [zid for zid in serving if zid not in self.failed]
-            if not serving and None not in self.failed:
-                live = [None]  # no worker known yet: the shared key, as request() does
-            if not live and not self.running:
-                # Every worker tried went silent once: pause, then try them all again.
-                self.directory.wait(min(self.pause, self.call_deadline - now))
-                self.pause = min(2.0 * self.pause, MAX_RETRY_PAUSE)
-                self.failed.clear()
-                continue
-            self._assign(live, now)
-            if not self.running:  # every worker's share of the budget is taken
-                self.directory.wait(min(BATCH_POLL, self.call_deadline - now))
-                continue
-            # Wake up at the latest every BATCH_POLL, to give chunks to workers that appeared.
-            finished, _ = wait(
-                self.running,
-                timeout=max(min(BATCH_POLL, self.call_deadline - time.monotonic()), 0.0),
-                return_when=FIRST_COMPLETED,
-            )
-            for future in finished:
-                self._settle(future)
-        return self.results
-
-    def _assign(self, live: Sequence[str | None], now: float) -> None:
-        """Send chunks to the workers in ``live`` until each has ``depth`` outstanding.
-
-        A first attempt's deadline is its fair share of the budget: with
-        ``free`` the workers' time from the end of what each holds to the
-        batch's deadline, summed, a chunk of ``c`` of the ``P`` targets not yet
-        sent gets ``c free / P``, after what its worker holds, never past the
-        batch's deadline. A chunk sent again after a silent worker gets its
-        first budget again.
-        """
-        held: dict[str | None, list[float]] = {zid: [] for zid in live}
-        for _, zid, deadline in self.running.values():
-            if zid in held:
-                held[zid].append(deadline)
-        full: set[str | None] = set()
-        while self.pending:
-            free_workers = [z for z in live if z not in full and len(held[z]) < self.depth]
-            if not free_workers:
-                return
-            zid = min(free_workers, key=lambda z: len(held[z]))
-            chunk = self.pending[0]
-            start = max([now, *held[zid]])
-            if chunk.allotment is None:
-                free = sum(max(self.batch_deadline - max([now, *held[z]]), 0.0) for z in live)
-                deadline = min(self.batch_deadline, start + chunk.count * free / self.unsent)
-                if deadline - now < MIN_CHUNK_BUDGET:  # this worker's share is taken
-                    full.add(zid)
-                    continue
-                chunk.allotment = deadline - start
-                self.unsent -= chunk.count
-            else:
-                deadline = start + chunk.allotment
-            self.pending.popleft()
-            held[zid].append(deadline)
-            request = {
-                **self.body,
-                "targets": self.poses[chunk.first : chunk.first + chunk.count],
-                "timeout_ms": min((deadline - now) * 1e3, protocol.MAX_TIMEOUT_MS),
-            }
-            wait_s = min(deadline - now + self.client.attempt_margin, self.call_deadline - now)
-            if zid is None:
-                key = self.client._ready(self.key, deadline=self.call_deadline)
-            else:
-                key = protocol.worker_key(self.client.prefix, self.robot, "ik", zid)
-            # Sent here, in order: a worker answers its chunks in the order their deadlines
-            # were shared out (sent from threads, a later chunk could overtake an earlier one).
-            replies = self.client._query(key, _payload(request), wait_s)
-            future = self.client._pool().submit(self.client._chunk_results, replies, key, zid)
-            self.running[future] = (chunk, zid, deadline)
-
-    def _settle(self, future: Future[list[dict[str, Any]] | None]) -> None:
-        """Take a chunk's outcome: its results, or back to the queue, or the batch's error."""
-        chunk, zid, _ = self.running.pop(future)
-        try:
-            replies = future.result()
-        except DeadlineExceeded as exc:
-            if exc.field != "timeout_ms":
-                raise  # not a worker's refusal: no queryable within the timeout
-            # The chunk's share ran out before one of its targets started: it waited past
-            # it (the chunk ahead overran), its own targets overran it, or the worker's
-            # queue was full. A worker returns nothing of such a request, so the whole chunk
-            # again, with a new share, while the batch has budget; else the batch has run
-            # out, as one request would.
-            chunk.refusals += 1
-            if chunk.refusals > MAX_CHUNK_REFUSALS or time.monotonic() >= self.batch_deadline:
-                raise self._ran_out(exc) from exc
-            chunk.allotment = None
-            self.unsent += chunk.count
-            self.pending.appendleft(chunk)
-            return
-        except QpikError as exc:
-            raise _renumbered(exc, chunk.first) from None
-        if replies is None:  # silence: another worker takes the chunk
-            self.failed.add(zid)
-            self.pending.appendleft(chunk)
-            if zid not in self.warned:  # once per worker and call
-                self.warned.add(zid)
-                logger.warning(
-                    "%s: worker %s gave no reply to a chunk of %d targets",
-                    self.key,
-                    zid or "(shared key)",
-                    chunk.count,
-                )
-            return
-        if len(replies) != chunk.count:
-            raise QpikError(f"{self.key}: {len(replies)} results for a chunk of {chunk.count}")
-        self.results[chunk.first : chunk.first + chunk.count] = replies
-        self.solved += chunk.count
-        self.pause = RETRY_PAUSE
-
-    def _ran_out(self, cause: DeadlineExceeded | None = None) -> DeadlineExceeded:
-        because = "" if cause is None else f" ({cause})"
-        return DeadlineExceeded(
-            f"timeout_ms: the budget of {self.budget_ms:g} ms ran out after "
-            f"{self.solved} of {len(self.poses)} targets{because}",
-            field="timeout_ms",
-        )
-
-
-def _renumbered(exc: QpikError, first: int) -> QpikError:
-    """A chunk's error about its target ``targets[i]`` as the batch's ``targets[first + i]``.
-
-    The worker numbers the targets of the chunk it was sent; the caller knows the batch.
-    """
-    given = exc.field or ""
-    match = _TARGET_FIELD.match(given)
-    if match is None or first == 0:
-        return exc
-    target = f"targets[{int(match.group(1)) + first}]"
-    message = exc.message
-    if message.startswith(match.group(0)):
-        message = target + message[match.end() :]
-    field = target + given[match.end() :]
-    return protocol.error_from_body(
-        {"error": {"code": exc.code, "message": message, "field": field}}
-    )
-
-
-def _chunk_size(count: int, workers: int) -> int:
-    """Targets per chunk: about ``CHUNKS_PER_WORKER`` chunks per worker, at most one request's."""
-    return max(1, min(MAX_TARGETS, math.ceil(count / (CHUNKS_PER_WORKER * max(workers, 1)))))
 
 
 def _targets(targets: Any) -> list[Any]:

@@ -29,6 +29,12 @@ from . import protocol
 
 logger = logging.getLogger(__name__)
 
+#: Pause before a client tries again the workers that all failed once already [s]; it
+#: doubles each round, up to ``MAX_RETRY_PAUSE`` (:meth:`WorkerDirectory.wait` ends it early
+#: when a worker appears or vanishes).
+RETRY_PAUSE = 0.05
+MAX_RETRY_PAUSE = 0.5
+
 
 class WorkerDirectory:
     """The live workers under ``prefix`` and their robots, kept current by liveliness.
