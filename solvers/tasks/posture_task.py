@@ -81,7 +81,17 @@ class PostureTask(Task):
     def write_qp_residual(
         self, error: np.ndarray, jacobian: np.ndarray, A_out: np.ndarray, b_out: np.ndarray
     ) -> None:
-        """Write ``A = W`` (diagonal, ``J = I``) and ``b = alpha W e``, without forming ``W I``."""
-        A_out.fill(0.0)
-        A_out.flat[:: A_out.shape[1] + 1] = self._cost
+        """Write ``A = W`` (diagonal, ``J = I``) and ``b = alpha W e``, without forming ``W I``.
+
+        ``W`` as a matrix is made at the first step after each change of cost
+        and copied in whole (one call instead of clearing and filling a diagonal).
+        """
+        W = self._weight_matrix
+        if W is None or W.shape != A_out.shape:
+            W = self._weight_matrix = np.diag(np.broadcast_to(self._cost, A_out.shape[:1]))
+        A_out[...] = W
         np.multiply(self._gained_cost, error, out=b_out)
+
+    def _refresh(self) -> None:
+        super()._refresh()
+        self._weight_matrix: np.ndarray | None = None  # diag(cost), made when first needed

@@ -119,6 +119,8 @@ class Task(abc.ABC):
             float(cost) if cost.ndim == 0 else cost
         )
         self._weighs_every_row = bool(np.all(cost > 0.0))
+        # W = I and alpha = 1: the residual is the error and Jacobian themselves.
+        self._unit_residual = self._gain == 1.0 and bool(np.all(cost == 1.0))
         first = float(cost) if cost.ndim == 0 else float(cost[0]) if cost.size else 0.0
         self._uniform_cost: float | None = (
             first if first > 0.0 and (cost.ndim == 0 or bool(np.all(cost == first))) else None
@@ -189,6 +191,10 @@ class Task(abc.ABC):
         (``H = A^T A``, ``c = -A^T b``). Subclasses with structure may override it
         (``PostureTask`` does, for ``J = I``), keeping the same result.
         """
+        if self._unit_residual:  # the same numbers as the products, without the multiplies
+            A_out[...] = jacobian
+            b_out[...] = error
+            return
         np.multiply(self._row_weight, jacobian, out=A_out)
         np.multiply(self._gained_cost, error, out=b_out)
 
