@@ -75,12 +75,12 @@ class PseudoInverseAnswer:
         dq: np.ndarray,
         velocity: np.ndarray,
         q_next: np.ndarray,
-        levels: Sequence[Sequence[EvaluatedTask]],
+        members: Sequence[Sequence[int]] | None = None,
         top_singular_values: np.ndarray | None = None,
     ) -> None:
         self._robot = robot
         self._evaluated = evaluated
-        self._levels = levels
+        self._members = members  # per level, its tasks' indices in ``evaluated``; None: one
         self.dq = dq
         self.velocity = velocity
         self.q_next = q_next
@@ -104,17 +104,22 @@ class PseudoInverseAnswer:
     def residuals(self) -> tuple[float, ...]:
         """Per priority level, ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over its tasks."""
         dq = self.dq
+        evaluated = self._evaluated
+        members = self._members
+        levels = [range(len(evaluated))] if members is None else members
         return tuple(
             [
                 math.sqrt(
                     sum(
                         [
-                            item.task.qp_residual_squared(item.error, item.jacobian, dq)
-                            for item in level
+                            evaluated[k].task.qp_residual_squared(
+                                evaluated[k].error, evaluated[k].jacobian, dq
+                            )
+                            for k in level
                         ]
                     )
                 )
-                for level in self._levels
+                for level in levels
             ]
         )
 
@@ -245,13 +250,9 @@ def compare_with_pseudo_inverse(
     dq, spectrum = closed_form.prioritized_step_and_spectrum(
         levels, damping=math.sqrt(result.damping)
     )
-    evaluated = result.evaluated
-    level_tasks = (
-        (evaluated,)
-        if members is None
-        else tuple([tuple([evaluated[k] for k in level]) for level in members])
-    )
     velocity = dq / result.dt
-    pinv = PseudoInverseAnswer(robot, evaluated, dq, velocity, result.q + dq, level_tasks, spectrum)
+    pinv = PseudoInverseAnswer(
+        robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum
+    )
     difference = result.velocity - velocity
     return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)
