@@ -44,6 +44,7 @@ class PostureTask(Task):
     """
 
     kind = "posture"
+    _weight_matrix: np.ndarray | None  # diag(cost) of the last step's size, or None
     checks_own_output = True  # n rows: the target's and the cost's length checked here
 
     def __init__(
@@ -88,10 +89,11 @@ class PostureTask(Task):
         """
         W = self._weight_matrix
         if W is None or W.shape != A_out.shape:
-            W = self._weight_matrix = np.diag(np.broadcast_to(self._cost, A_out.shape[:1]))
+            W = np.diag(np.broadcast_to(self._cost, A_out.shape[:1]))
+            self._weight_matrix = W
         A_out[...] = W
         np.multiply(self._gained_cost, error, out=b_out)
 
     def _refresh(self) -> None:
         super()._refresh()
-        self._weight_matrix: np.ndarray | None = None  # diag(cost), made when first needed
+        self._weight_matrix = None  # diag(cost), made when first needed
