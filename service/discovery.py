@@ -20,8 +20,7 @@ from __future__ import annotations
 import itertools
 import logging
 import threading
-from collections.abc import Collection, Iterator
-from contextlib import contextmanager
+from collections.abc import Collection
 
 import zenoh
 
@@ -50,7 +49,11 @@ class WorkerDirectory:
         self.prefix = prefix
         self._changed = threading.Condition()
         self._robots: dict[str, set[str]] = {}  # zid -> robots it serves
-        self._in_flight: dict[str, int] = {}
+        # robot -> the zids serving it (in the order of _robots), rebuilt on every change and
+        # replaced whole, so that the hot path reads it without a lock.
+        self._serving: dict[str, tuple[str, ...]] = {}
+        self._in_flight: dict[str, int] = {}  # read without the lock: one dict lookup
+        self._counting = threading.Lock()
         self._turn = itertools.count()
         self._base = f"{prefix}/{protocol.WORKERS_CHUNK}/"
         self._subscriber = session.liveliness().declare_subscriber(
@@ -73,8 +76,7 @@ class WorkerDirectory:
 
     def serving(self, robot: str) -> tuple[str, ...]:
         """Return the zids of the live workers that serve ``robot``."""
-        with self._changed:
-            return tuple(zid for zid, robots in self._robots.items() if robot in robots)
+        return self._serving.get(robot, ())
 
     def choose(self, robot: str, exclude: Collection[str] = ()) -> str | None:
         """Return the live worker serving ``robot`` with the fewest requests in flight.
@@ -82,37 +84,33 @@ class WorkerDirectory:
         Workers in ``exclude`` are passed over; ties go to each worker in turn.
         None when no other live worker serves the robot.
         """
-        with self._changed:
-            candidates = [
-                zid
-                for zid, robots in self._robots.items()
-                if robot in robots and zid not in exclude
-            ]
-            if not candidates:
-                return None
-            start = next(self._turn) % len(candidates)
-            rotated = candidates[start:] + candidates[:start]
-            return min(rotated, key=lambda zid: self._in_flight.get(zid, 0))
+        serving = self._serving.get(robot, ())
+        candidates = [zid for zid in serving if zid not in exclude] if exclude else serving
+        if not candidates:
+            return None
+        start = next(self._turn) % len(candidates)
+        if len(candidates) == 1:
+            return candidates[0]
+        rotated = [*candidates[start:], *candidates[:start]]
+        return min(rotated, key=lambda zid: self._in_flight.get(zid, 0))
 
     def wait(self, timeout: float) -> None:
         """Block until the set of workers changes or ``timeout`` [s] passes."""
         with self._changed:
             self._changed.wait(timeout)
 
-    @contextmanager
-    def in_flight(self, zid: str) -> Iterator[None]:
+    def in_flight(self, zid: str) -> _InFlight:
         """Count one request on ``zid`` while the ``with`` block runs."""
-        with self._changed:
-            self._in_flight[zid] = self._in_flight.get(zid, 0) + 1
-        try:
-            yield
-        finally:
-            with self._changed:
-                count = self._in_flight.get(zid, 1) - 1
-                if count > 0:
-                    self._in_flight[zid] = count
-                else:
-                    self._in_flight.pop(zid, None)
+        return _InFlight(self, zid)
+
+    def _count(self, zid: str, change: int) -> None:
+        # A plain lock of its own: taken twice per request, on the client's hot path.
+        with self._counting:
+            count = self._in_flight.get(zid, 0) + change
+            if count > 0:
+                self._in_flight[zid] = count
+            else:
+                self._in_flight.pop(zid, None)
 
     # -- liveliness --------------------------------------------------------------------------
 
@@ -133,5 +131,26 @@ class WorkerDirectory:
                 self._robots.get(zid, set()).discard(robot)
             else:
                 self._robots.pop(zid, None)
+            serving: dict[str, list[str]] = {}
+            for worker, robots in self._robots.items():
+                for name in robots:
+                    serving.setdefault(name, []).append(worker)
+            self._serving = {name: tuple(zids) for name, zids in serving.items()}
             self._changed.notify_all()
         logger.debug("worker %s %s%s", zid, "up" if alive else "gone", f" ({robot})" * bool(robot))
+
+
+class _InFlight:
+    """The context manager of :meth:`WorkerDirectory.in_flight` (cheaper than a generator's)."""
+
+    __slots__ = ("_directory", "_zid")
+
+    def __init__(self, directory: WorkerDirectory, zid: str) -> None:
+        self._directory = directory
+        self._zid = zid
+
+    def __enter__(self) -> None:
+        self._directory._count(self._zid, 1)
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._directory._count(self._zid, -1)
