@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from qpik.solvers import IKResult, IKSolution, StepResult
@@ -109,6 +109,21 @@ def _inf(value: float | None) -> float:
     return math.inf if value is None else float(value)
 
 
+_Reply = TypeVar("_Reply")
+
+
+def _frozen(cls: type[_Reply], fields: dict[str, Any]) -> _Reply:
+    """An instance of the frozen dataclass ``cls`` holding ``fields`` (every field, by name).
+
+    What ``cls(**fields)`` returns, made ~5x faster: a frozen dataclass's ``__init__``
+    sets each field through ``object.__setattr__``, on the client's hot path once per
+    reply (once per target of an ``ik`` batch).
+    """
+    reply = object.__new__(cls)
+    reply.__dict__.update(fields)
+    return reply
+
+
 @dataclass(frozen=True)
 class JacobianReply:
     """A ``jacobian`` reply.
@@ -200,30 +215,36 @@ class StepReply:
         pinv = None
         if comparison is not None:
             answer = comparison["pinv"]
-            pinv = PinvReply(
-                velocity=np.array(answer["velocity"], dtype=float),
-                q_next=np.array(answer["q_next"], dtype=float),
-                limit_violations=tuple(answer["limit_violations"]),
-                task_errors=np.array(answer["task_errors"], dtype=float),
+            pinv = _frozen(
+                PinvReply,
+                {
+                    "velocity": np.array(answer["velocity"], dtype=float),
+                    "q_next": np.array(answer["q_next"], dtype=float),
+                    "limit_violations": tuple(answer["limit_violations"]),
+                    "task_errors": np.array(answer["task_errors"], dtype=float),
+                },
             )
-        return cls(
-            velocity=np.array(body["velocity"], dtype=float),
-            q_next=np.array(body["q_next"], dtype=float),
-            status=body["status"],
-            solver=body["solver"],
-            solve_time_us=float(body["solve_time_us"]),
-            active_limits=tuple(body["active_limits"]),
-            relaxed_limits=tuple(body["relaxed_limits"]),
-            outside_limits=tuple(body["outside_limits"]),
-            tasks=tuple(body["tasks"]),
-            manipulability=float(singularity["manipulability"]),
-            condition_number=_inf(singularity["condition_number"]),
-            sigma_min=float(singularity["sigma_min"]),
-            damping=float(singularity["damping"]),
-            pinv=pinv,
-            velocity_difference=None
-            if comparison is None
-            else float(comparison["velocity_difference"]),
+        return _frozen(
+            cls,
+            dict(
+                velocity=np.array(body["velocity"], dtype=float),
+                q_next=np.array(body["q_next"], dtype=float),
+                status=body["status"],
+                solver=body["solver"],
+                solve_time_us=float(body["solve_time_us"]),
+                active_limits=tuple(body["active_limits"]),
+                relaxed_limits=tuple(body["relaxed_limits"]),
+                outside_limits=tuple(body["outside_limits"]),
+                tasks=tuple(body["tasks"]),
+                manipulability=float(singularity["manipulability"]),
+                condition_number=_inf(singularity["condition_number"]),
+                sigma_min=float(singularity["sigma_min"]),
+                damping=float(singularity["damping"]),
+                pinv=pinv,
+                velocity_difference=None
+                if comparison is None
+                else float(comparison["velocity_difference"]),
+            ),
         )
 
 
@@ -254,13 +275,16 @@ class IkReply:
     @classmethod
     def from_json(cls, body: dict[str, Any]) -> IkReply:
         """Read one ``ik`` result."""
-        return cls(
-            success=bool(body["success"]),
-            q=np.array(body["q"], dtype=float),
-            iterations=int(body["iterations"]),
-            position_error=float(body["position_error"]),
-            orientation_error=float(body["orientation_error"]),
-            time_ms=float(body["time_ms"]),
-            restarts=int(body["restarts"]),
-            status=body["status"],
+        return _frozen(
+            cls,
+            dict(
+                success=bool(body["success"]),
+                q=np.array(body["q"], dtype=float),
+                iterations=int(body["iterations"]),
+                position_error=float(body["position_error"]),
+                orientation_error=float(body["orientation_error"]),
+                time_ms=float(body["time_ms"]),
+                restarts=int(body["restarts"]),
+                status=body["status"],
+            ),
         )
