@@ -43,6 +43,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+import orjson
 import zenoh
 from qpik.robots.errors import InvalidInput, QpikError
 from qpik.solvers.errors import DeadlineExceeded
@@ -66,6 +67,9 @@ DEFAULT_ATTEMPT_MARGIN = 0.5
 
 #: How often a query waits for a worker to become known [s] (only while none is).
 MATCHING_POLL = 0.002
+
+#: Most queriers a client keeps for workers' own keys (one per worker and attempt wait).
+WORKER_QUERIERS = 64
 
 #: Most threads a client keeps for the replies of spread batches (made as needed).
 BATCH_THREADS = 256
@@ -115,6 +119,8 @@ class Client:
         self.prefix = prefix
         self._session = zenoh.open(client_config(connect=connect, config=config))
         self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
+        # (worker key, attempt wait [s]) -> its querier; at most WORKER_QUERIERS of them.
+        self._worker_queriers: dict[tuple[str, float], zenoh.Querier] = {}
         self._lock = threading.Lock()
         self.directory = WorkerDirectory(self._session, prefix) if discover else None
         self._batch_pool: ThreadPoolExecutor | None = None
@@ -140,9 +146,10 @@ class Client:
             if self._batch_pool is not None:
                 self._batch_pool.shutdown(wait=False, cancel_futures=True)
                 self._batch_pool = None
-            for querier in self._queriers.values():
+            for querier in [*self._queriers.values(), *self._worker_queriers.values()]:
                 querier.undeclare()
             self._queriers.clear()
+            self._worker_queriers.clear()
             if not self._session.is_closed():
                 self._session.close()
 
@@ -206,7 +213,11 @@ class Client:
             else:
                 with directory.in_flight(zid):
                     worker_key = protocol.worker_key(self.prefix, robot, endpoint, zid)
-                    reply = self._attempt(worker_key, payload, min(wait, left))
+                    querier = self._worker_querier(worker_key, wait) if wait <= left else None
+                    if querier is not None:
+                        reply = _first_reply(querier.get(payload=payload, encoding=JSON))
+                    else:
+                        reply = self._attempt(worker_key, payload, min(wait, left))
             if reply is not None:
                 return _body(reply, key)
             if zid is None:
@@ -230,6 +241,27 @@ class Client:
         (any more), or the worker's transport closed while it was computing.
         """
         return _first_reply(self._query(key, payload, wait))
+
+    def _worker_querier(self, key: str, wait: float) -> zenoh.Querier | None:
+        """The querier on a worker's own key whose queries wait ``wait`` [s] for a reply.
+
+        A declared querier's ``get`` costs less than the session's, and the first
+        attempt of every request to a worker waits the same. None once the client
+        holds ``WORKER_QUERIERS`` of them (workers come and go, waits vary with the
+        requests' deadlines): the caller then queries through the session.
+        """
+        querier = self._worker_queriers.get((key, wait))
+        if querier is not None or len(self._worker_queriers) >= WORKER_QUERIERS:
+            return querier
+        with self._lock:
+            querier = self._worker_queriers.get((key, wait))
+            full = len(self._worker_queriers) >= WORKER_QUERIERS
+            if querier is None and not full and not self._session.is_closed():
+                querier = self._session.declare_querier(
+                    key, consolidation=zenoh.ConsolidationMode.NONE, timeout=wait
+                )
+                self._worker_queriers[(key, wait)] = querier
+            return querier
 
     def _query(self, key: str, payload: bytes | None, wait: float) -> zenoh.Handler[zenoh.Reply]:
         """Send one query on ``key`` now; return the handler its replies arrive on."""
@@ -349,7 +381,7 @@ class Client:
             {
                 "q": q,
                 "dt": dt,
-                "tasks": [_task(task, f"tasks[{i}]") for i, task in enumerate(tasks)],
+                "tasks": [_task(task, i) for i, task in enumerate(tasks)],
                 "limits": limits,
                 "velocity_previous": velocity_previous,
                 "damping": damping,
@@ -618,11 +650,15 @@ def _pose(value: Any) -> Any:
     return value
 
 
-def _task(task: Any, field: str) -> dict[str, Any]:
+def _task(task: Any, index: int) -> dict[str, Any]:
+    """Task ``index`` of a ``step`` request, a 4x4 ``target`` as ``{"matrix"}`` (in a copy)."""
     if not isinstance(task, dict):
-        raise InvalidInput(field, "a task object of the protocol (a dict)", type(task).__name__)
-    if "target" in task:
-        return {**task, "target": _pose(task["target"])}
+        raise InvalidInput(
+            f"tasks[{index}]", "a task object of the protocol (a dict)", type(task).__name__
+        )
+    target = task.get("target")
+    if isinstance(target, np.ndarray) and target.shape == (4, 4):
+        return {**task, "target": {"matrix": target.tolist()}}
     return task
 
 
@@ -639,9 +675,28 @@ def _numpy_value(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON")
 
 
+#: What orjson would write that ``json`` refused: a dataclass, a datetime go to the hook
+#: (which refuses them), so the slow path refuses them as before.
+_ORJSON_OPTIONS = orjson.OPT_PASSTHROUGH_DATACLASS | orjson.OPT_PASSTHROUGH_DATETIME
+
+
 def _payload(body: dict[str, Any] | None) -> bytes | None:
+    """A request body as compact JSON, numpy arrays as lists.
+
+    orjson first (a step request ~10x faster than ``json``); what it cannot write (an
+    integer past 64 bits, a key that is not a string, a cycle) and every body with a
+    ``null`` (where orjson writes a NaN or an infinity) go through ``json``, so the
+    bytes mean the same and the same bodies are refused.
+    """
     if body is None:
         return None
+    try:
+        fast = orjson.dumps(body, default=_numpy_value, option=_ORJSON_OPTIONS)
+    except TypeError:  # orjson.JSONEncodeError is a TypeError
+        pass
+    else:
+        if b"null" not in fast:
+            return fast
     try:
         text = json.dumps(body, allow_nan=False, separators=(",", ":"), default=_numpy_value)
     except (TypeError, ValueError) as exc:
