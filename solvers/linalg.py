@@ -18,6 +18,9 @@ _gesdd = lapack.dgesdd
 _gesvd = lapack.dgesvd
 _posv = lapack.dposv
 
+#: Largest dimension for which :func:`svd` calls ``dgesvd`` rather than ``dgesdd``.
+SMALL = 16
+
 
 def svd(A: np.ndarray, full_matrices: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return ``(U, s, Vt)`` with ``A = U diag(s) Vt``, ``s`` descending (``numpy.linalg.svd``).
@@ -32,7 +35,10 @@ def svd(A: np.ndarray, full_matrices: bool = True) -> tuple[np.ndarray, np.ndarr
     """
     if A.size == 0:
         return np.linalg.svd(A, full_matrices=full_matrices)
-    U, s, Vt, info = _gesdd(A, compute_uv=1, full_matrices=int(full_matrices))
+    # On the steps' matrices (up to 16 rows or columns) QR iteration (dgesvd) is about
+    # 0.5 us faster than divide and conquer (dgesdd), which wins on larger ones.
+    gesvd = _gesvd if max(A.shape) <= SMALL else _gesdd
+    U, s, Vt, info = gesvd(A, compute_uv=1, full_matrices=int(full_matrices))
     if info != 0:
         return np.linalg.svd(A, full_matrices=full_matrices)  # raises LinAlgError
     return U, s, Vt
