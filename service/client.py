@@ -686,7 +686,9 @@ def _payload(body: dict[str, Any] | None) -> bytes | None:
     orjson first (a step request ~10x faster than ``json``); what it cannot write (an
     integer past 64 bits, a key that is not a string, a cycle) and every body with a
     ``null`` (where orjson writes a NaN or an infinity) go through ``json``, so the
-    bytes mean the same and the same bodies are refused.
+    bytes mean the same and the same bodies are refused, but for two: orjson writes an
+    ``enum.Enum`` as its value and a ``uuid.UUID`` as its string, which ``json``
+    refused (the worker then checks the value like any other).
     """
     if body is None:
         return None
