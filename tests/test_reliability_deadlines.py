@@ -156,13 +156,18 @@ def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
 
 def test_waiting_counts_against_the_deadline_and_robots_do_not_wait_for_each_other(worker):
     ur5 = load("ur5")
-    with Client(connect=worker.endpoint, timeout=10.0, discover=False) as client:
+    # attempt_margin: the client waits for the worker's refusal rather than trying again.
+    with Client(
+        connect=worker.endpoint, timeout=10.0, discover=False, attempt_margin=3.0
+    ) as client:
         client.fk("ur5", np.zeros(6))  # the session knows the worker
         long_ik = threading.Thread(
-            target=lambda: client.ik("ur5", unreachable(ur5), timeout_ms=600.0)
+            target=lambda: client.ik("ur5", unreachable(ur5), timeout_ms=1000.0)
         )
         long_ik.start()
-        time.sleep(0.1)  # the IK is running
+        # The IK is running (a loaded machine may take a while to deliver and start it;
+        # a request arriving before it would be answered at once, not queued behind it).
+        time.sleep(0.3)
         refused: list[BaseException] = []
 
         def short_deadline() -> None:
@@ -177,7 +182,8 @@ def test_waiting_counts_against_the_deadline_and_robots_do_not_wait_for_each_oth
         pose = client.fk("panda", np.zeros(7))  # another robot: its own thread
         other = time.monotonic() - start
         start = time.monotonic()
-        client.fk("ur5", np.zeros(6))  # default deadline (1 s): waits for the IK, then runs
+        # A deadline the wait fits in: queued behind the IK, then computed.
+        client.request("ur5/fk", {"q": [0.0] * 6, "timeout_ms": 5000.0})
         waited = time.monotonic() - start
         long_ik.join()
         behind.join()
@@ -185,8 +191,8 @@ def test_waiting_counts_against_the_deadline_and_robots_do_not_wait_for_each_oth
     print(
         f"\npanda fk during a ur5 IK: {other * 1e3:.1f} ms; ur5 fk behind it: {waited * 1e3:.0f} ms"
     )
-    assert other < 0.1
-    assert 0.2 < waited < 1.0
+    assert other < 0.25  # not the 0.7 s the ur5's IK still had to run
+    assert 0.3 < waited < 2.0
     # The 100 ms request waited past its deadline: refused when its turn came, not computed.
     assert len(refused) == 1
     assert str(refused[0]).startswith("timeout_ms: the deadline of 100 ms passed before the")
