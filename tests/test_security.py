@@ -178,41 +178,54 @@ class Deployment:
         return list(self.passwords.values())
 
 
+def worker_config_file(folder: Path, transport: dict, access_control: dict) -> Path:
+    """Write the worker's zenoh config (peer, no multicast) to ``folder/worker.json5``."""
+    config = {
+        "mode": "peer",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": transport,
+        "access_control": access_control,
+    }
+    path = folder / "worker.json5"
+    path.write_text(json.dumps(config, indent=2))
+    path.chmod(0o600)
+    return path
+
+
+def listening_tls(ca: Path, key: Path, certificate: Path, **options: bool) -> dict:
+    """The worker's ``transport.link`` for TLS with its certificate (and ``options``)."""
+    return {
+        "tls": {
+            "root_ca_certificate": str(ca),
+            "listen_private_key": str(key),
+            "listen_certificate": str(certificate),
+            **options,
+        }
+    }
+
+
 def deploy(folder: Path, access_control: dict, users: list[str], tls: bool) -> Deployment:
     """A worker checking user/password (listening on TLS), with an ACL, from its config file."""
     passwords = {user: secrets.token_urlsafe(16) for user in [*users, "worker"]}
     dictionary = folder / "credentials.txt"
     dictionary.write_text("".join(f"{user}:{password}\n" for user, password in passwords.items()))
     dictionary.chmod(0o600)
-    config: dict = {
-        "mode": "peer",
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "auth": {
-                "usrpwd": {
-                    "user": "worker",
-                    "password": passwords["worker"],
-                    "dictionary_file": str(dictionary),
-                }
+    transport: dict = {
+        "auth": {
+            "usrpwd": {
+                "user": "worker",
+                "password": passwords["worker"],
+                "dictionary_file": str(dictionary),
             }
-        },
-        "access_control": access_control,
+        }
     }
     pki = None
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     if tls:
         pki = make_pki(folder)
-        config["transport"]["link"] = {
-            "tls": {
-                "root_ca_certificate": str(pki.ca),
-                "listen_private_key": str(pki.key),
-                "listen_certificate": str(pki.certificate),
-            }
-        }
+        transport["link"] = listening_tls(pki.ca, pki.key, pki.certificate)
         endpoint = f"tls/localhost:{free_port()}"
-    path = folder / "worker.json5"
-    path.write_text(json.dumps(config, indent=2))
-    path.chmod(0o600)
+    path = worker_config_file(folder, transport, access_control)
     probe = client_config(endpoint, users[-1], passwords[users[-1]], pki.ca if pki else None)
     worker = start_worker(
         folder, "--robot", "panda", "--config", str(path), endpoint=endpoint, probe=probe
@@ -418,23 +431,8 @@ def mutual_tls(tmp_path_factory) -> Iterator[MutualTls]:
     for name in ("operator", "viewer"):
         issue(folder, ca, name)
     issue(folder, make_ca(folder, "other"), "intruder")  # a certificate of another CA
-    config = {
-        "mode": "peer",
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {
-            "link": {
-                "tls": {
-                    "root_ca_certificate": str(ca),
-                    "listen_private_key": str(key),
-                    "listen_certificate": str(certificate),
-                    "enable_mtls": True,
-                }
-            }
-        },
-        "access_control": DENY_STEP_BY_CERTIFICATE,
-    }
-    path = folder / "worker.json5"
-    path.write_text(json.dumps(config, indent=2))
+    link = listening_tls(ca, key, certificate, enable_mtls=True)
+    path = worker_config_file(folder, {"link": link}, DENY_STEP_BY_CERTIFICATE)
     endpoint = f"tls/localhost:{free_port()}"
     probe = mtls_config(endpoint, folder, "operator")
     worker = start_worker(
