@@ -289,6 +289,19 @@ class _Search:
             return None
         return np.where(at_lower, upper, np.where(at_upper, lower, q))
 
+    def next_attempt(
+        self, q: np.ndarray, probe: np.ndarray, turned: bool
+    ) -> tuple[np.ndarray, bool]:
+        """Return where the next attempt starts and whether it is a turn-over.
+
+        ``q`` turned over (:meth:`turn_over`, judged on ``probe``) unless the attempt
+        given up was itself one (``turned``) or nothing turns; else a random restart.
+        """
+        turned_q = None if turned else self.turn_over(q, probe)
+        if turned_q is None:
+            return self.restart(), False
+        return turned_q, True
+
     def run(
         self, q: np.ndarray, squared_tolerance: float, deadline: float
     ) -> tuple[str, np.ndarray, float, float]:
@@ -344,9 +357,7 @@ class _Search:
                     and squared > SLOW_FACTOR_SQUARED * history[-1 - SLOW_WINDOW]
                 )
             ):
-                turned_q = None if turned else self.turn_over(q, q)
-                turned = turned_q is not None
-                q = self.restart() if turned_q is None else turned_q
+                q, turned = self.next_attempt(q, q, turned)
                 attempt = stalled = 0
                 previous = math.inf
                 history = []
@@ -372,9 +383,7 @@ class _Search:
             # The step promises too little (first order, -c^T y = e^T J_e dq, of 1/2 |e|^2):
             # the box has pinned the attempt against the limits.
             if -float(c @ y) < MIN_PROMISED_DECREASE * squared:
-                turned_q = None if turned else self.turn_over(q, q - y)
-                turned = turned_q is not None
-                q = self.restart() if turned_q is None else turned_q
+                q, turned = self.next_attempt(q, q - y, turned)
                 attempt = stalled = 0
                 previous = math.inf
                 history = []
