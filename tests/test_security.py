@@ -112,25 +112,24 @@ def acl(rules: list[dict], subjects: list[dict], policies: list[dict], default: 
     }
 
 
+def deny_queries(rule: str, keys: str) -> dict:
+    """An ACL rule ``rule`` denying queries on ``keys``, both ways."""
+    return {
+        "id": rule,
+        "permission": "deny",
+        "flows": ["ingress", "egress"],
+        "messages": ["query"],
+        "key_exprs": [keys],
+    }
+
+
 #: Deny ``alice`` any query on ``step``: the shared key and every worker's own key
 #: (``**`` matches no chunk or more). ``carol``'s rule names ``qpik/*/step`` alone, which
 #: leaves the workers' own keys ``qpik/<robot>/step/<zid>`` open: docs/operations.md warns.
 DENY_STEP = acl(
     rules=[
-        {
-            "id": "no-step",
-            "permission": "deny",
-            "flows": ["ingress", "egress"],
-            "messages": ["query"],
-            "key_exprs": ["qpik/*/step/**"],
-        },
-        {
-            "id": "no-shared-step",
-            "permission": "deny",
-            "flows": ["ingress", "egress"],
-            "messages": ["query"],
-            "key_exprs": ["qpik/*/step"],
-        },
+        deny_queries("no-step", "qpik/*/step/**"),
+        deny_queries("no-shared-step", "qpik/*/step"),
     ],
     subjects=[{"id": "alice", "usernames": ["alice"]}, {"id": "carol", "usernames": ["carol"]}],
     policies=[
@@ -407,15 +406,7 @@ class MutualTls:
 
 #: Deny ``step`` to the holder of the certificate with common name ``viewer``.
 DENY_STEP_BY_CERTIFICATE = acl(
-    rules=[
-        {
-            "id": "no-step",
-            "permission": "deny",
-            "flows": ["ingress", "egress"],
-            "messages": ["query"],
-            "key_exprs": ["qpik/*/step/**"],
-        }
-    ],
+    rules=[deny_queries("no-step", "qpik/*/step/**")],
     subjects=[{"id": "viewer", "cert_common_names": ["viewer"]}],
     policies=[{"rules": ["no-step"], "subjects": ["viewer"]}],
     default="allow",
