@@ -44,7 +44,9 @@ class Robot(abc.ABC):
         backend: ``"pinocchio"`` or ``"mujoco"``.
         dof: Number of joints (one coordinate each).
         joint_names: Joint names, in ``q`` order.
-        lower, upper: Position limits [rad or m]; ``-inf`` / ``inf`` where unlimited.
+        lower, upper: Position limits [rad or m]; ``-inf`` / ``inf`` where unlimited
+            (the model gives no range, or ``lower >= upper``, as a URDF revolute
+            joint without bounds reads ``0, 0``).
         velocity_limit: Velocity limits [rad/s or m/s]; ``inf`` where the model has none.
         tip_frame, base_frame: Default tip frame and the frame of expression.
         frames: Names of all frames of the model.
@@ -144,9 +146,17 @@ class Robot(abc.ABC):
         return np.clip(np.zeros(self.dof), self.lower, self.upper)
 
     def middle(self) -> np.ndarray:
-        """Return the middle of each joint range (0 for an unlimited joint)."""
+        """Return the middle of each joint range [rad or m]: ``(lower + upper) / 2``.
+
+        A joint unlimited on a side (``lower = -inf`` or ``upper = inf``) has no
+        middle: it gets the neutral value, 0 clipped into its range. The infinite
+        bound is replaced before the sum, since ``-inf + inf`` is NaN (and a
+        RuntimeWarning).
+        """
         finite = np.isfinite(self.lower) & np.isfinite(self.upper)
-        return np.where(finite, 0.5 * (self.lower + self.upper), 0.0)
+        lower = np.where(finite, self.lower, 0.0)
+        upper = np.where(finite, self.upper, 0.0)
+        return np.clip(0.5 * (lower + upper), self.lower, self.upper)
 
     def random(self, rng: np.random.Generator) -> np.ndarray:
         """Return a configuration drawn uniformly within the position limits.
