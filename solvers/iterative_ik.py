@@ -15,6 +15,10 @@ error to zero to first order. The gradient step ``alpha`` defaults to the exact
 line search of the linearised cost, ``alpha = g^T g / ||J g||_W^2`` with
 ``g = J^T W e`` (Wolovich & Elliott 1984; Buss 2004).
 
+A position target (a 3-vector, :mod:`qpik.solvers.ik_target`) keeps the three
+position rows alone: ``e = p_t - p``, ``J = J_v``, as a zero orientation weight
+does, and success is judged on the position error.
+
 An attempt stops on convergence (both errors within ``tolerance``), after
 ``max_iterations``, or when it stalls (no 1 % improvement of the cost in
 ``stall_iterations`` iterations: a local minimum or a joint limit). Random
@@ -36,10 +40,10 @@ import numpy as np
 import pinocchio as pin
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
-from qpik.robots.validation import as_transform
 
 from . import closed_form
 from .checks import as_count, as_scalar
+from .ik_target import as_ik_target, as_tolerance_pair
 from .pose_error import pose_error
 
 logger = logging.getLogger(__name__)
@@ -66,11 +70,13 @@ class IKResult:
     """Outcome of :func:`iterative_ik`.
 
     Attributes:
-        success: Whether ``q`` meets both tolerances.
+        success: Whether ``q`` meets the tolerances of the errors that count (the
+            position's alone for a position target or a zero orientation weight).
         q: The best configuration found (within the joint limits) [rad or m].
         iterations: Iterations done, over all attempts.
         position_error: ``||p_t - p(q)||`` [m].
-        orientation_error: ``||log3(R_t R(q)^T)||`` [rad].
+        orientation_error: ``||log3(R_t R(q)^T)||`` [rad]; for a position target
+            ``R_t = I``, reported for information only.
         time_ms: Wall time spent [ms].
         restarts: Random restarts used.
         status: Why it stopped: ``"converged"``, ``"max_iterations"``, ``"stalled"``
@@ -108,17 +114,20 @@ def iterative_ik(
     joint_clamping: bool = True,
     stall_iterations: int | None = None,
 ) -> IKResult:
-    """Find ``q`` within the joint limits that puts ``frame`` at the pose ``target``.
+    """Find ``q`` within the joint limits that puts ``frame`` at ``target``.
 
     Args:
         robot: The arm.
-        target: 4x4 pose of the target in the base frame [m].
+        target: A 4x4 pose of the target in the base frame [m], or a 3-vector
+            position ``[x, y, z]`` [m] for position-only IK.
         frame: Frame to place (default: the robot's tip frame).
         seed: Initial configuration (default: the middle of each joint range).
         method: ``"newton"``, ``"pinv"``, ``"dls"`` or ``"gradient"`` (module docstring).
         position_weight: ``w_p`` [1/m^2]; 0 ignores the position.
-        orientation_weight: ``w_o`` [1/rad^2]; 0 ignores the orientation.
-        tolerance: ``(position [m], orientation [rad])`` errors to reach.
+        orientation_weight: ``w_o`` [1/rad^2]; 0 ignores the orientation (unused
+            for a position target).
+        tolerance: ``(position [m], orientation [rad])`` errors to reach (the
+            orientation part unused for a position target).
         max_iterations: Iteration cap of each attempt.
         timeout_ms: Wall-time budget over all attempts [ms] (None: no budget).
         max_step: Largest joint change per iteration [rad or m] (None: unlimited).
@@ -137,15 +146,19 @@ def iterative_ik(
         UnknownFrame: No such frame.
     """
     start = time.perf_counter()
-    transform_base_target = as_transform(target, "target")
+    transform_base_target, position_only = as_ik_target(target, "target")
     frame_id = robot.frame_id(frame)
     if method not in METHODS:
         raise InvalidInput("method", f"one of {list(METHODS)}", repr(method))
     w_p = _nonnegative(position_weight, "position_weight")
     w_o = _nonnegative(orientation_weight, "orientation_weight")
+    if position_only:
+        w_o = 0.0  # the orientation rows leave the problem, as with a zero weight
+        if w_p == 0.0:
+            raise InvalidInput("position_weight", "a weight > 0 with a position target", "0")
     if w_p == 0.0 and w_o == 0.0:
         raise InvalidInput("orientation_weight", "a weight > 0 for position or orientation")
-    tol_p, tol_o = _tolerance(tolerance)
+    tol_p, tol_o = as_tolerance_pair(tolerance, "tolerance")
     rows = np.array([w_p > 0.0] * 3 + [w_o > 0.0] * 3)
     if method == "newton" and int(rows.sum()) != robot.dof:
         raise InvalidInput(
@@ -427,16 +440,6 @@ def _generator(seed: Any) -> np.random.Generator:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InvalidInput("rng", "a numpy Generator or a seed int >= 0", repr(seed))
     return np.random.default_rng(int(seed))
-
-
-def _tolerance(tolerance: Any) -> tuple[float, float]:
-    try:
-        position, orientation = tolerance
-    except (TypeError, ValueError) as exc:
-        raise InvalidInput(
-            "tolerance", "(position [m], orientation [rad]) > 0", repr(tolerance)
-        ) from exc
-    return _positive(position, "tolerance"), _positive(orientation, "tolerance")
 
 
 def _positive(value: Any, field: str) -> float:

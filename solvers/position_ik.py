@@ -10,7 +10,9 @@ world-aligned Jacobian) and one small box-constrained QP:
    \ \ \text{s.t.}\ \ \max(q_{min} - q, -\Delta) \le dq \le \min(q_{max} - q, \Delta),
 
 the frame error of :class:`~qpik.solvers.tasks.FrameTask` with its exact
-Jacobian (the same code), Levenberg-Marquardt damping
+Jacobian (the same code); for a position target (a 3-vector, position-only
+IK) the same loop with the three position rows alone, ``e = p_t - p`` and
+``J_e = J_v``. Levenberg-Marquardt damping
 ``lambda = lambda_0 + mu ||e||^2`` (:class:`~qpik.solvers.ErrorAdaptiveDamping`:
 strong far from the target, vanishing at it, so the last iterations are
 Gauss-Newton and converge quadratically), the joint limits and a trust region
@@ -53,8 +55,9 @@ from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 
 from .backends import DEFAULT_SOLVER, Backend, make_backend
-from .checks import as_pose, as_scalar
+from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
+from .ik_target import as_ik_target, as_tolerance
 from .tasks.frame_task import rotation_error_and_jacobian
 
 logger = logging.getLogger(__name__)
@@ -117,14 +120,16 @@ class IKSolution:
     """The answer of :func:`solve_ik`.
 
     Attributes:
-        success: Whether both errors are within the tolerance.
+        success: Whether the position error, and for a pose target the orientation
+            error, are within their tolerances.
         q: The configuration found, or the best iterate when unsuccessful (within
             the position limits) [rad or m].
         iterations: Kinematics evaluations (one per QP step, plus one per start),
             over all attempts.
         restarts: Random restarts used.
         position_error: ``||p_t - p(q)||`` [m].
-        orientation_error: ``||log3(R_t R(q)^T)||`` [rad].
+        orientation_error: ``||log3(R_t R(q)^T)||`` [rad]; for a position target
+            ``R_t = I``, reported for information only.
         time_ms: Wall time [ms].
         status: ``"converged"``, ``"timeout"`` (budget spent without converging).
     """
@@ -145,21 +150,24 @@ def solve_ik(
     *,
     frame: str | None = None,
     seed: Any = None,
-    tolerance: float = 1e-5,
+    tolerance: float | tuple[float, float] = 1e-5,
     timeout_ms: float = 5.0,
     rng: np.random.Generator | int | None = 0,
     solver: str = DEFAULT_SOLVER,
     max_step: float = MAX_STEP,
 ) -> IKSolution:
-    """Find ``q`` within the position limits that puts ``frame`` at the pose ``target``.
+    """Find ``q`` within the position limits that puts ``frame`` at ``target``.
 
     Args:
         robot: The robot.
-        target: 4x4 target pose of ``frame`` in the base frame [m].
+        target: Where to put ``frame``, in the base frame: a 4x4 pose [m], or a
+            3-vector position ``[x, y, z]`` [m] for position-only IK (only the
+            position is solved for and judged; see :mod:`qpik.solvers.ik_target`).
         frame: The frame to place (default: the robot's tip frame).
         seed: First configuration tried (default: the middle of the joint ranges);
             clipped into the limits.
-        tolerance: Largest accepted position error [m] and orientation error [rad].
+        tolerance: Largest accepted errors: one number for both, or ``(position [m],
+            orientation [rad])``; the orientation part is unused for a position target.
         timeout_ms: Time budget [ms], > 0.
         rng: Generator or seed of the random restarts.
         solver: QP backend name.
@@ -176,16 +184,21 @@ def solve_ik(
     """
     start = time.perf_counter()
     frame_id = robot.frame_id(robot.tip_frame if frame is None else frame, field="frame")
-    transform_base_target = as_pose(target, "target")
-    tol = as_scalar(tolerance, "tolerance", minimum=0.0, strict_minimum=True)
+    transform_base_target, position_only = as_ik_target(target, "target")
+    position_tolerance, orientation_tolerance = as_tolerance(tolerance, "tolerance")
     budget = as_scalar(timeout_ms, "timeout_ms", minimum=0.0, strict_minimum=True) * 1e-3
     step = as_scalar(max_step, "max_step", minimum=0.0, strict_minimum=True)
     q = robot.middle() if seed is None else robot.check_configuration(seed, "seed")
     q = np.clip(q, robot.lower, robot.upper)
     _check_rng(rng)
     backend = make_backend(solver)
-    search = _Search(robot, frame_id, transform_base_target, step, backend, rng)
-    status, best_q, position, orientation = search.run(q, tol * tol, start + budget)
+    search = _Search(robot, frame_id, transform_base_target, position_only, step, backend, rng)
+    status, best_q, position, orientation = search.run(
+        q,
+        position_tolerance * position_tolerance,
+        orientation_tolerance * orientation_tolerance,
+        start + budget,
+    )
     return IKSolution(
         success=status == "converged",
         q=np.array(best_q, dtype=float),
@@ -211,6 +224,7 @@ class _Search:
         robot: Robot,
         frame_id: int,
         transform_base_target: np.ndarray,
+        position_only: bool,
         max_step: float,
         backend: Backend,
         rng: np.random.Generator | int | None,
@@ -220,6 +234,7 @@ class _Search:
         self.frame_id = frame_id
         self.position_target = transform_base_target[:3, 3]  # the checked copy's own views
         self.rotation_target = transform_base_target[:3, :3]
+        self.position_only = position_only
         self.backend = backend
         self.rng = rng
         self.generator: np.random.Generator | None = None  # made at the first restart
@@ -241,7 +256,7 @@ class _Search:
         self.lm_base, self.lm_scale = self.damping.base, self.damping.scale
         self.trust_upper = np.full(n, max_step)
         self.trust_lower = -self.trust_upper
-        self.error = np.empty(6)
+        self.error = np.empty(3 if position_only else 6)  # the task's rows
         self.H = np.empty((n, n))
         self.diagonal = self.H.ravel()[:: n + 1]
         self.c = np.empty(n)
@@ -303,14 +318,22 @@ class _Search:
         return turned_q, True
 
     def run(
-        self, q: np.ndarray, squared_tolerance: float, deadline: float
+        self,
+        q: np.ndarray,
+        squared_position_tolerance: float,
+        squared_orientation_tolerance: float,
+        deadline: float,
     ) -> tuple[str, np.ndarray, float, float]:
-        """Iterate from ``q`` until both errors are within tolerance or ``deadline`` passes.
+        """Iterate from ``q`` until the task's errors are within tolerance or ``deadline`` passes.
+
+        The task is the pose (6 rows), or the position alone (3 rows, ``position_only``:
+        its orientation error counts as 0 in the loop and is measured once, at the end).
 
         Returns ``(status, best q, its position error [m], its orientation error [rad])``.
         """
         robot, frame_id = self.robot, self.frame_id
         position_target, rotation_target = self.position_target, self.rotation_target
+        position_only = self.position_only
         error, H, c, diagonal = self.error, self.H, self.c, self.diagonal
         y_lower, y_upper = self.y_lower, self.y_upper
         box_lower, box_upper = self.box_lower, self.box_upper
@@ -330,17 +353,26 @@ class _Search:
             pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
             iterations += 1
             subtract(position_target, pose[:3, 3], out=error[:3])
-            jacobian = J.copy()
-            rotation_error_and_jacobian(
-                rotation_target, pose[:3, :3], J[3:], error[3:], jacobian[3:]
-            )
-            ex, ey, ez, rx, ry, rz = error.tolist()
+            if position_only:
+                # J_v is read (H, c) before the next kinematics call: a view, no copy.
+                jacobian = J[:3]
+                ex, ey, ez = error.tolist()
+                squared_orientation = 0.0
+            else:
+                jacobian = J.copy()
+                rotation_error_and_jacobian(
+                    rotation_target, pose[:3, :3], J[3:], error[3:], jacobian[3:]
+                )
+                ex, ey, ez, rx, ry, rz = error.tolist()
+                squared_orientation = rx * rx + ry * ry + rz * rz
             squared_position = ex * ex + ey * ey + ez * ez
-            squared_orientation = rx * rx + ry * ry + rz * rz
             squared = squared_position + squared_orientation
             if squared < best[0]:
                 best = (squared, q, squared_position, squared_orientation)
-            if squared_position <= squared_tolerance and squared_orientation <= squared_tolerance:
+            if (
+                squared_position <= squared_position_tolerance
+                and squared_orientation <= squared_orientation_tolerance
+            ):
                 status = "converged"
                 break
             if clock() >= deadline:
@@ -393,10 +425,17 @@ class _Search:
             if wrapped is not None and _any(q != q_next):
                 q = _wrap(q_next, q, lower, upper, wrapped)
         self.iterations = iterations
-        if status == "converged":
-            return status, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
-        _, q_best, squared_position, squared_orientation = best
-        return "timeout", q_best, math.sqrt(squared_position), math.sqrt(squared_orientation)
+        if status != "converged":
+            _, q, squared_position, squared_orientation = best
+        if position_only:
+            squared_orientation = self.squared_orientation_error(q)
+        return status, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
+
+    def squared_orientation_error(self, q: np.ndarray) -> float:
+        """Return ``||log3(R_t R(q)^T)||^2`` [rad^2] (one kinematics call)."""
+        rotation = self.robot.unchecked_pose(q, self.frame_id)[:3, :3]
+        rx, ry, rz = pin.log3(np.dot(self.rotation_target, rotation.T)).tolist()
+        return rx * rx + ry * ry + rz * rz
 
 
 #: ``any`` of a small boolean array without ``ndarray.any``'s Python-level wrapper.
