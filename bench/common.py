@@ -7,7 +7,8 @@ Timing rules (issue 6), applied here once for every suite:
   round ``i`` calls every system on case ``i``, in an order rotated by one
   each round, so drift and noise of the machine hit every system alike;
 * medians and p90 (p99 for latency) rather than means, which one descheduling spoils;
-* ratios to a reference system, computed from the same run (:func:`ratio_rows`).
+* ratios to a reference system, or to the fastest configuration of a peer, computed
+  from the same run (:func:`ratio_rows`, :func:`ratio_to_fastest_rows`).
 
 A result is a list of tidy rows ``{"suite", "system", "robot", "metric", "value",
 "unit"}``, one measured number each (:func:`row`); :mod:`bench.report` writes and
@@ -106,15 +107,62 @@ def ratio_rows(
     """
     wanted = set(metrics)
     base = {
-        (r["robot"], r["metric"]): r["value"]
+        (r["robot"], r["metric"]): r
         for r in rows
         if r["system"] == reference and r["metric"] in wanted
     }
+    return _divided(rows, wanted, base, reference, unit)
+
+
+def fastest_rows(
+    rows: Sequence[Row], peer: str, metrics: Iterable[str]
+) -> dict[tuple[str, str], Row]:
+    """Return, per ``(robot, metric)``, the row of ``peer``'s fastest configuration.
+
+    A peer's configurations are the systems named ``"<peer> <configuration>"``
+    (``mink daqp``, ``mink proxqp tight``); the fastest is the one with the least
+    value (the metrics are times) among those measured, so it is found in the run
+    rather than named in advance.
+    """
+    wanted = set(metrics)
+    best: dict[tuple[str, str], Row] = {}
+    for r in rows:
+        if not r["system"].startswith(f"{peer} ") or r["metric"] not in wanted:
+            continue
+        key = (r["robot"], r["metric"])
+        if r["value"] is not None and (key not in best or r["value"] < best[key]["value"]):
+            best[key] = r
+    return best
+
+
+def ratio_to_fastest_rows(
+    rows: Sequence[Row], peer: str, metrics: Iterable[str], unit: str = "x"
+) -> list[Row]:
+    """Return ``<metric>_ratio_to_fastest <peer>`` rows: each value over ``peer``'s fastest.
+
+    The denominator is, per robot and metric, :func:`fastest_rows`'s configuration
+    of ``peer`` in the same ``rows``; that configuration gets no ratio to itself.
+    """
+    wanted = set(metrics)
+    return _divided(rows, wanted, fastest_rows(rows, peer, wanted), f"fastest {peer}", unit)
+
+
+def _divided(
+    rows: Sequence[Row],
+    wanted: set[str],
+    base: Mapping[tuple[str, str], Row],
+    reference: str,
+    unit: str,
+) -> list[Row]:
+    """Each wanted row over the ``base`` row of its robot and metric, named after ``reference``."""
     out = []
     for r in rows:
         if r["metric"] not in wanted or r["system"] == reference:
             continue
-        denominator = base.get((r["robot"], r["metric"]))
+        denominator_row = base.get((r["robot"], r["metric"]))
+        if denominator_row is not None and r["system"] == denominator_row["system"]:
+            continue
+        denominator = None if denominator_row is None else denominator_row["value"]
         value = r["value"]
         ratio = None if not denominator or value is None else value / denominator
         out.append(
