@@ -39,6 +39,11 @@ errors coincide to first order, every system must match ``qpik daqp`` to
 ``AGREE`` at the first offset (``agrees`` rows); for mink and pink the gap falls
 about tenfold at the second, the signature of a second-order difference in the
 formulation rather than of a different answer.
+
+The headline ratios divide each time by the fastest configuration of each of
+:data:`PEERS` on the same robot in the same run (``<time>_ratio_to_fastest
+<peer>`` rows), whichever solver that is; the ratios to the fixed
+:data:`RATIO_REFERENCES` stay as secondary rows.
 """
 
 from __future__ import annotations
@@ -95,8 +100,18 @@ REFERENCE = "qpik daqp"
 #: The strict-priority cascade answers another problem (posture strictly second):
 #: timed, but not held to the weighted answer.
 STRICT = "qpik daqp strict"
-#: Ratios are given to each of these (mink with its fastest and its issue's solver).
+#: The libraries compared with. The headline ratios divide by each one's fastest
+#: configuration in the same run, found from the rows: dividing by a slow solver of a
+#: peer would flatter qpik.
+PEERS = ("mink", "pink")
+#: Fixed references, secondary rows beside the headline: mink with DAQP, and with
+#: ProxQP at qpsolvers' defaults (the configuration of the issue's ~165 us).
 RATIO_REFERENCES = ("mink daqp", "mink proxqp")
+#: The times that ratios are given for.
+TIMES = ("step_time_median", "step_time_p90", "step_time_alone_median")
+#: Issue 12's goal: the plain step (``qpik daqp``, alone) at least this many times
+#: faster than mink's fastest configuration, on the Panda and the UR5.
+GOAL_SPEEDUP = 3.0
 
 #: Largest relative velocity difference to ``qpik daqp`` on the agreement cases at
 #: the first offset (max over joints, relative to ``qpik daqp``'s largest speed).
@@ -419,19 +434,55 @@ def measure(name: str, count: int, warmup: int, quick: bool, seed: int) -> tuple
 
 
 def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
-    """Median step time per system and robot, and the ratio to mink (daqp)."""
+    """Median step time per system and robot, and the ratio to mink's fastest configuration."""
     left, right = figure.subplots(1, 2, width_ratios=[3, 2])
     report.grouped_bars(left, [r for r in rows if r["metric"] == "step_time_median"], log=True)
     left.set_ylabel("median step time [us]")
     left.set_title("one step (frame + posture, position and velocity limits)", fontsize=9)
     left.legend(fontsize=6, ncol=2)
-    metric = f"step_time_median_ratio_to_{RATIO_REFERENCES[0]}"
+    metric = f"step_time_alone_median_ratio_to_fastest {PEERS[0]}"
     report.grouped_bars(right, [r for r in rows if r["metric"] == metric], log=True)
     right.axhline(1.0, color="grey", lw=0.8)
-    right.axhline(0.2, color="black", ls=":", lw=1.0, label="5x faster than mink")
-    right.set_ylabel(f"median time / {RATIO_REFERENCES[0]}")
+    right.axhline(
+        1 / GOAL_SPEEDUP,
+        color="black",
+        ls=":",
+        lw=1.0,
+        label=f"goal: {GOAL_SPEEDUP:g}x faster than {PEERS[0]}'s fastest",
+    )
+    right.set_ylabel(f"median time alone / fastest {PEERS[0]}")
     right.legend(fontsize=6)
-    right.set_title("ratio to mink (same run)", fontsize=9)
+    right.set_title(f"ratio to {PEERS[0]}'s fastest configuration (same run)", fontsize=9)
+
+
+def ratio_rows(rows: Sequence[Row]) -> list[Row]:
+    """Every ratio of the suite's :data:`TIMES`, from the rows of one run.
+
+    First the headline, to each of :data:`PEERS`' fastest configuration
+    (``<time>_ratio_to_fastest <peer>``), then to the fixed :data:`RATIO_REFERENCES`.
+    :mod:`bench.summary` derives the same rows from a results file that lacks them.
+    """
+    out: list[Row] = []
+    for peer in PEERS:
+        out += common.ratio_to_fastest_rows(rows, peer, TIMES)
+    for reference in RATIO_REFERENCES:
+        out += common.ratio_rows(rows, reference, TIMES)
+    return out
+
+
+def fastest_note(rows: Sequence[Row]) -> str:
+    """Name, per robot, each peer's fastest configuration that the headline ratio divides by."""
+    metric = "step_time_alone_median"
+    fastest = [
+        f"{robot} {row['system']}"
+        for peer in PEERS
+        for (robot, _), row in common.fastest_rows(rows, peer, [metric]).items()
+    ]
+    return (
+        "<time>_ratio_to_fastest <peer> divides by the peer's fastest configuration in this "
+        f"run, per robot and time (for {metric}: {', '.join(fastest)}); the ratios to "
+        f"{' and '.join(RATIO_REFERENCES)} are secondary rows."
+    )
 
 
 def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Row]:
@@ -444,10 +495,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Ro
         robot_rows, robot_series = measure(name, count, warmup, quick, seed + 100 * offset)
         rows += robot_rows
         series.update(robot_series)
-    for reference in RATIO_REFERENCES:
-        rows += common.ratio_rows(
-            rows, reference, ["step_time_median", "step_time_p90", "step_time_alone_median"]
-        )
+    rows += ratio_rows(rows)
     notes = [
         "A step includes setting the new targets, the kinematics at q, building and "
         "solving the QP; qpik daqp + pinv also computes the pseudo-inverse comparison "
@@ -460,6 +508,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Ro
         "equal to first order, so they differ by second-order terms of the error.",
         "closed form: damped least squares of the same weighted tasks without limits, "
         "compared on the cases where no velocity limit is active.",
+        fastest_note(rows),
     ]
     meta = common.meta(
         SUITE,
@@ -480,6 +529,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 4) -> list[Ro
             "agreement_tolerance": AGREE,
             "qpsolvers_options": QPSOLVERS_OPTIONS,
             "rng_seed": seed,
+            "ratio_to_fastest_of": list(PEERS),
             "ratio_references": list(RATIO_REFERENCES),
         },
         notes=notes,
