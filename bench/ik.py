@@ -58,6 +58,8 @@ QUICK_TARGETS = 20
 
 TOLERANCE = 1e-5  # [m] and [rad]
 BUDGET_MS = 5.0
+#: The goal for ``qpik QP``: at least this share of the targets solved within the budget [%].
+GOAL_SUCCESS = 99.9
 #: Targets solved untimed first, by every system (imports, caches, JIT-free warm-up).
 WARMUP = 20
 QUICK_WARMUP = 3

@@ -36,7 +36,8 @@ time; ``throughput`` is completed requests per second over all of them, and
 each level's latency median and p99 are reported too.
 
 What qpik adds is the difference of the medians, ``qpik step`` minus ``zenoh
-echo`` (rows ``added_over_echo_median``); the issue's goal is under 100 us.
+echo`` (rows ``added_over_echo_median``); the issue's goal is under
+:data:`GOAL_ADDED_US` for ``fk`` and for ``step``.
 """
 
 from __future__ import annotations
@@ -89,6 +90,8 @@ IK = "qpik ik"
 LIBRARY = "library step"
 
 CLIENT_COUNTS = (1, 2, 4, 8)
+#: The goal for what ``qpik fk`` and ``qpik step`` add over the echo, median [us].
+GOAL_ADDED_US = 100.0
 THROUGHPUT_SECONDS, QUICK_THROUGHPUT_SECONDS = 3.0, 0.3
 
 
@@ -338,7 +341,7 @@ def plot(figure: Any, rows: Sequence[Row], series: Any) -> None:
         report.grouped_bars(ax, selected)
         ax.set_title(metric, fontsize=9)
         ax.set_ylabel("us")
-    axes[2].axhline(100.0, color="k", lw=0.8, ls="--", label="goal: 100 us")
+    axes[2].axhline(GOAL_ADDED_US, color="k", lw=0.8, ls="--", label=f"goal: {GOAL_ADDED_US:g} us")
     axes[0].legend(fontsize=7)
     axes[2].legend(fontsize=7)
     for robot in sorted({r["robot"] for r in rows if r["metric"] == "throughput"}):
@@ -406,7 +409,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "Client, worker and echo are three processes on the same two-core machine; "
             "a round trip includes each side waking up.",
             "added_over_echo_median = median(qpik) - median(zenoh echo), from the same run; "
-            "the issue's goal is under 100 us for qpik step.",
+            f"the issue's goal is under {GOAL_ADDED_US:g} us for qpik fk and for qpik step.",
             "library step is DiffIK.step plus the diagnostics the reply carries, in the client "
             "process: the part of qpik step that is the step itself.",
             "worker_<stage>_median: the worker's code on the same step requests in the client "

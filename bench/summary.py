@@ -1,16 +1,22 @@
-"""The README's headline table, made from a results folder: ``python -m bench.summary [DIR]``.
+"""The README's headline tables, made from a results folder: ``python -m bench.summary [DIR]``.
 
-``python -m bench.summary --readme`` writes the table of ``bench/results/``
+``python -m bench.summary --readme`` writes the tables of ``bench/results/``
 into ``README.md``, between its two marker comments (:data:`START`, :data:`END`).
 
-The README shows a few figures of each suite from the latest full run
-(``bench/results/``, the default folder). Written by hand, such a table drifts
-from the JSON it quotes; made here, it is the JSON's, and a test checks that
-the README holds exactly what this prints for ``bench/results/``.
+The README shows the project's headline goals, each with the figure of the
+latest full run (``bench/results/``, the default folder) and whether it meets
+the goal, then a few figures of each suite. Written by hand, such tables drift
+from the JSON they quote and a missed goal is easy to leave out; made here, they
+are the JSON's, whether a goal is met is computed from its figures, and a test
+checks that the README holds exactly what this prints for ``bench/results/``.
 
-Each line names a suite, what is shown, a system and its value per robot; a
-ratio to the suite's reference, measured in the same run, follows in brackets
-where the suite has one. A figure missing from the folder is left blank.
+In the second table each line names a suite, what is shown, a system and its
+value per robot; a ratio to the suite's reference, measured in the same run,
+follows in brackets where the suite has one. The step suite's headline ratio
+divides by the fastest configuration of each peer (mink, pink) in the same run,
+named in the cell: :func:`bench.step.ratio_rows` derives those rows, here too
+for a results file written before the suite recorded them. A figure missing
+from the folder is left blank.
 """
 
 from __future__ import annotations
@@ -20,30 +26,74 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import report
+from . import common, ik, report, service, step
+from .common import Row
 from .ik import PUBLISHED, PUBLISHED_SOURCE
 
 DEFAULT_FOLDER = Path(__file__).resolve().parent / "results"
 README = Path(__file__).resolve().parent.parent / "README.md"
 
-#: The README's comments around the table.
+#: The README's comments around the tables.
 START = "<!-- python -m bench.summary -->"
 END = "<!-- end of python -m bench.summary -->"
 
-#: The robots whose columns the table has.
+#: The robots whose columns the tables have.
 ROBOTS = ("panda", "ur5")
 
 Values = Mapping[tuple[str, str, str], float | None]  # (system, robot, metric) -> value
 
 
 @dataclass(frozen=True)
+class Results:
+    """A results folder's figures.
+
+    Attributes:
+        values: Every row's value by (system, robot, metric), with the derived ratios
+            and the published figures quoted for comparison.
+        rows: Per suite found, its rows with the derived ratios.
+    """
+
+    values: Values
+    rows: Mapping[str, Sequence[Row]]
+
+    def value(self, system: str, robot: str, metric: str) -> float | None:
+        """The value of a row, or None when the folder has none."""
+        return self.values.get((system, robot, metric))
+
+    def fastest(self, peer: str, robot: str, metric: str) -> Row | None:
+        """The row of ``peer``'s fastest step configuration on ``robot``, or None."""
+        found = common.fastest_rows(self.rows.get(step.SUITE, ()), peer, [metric])
+        return found.get((robot, metric))
+
+
+Cell = Callable[[Results, str], str]
+
+
+@dataclass(frozen=True)
 class Line:
-    """One line: ``cell(values, robot)`` gives the text of a robot's column."""
+    """One line: ``cell(results, robot)`` gives the text of a robot's column."""
 
     suite: str
     what: str
     system: str
-    cell: Callable[[Values, str], str]
+    cell: Cell
+
+
+@dataclass(frozen=True)
+class Goal:
+    """One headline goal of the project and how a run's figures are held to it.
+
+    Attributes:
+        text: The goal, as the table states it.
+        figure: ``figure(results, robot)``, the number judged (None when not measured).
+        shown: ``shown(results, robot, figure)``, the cell's text.
+        met: Whether one robot's figure meets the goal.
+    """
+
+    text: str
+    figure: Callable[[Results, str], float | None]
+    shown: Callable[[Results, str, float], str]
+    met: Callable[[float], bool]
 
 
 def number(value: float | None) -> str:
@@ -51,14 +101,14 @@ def number(value: float | None) -> str:
     return "" if value is None else report._format(value)
 
 
-def metric(name: str, ratio: str | None = None) -> Callable[[str], Callable[[Values, str], str]]:
+def metric(name: str, ratio: str | None = None) -> Callable[[str], Cell]:
     """A cell showing ``name``, and ``name_ratio_to_<ratio>`` in brackets when present."""
 
-    def for_system(system: str) -> Callable[[Values, str], str]:
-        def cell(values: Values, robot: str) -> str:
-            text = number(values.get((system, robot, name)))
+    def for_system(system: str) -> Cell:
+        def cell(results: Results, robot: str) -> str:
+            text = number(results.value(system, robot, name))
             if ratio is not None and text:
-                factor = values.get((system, robot, f"{name}_ratio_to_{ratio}"))
+                factor = results.value(system, robot, f"{name}_ratio_to_{ratio}")
                 if factor is not None:
                     text += f" ({factor:.2f}x)"
             return text
@@ -68,12 +118,31 @@ def metric(name: str, ratio: str | None = None) -> Callable[[str], Callable[[Val
     return for_system
 
 
-def pair(first: str, second: str) -> Callable[[str], Callable[[Values, str], str]]:
+def versus_fastest(name: str) -> Callable[[str], Cell]:
+    """A cell showing ``name`` and its ratio to each peer's fastest configuration, named."""
+
+    def for_system(system: str) -> Cell:
+        def cell(results: Results, robot: str) -> str:
+            text = number(results.value(system, robot, name))
+            ratios = []
+            for peer in step.PEERS:
+                fastest = results.fastest(peer, robot, name)
+                factor = results.value(system, robot, f"{name}_ratio_to_fastest {peer}")
+                if text and fastest is not None and factor is not None:
+                    ratios.append(f"{factor:.2f}x {fastest['system']}")
+            return f"{text} ({', '.join(ratios)})" if ratios else text
+
+        return cell
+
+    return for_system
+
+
+def pair(first: str, second: str) -> Callable[[str], Cell]:
     """A cell showing two metrics as ``first / second``."""
 
-    def for_system(system: str) -> Callable[[Values, str], str]:
-        def cell(values: Values, robot: str) -> str:
-            a, b = values.get((system, robot, first)), values.get((system, robot, second))
+    def for_system(system: str) -> Cell:
+        def cell(results: Results, robot: str) -> str:
+            a, b = results.value(system, robot, first), results.value(system, robot, second)
             return "" if a is None else f"{number(a)} / {number(b)}"
 
         return cell
@@ -81,18 +150,18 @@ def pair(first: str, second: str) -> Callable[[str], Callable[[Values, str], str
     return for_system
 
 
-def ik_cell(system: str) -> Callable[[Values, str], str]:
+def ik_cell(system: str) -> Cell:
     """Success rate, then mean / median time, and the mean's ratio to qpik QP."""
 
-    def cell(values: Values, robot: str) -> str:
-        success = values.get((system, robot, "success_rate"))
+    def cell(results: Results, robot: str) -> str:
+        success = results.value(system, robot, "success_rate")
         if success is None:
             return ""
-        text = f"{number(success)} %, {number(values.get((system, robot, 'time_mean')))}"
-        median = values.get((system, robot, "time_median"))
+        text = f"{number(success)} %, {number(results.value(system, robot, 'time_mean'))}"
+        median = results.value(system, robot, "time_median")
         if median is not None:
             text += f" / {number(median)}"
-        ratio = values.get((system, robot, "time_mean_ratio_to_qpik QP"))
+        ratio = results.value(system, robot, "time_mean_ratio_to_qpik QP")
         if ratio is not None:
             text += f" ({ratio:.2f}x)"
         return text
@@ -100,10 +169,74 @@ def ik_cell(system: str) -> Callable[[Values, str], str]:
     return cell
 
 
+def goals() -> list[Goal]:
+    """The project's headline goals, in the table's order."""
+    alone = "step_time_alone_median"
+    peer = step.PEERS[0]
+
+    def speedup(results: Results, robot: str) -> float | None:
+        factor = results.value(step.REFERENCE, robot, f"{alone}_ratio_to_fastest {peer}")
+        return None if not factor else 1 / factor
+
+    def speedup_shown(results: Results, robot: str, figure: float) -> str:
+        fastest = results.fastest(peer, robot, alone)
+        ours = number(results.value(step.REFERENCE, robot, alone))
+        theirs = "?" if fastest is None else f"{fastest['system']} {number(fastest['value'])}"
+        return f"{figure:.2f}x: {ours} us vs {theirs} us"
+
+    def success(results: Results, robot: str) -> float | None:
+        return results.value(ik.QP, robot, "success_rate")
+
+    def added(system: str) -> Callable[[Results, str], float | None]:
+        return lambda results, robot: results.value(system, robot, "added_over_echo_median")
+
+    overhead = f"service overhead over a bare zenoh echo < {service.GOAL_ADDED_US:g} us (median)"
+    return [
+        Goal(
+            f"plain step ({step.REFERENCE}, alone) >= {step.GOAL_SPEEDUP:g}x faster than "
+            f"{peer}'s fastest configuration in the same run (issue 12)",
+            speedup,
+            speedup_shown,
+            lambda figure: figure >= step.GOAL_SPEEDUP,
+        ),
+        Goal(
+            f"IK success within {ik.BUDGET_MS:g} ms >= {ik.GOAL_SUCCESS:g} % "
+            f"(TRAC-IK protocol, {ik.QP})",
+            success,
+            lambda results, robot, figure: f"{number(figure)} %",
+            lambda figure: figure >= ik.GOAL_SUCCESS,
+        ),
+        *(
+            Goal(
+                f"{overhead}: {kind}",
+                added(system),
+                lambda results, robot, figure: f"+{number(figure)} us",
+                lambda figure: figure < service.GOAL_ADDED_US,
+            )
+            for kind, system in (("fk", service.FK), ("step", service.STEP))
+        ),
+    ]
+
+
+def verdict(figures: Mapping[str, float | None], goal: Goal) -> str:
+    """``yes`` when every robot meets ``goal``, ``**no**`` (naming the robots) when one misses."""
+    missed = [
+        robot for robot, figure in figures.items() if figure is not None and not goal.met(figure)
+    ]
+    missing = [robot for robot, figure in figures.items() if figure is None]
+    if missed:
+        return "**no**" if len(missed) == len(figures) else f"**no** ({', '.join(missed)})"
+    if len(missing) == len(figures):
+        return "not measured"
+    return "yes" if not missing else f"yes (not measured on {', '.join(missing)})"
+
+
 def lines() -> list[Line]:
-    """The table's lines, in order."""
-    step = metric("step_time_alone_median", "mink proxqp")
-    step_together = metric("step_time_median", "mink proxqp")
+    """The second table's lines, in order."""
+    alone = versus_fastest("step_time_alone_median")
+    together = versus_fastest("step_time_median")
+    alone_secondary = metric("step_time_alone_median", "mink proxqp")
+    together_secondary = metric("step_time_median", "mink proxqp")
     ik_systems = ("qpik QP", "qpik closed form", "mink", "TRAC-IK")
     ik_what = "success [%], mean / median time [ms] (mean x qpik QP)"
     violations = metric("violation_rate")
@@ -111,16 +244,34 @@ def lines() -> list[Line]:
     trip = pair("round_trip_median", "round_trip_p99")
     added = metric("added_over_echo_median")
     rate = metric("targets_per_second", "qpik service, 1 worker")
-    step_what = "median step time, each system alone [us] (x mink proxqp)"
+    fastest = f"x the fastest {' and '.join(step.PEERS)} configurations of the run"
     return [
         *(
-            Line("step", step_what, s, step(s))
-            for s in ("qpik daqp", "qpik proxqp", "closed form", "mink daqp", "mink proxqp")
+            Line("step", f"median step time, each system alone [us] ({fastest})", s, alone(s))
+            for s in (
+                "qpik daqp",
+                "qpik proxqp",
+                "closed form",
+                "mink daqp",
+                "mink proxqp",
+                "pink daqp",
+            )
         ),
-        Line("step", step_what, "pink daqp", step("pink daqp")),
         *(
-            Line("step", "median step time, interleaved [us] (x mink proxqp)", s, step_together(s))
-            for s in ("qpik daqp", "mink proxqp")
+            Line("step", f"median step time, interleaved [us] ({fastest})", s, together(s))
+            for s in ("qpik daqp", "mink daqp", "mink proxqp", "pink daqp")
+        ),
+        Line(
+            "step",
+            "median step time, each system alone [us] (secondary: x mink proxqp)",
+            "qpik daqp",
+            alone_secondary("qpik daqp"),
+        ),
+        Line(
+            "step",
+            "median step time, interleaved [us] (secondary: x mink proxqp)",
+            "qpik daqp",
+            together_secondary("qpik daqp"),
         ),
         *(Line("ik", ik_what, s, ik_cell(s)) for s in ik_systems),
         *(
@@ -162,43 +313,71 @@ def lines() -> list[Line]:
     ]
 
 
-def values_of(folder: Path) -> tuple[dict[tuple[str, str, str], float | None], list[str]]:
-    """Every suite's rows in ``folder`` by (system, robot, metric), and the suites found."""
+def results_of(folder: Path) -> Results:
+    """Every suite's rows in ``folder``, the step suite's ratios derived where missing."""
     values: dict[tuple[str, str, str], float | None] = {}
-    found = []
+    rows: dict[str, list[Row]] = {}
     for suite in report.SUITES:
         path = folder / f"{suite}.json"
         if not path.exists():
             continue
-        found.append(suite)
-        for row in report.load(path)["results"]:
+        rows[suite] = list(report.load(path)["results"])
+        for row in rows[suite]:
             values[(row["system"], row["robot"], row["metric"])] = row["value"]
+    if step.SUITE in rows:
+        # A file written before the suite recorded a ratio gets it from its own rows.
+        for row in step.ratio_rows(rows[step.SUITE]):
+            key = (row["system"], row["robot"], row["metric"])
+            if key not in values:
+                values[key] = row["value"]
+                rows[step.SUITE].append(row)
     for system, robot, name, value, _unit in PUBLISHED:
         values.setdefault((system, robot, name), value)
-    return values, found
+    return Results(values, rows)
 
 
-def table(folder: Path = DEFAULT_FOLDER, robots: Sequence[str] = ROBOTS) -> str:
-    """Return the Markdown table of ``folder``'s headline figures."""
-    values, found = values_of(folder)
+def goals_table(results: Results, robots: Sequence[str] = ROBOTS) -> str:
+    """Return the Markdown table of the headline goals: figure per robot, and whether met."""
+    lines = [
+        "| goal | " + " | ".join(robots) + " | met |",
+        "|---|" + "---:|" * len(robots) + "---|",
+    ]
+    for goal in goals():
+        figures = {robot: goal.figure(results, robot) for robot in robots}
+        cells = [
+            "" if figure is None else goal.shown(results, robot, figure)
+            for robot, figure in figures.items()
+        ]
+        lines.append(f"| {goal.text} | " + " | ".join(cells) + f" | {verdict(figures, goal)} |")
+    return "\n".join(lines)
+
+
+def figures_table(results: Results, robots: Sequence[str] = ROBOTS) -> str:
+    """Return the Markdown table of a few figures of each suite found."""
     rows = [
         "| suite | what | system | " + " | ".join(robots) + " |",
         "|---|---|---|" + "---:|" * len(robots),
     ]
     for line in lines():
-        if line.suite not in found:
+        if line.suite not in results.rows:
             continue
         system = line.system
         if system == "TRAC-IK":
             system = f"TRAC-IK ({PUBLISHED_SOURCE.split(' (')[0]}, not measured)"
-        cells = [line.cell(values, robot) for robot in robots]
+        cells = [line.cell(results, robot) for robot in robots]
         if any(cells):
             rows.append(f"| {line.suite} | {line.what} | {system} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
+def table(folder: Path = DEFAULT_FOLDER, robots: Sequence[str] = ROBOTS) -> str:
+    """Return ``folder``'s two Markdown tables: the goals, then the figures of each suite."""
+    results = results_of(folder)
+    return f"{goals_table(results, robots)}\n\n{figures_table(results, robots)}"
+
+
 def write_readme(folder: Path = DEFAULT_FOLDER, readme: Path = README) -> None:
-    """Replace the table between ``readme``'s markers by ``folder``'s."""
+    """Replace the tables between ``readme``'s markers by ``folder``'s."""
     text = readme.read_text()
     if START not in text or END not in text:
         raise ValueError(f"{readme}: no {START} ... {END} block")
@@ -208,7 +387,7 @@ def write_readme(folder: Path = DEFAULT_FOLDER, readme: Path = README) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Print the table of the folder given (default ``bench/results``), or write the README's."""
+    """Print the tables of the folder given (default ``bench/results``), or write the README's."""
     args = list(sys.argv[1:] if argv is None else argv)
     if args == ["--readme"]:
         write_readme()

@@ -98,22 +98,85 @@ def test_report_gathers_every_suite(quick_run: tuple[Path, subprocess.CompletedP
 
 
 def summary(folder: Path | None = None) -> str:
-    """What ``python -m bench.summary [folder]`` prints: the README's headline table."""
+    """What ``python -m bench.summary [folder]`` prints: the README's headline tables."""
     command = [sys.executable, "-m", "bench.summary", *([str(folder)] if folder else [])]
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return done.stdout.strip()
 
 
-def test_the_summary_of_a_quick_run_has_a_line_of_every_suite(quick_run):
+def tables(text: str) -> list[list[list[str]]]:
+    """The tables of a summary (goals, then figures), each as rows of stripped cells."""
+    return [
+        [[cell.strip() for cell in line.strip("|").split("|")] for line in part.splitlines()]
+        for part in text.split("\n\n")
+    ]
+
+
+def test_the_summary_of_a_quick_run_has_every_goal_and_a_line_of_every_suite(quick_run):
     out, _ = quick_run
-    lines = summary(out).splitlines()
-    assert lines[0] == "| suite | what | system | panda | ur5 |"
-    assert {line.split(" | ")[0].lstrip("| ") for line in lines[2:]} == set(SUITES)
+    goals, figures = tables(summary(out))
+    assert goals[0] == ["goal", "panda", "ur5", "met"]
+    assert len(goals) == 2 + 4
+    for goal in goals[2:]:
+        assert goal[1] and goal[2], goal  # a quick run measures every goal's figure
+        assert goal[3] in ("yes", "**no**", "**no** (panda)", "**no** (ur5)"), goal
+    assert figures[0] == ["suite", "what", "system", "panda", "ur5"]
+    assert {line[0] for line in figures[2:]} == set(SUITES)
+
+
+def result(suite: str, system: str, robot: str, metric: str, value: float, unit: str) -> dict:
+    return dict(zip(ROW_KEYS, (suite, system, robot, metric, value, unit), strict=True))
+
+
+def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
+    # On the Panda mink is fastest with ProxQP here, so the headline must find it, not assume
+    # DAQP; on the UR5 every goal but fk's misses, the step overhead by being exactly at 100 us.
+    alone = "step_time_alone_median"
+    step_times = {
+        "panda": {"qpik daqp": 30.0, "mink daqp": 100.0, "mink proxqp": 95.0, "pink daqp": 75.0},
+        "ur5": {"qpik daqp": 40.0, "mink daqp": 100.0, "mink proxqp": 200.0, "pink daqp": 75.0},
+    }
+    files = {
+        "step": [
+            result("step", system, robot, alone, value, "us")
+            for robot, times in step_times.items()
+            for system, value in times.items()
+        ],
+        "ik": [
+            result("ik", "qpik QP", "panda", "success_rate", 99.95, "%"),
+            result("ik", "qpik QP", "ur5", "success_rate", 99.85, "%"),
+        ],
+        "service": [
+            result("service", system, robot, "added_over_echo_median", value, "us")
+            for system, robot, value in (
+                ("qpik fk", "panda", 50.0),
+                ("qpik fk", "ur5", 60.0),
+                ("qpik step", "panda", 99.0),
+                ("qpik step", "ur5", 100.0),
+            )
+        ],
+    }
+    for suite, rows in files.items():
+        (tmp_path / f"{suite}.json").write_text(json.dumps({"results": rows, "meta": {}}))
+    goals, figures = tables(summary(tmp_path))
+    assert [goal[1:] for goal in goals[2:]] == [
+        ["3.17x: 30 us vs mink proxqp 95 us", "2.50x: 40 us vs mink daqp 100 us", "**no** (ur5)"],
+        ["99.95 %", "99.85 %", "**no** (ur5)"],
+        ["+50 us", "+60 us", "yes"],
+        ["+99 us", "+100 us", "**no** (ur5)"],
+    ]
+    assert goals[2][0].startswith("plain step (qpik daqp, alone) >= 3x faster than mink's fastest")
+    headline = [line for line in figures if line[0] == "step" and line[2] == "qpik daqp"][0]
+    assert "fastest mink and pink" in headline[1]
+    assert headline[3:] == [
+        "30 (0.32x mink proxqp, 0.40x pink daqp)",
+        "40 (0.40x mink daqp, 0.53x pink daqp)",
+    ]
 
 
 def test_the_readme_shows_the_committed_full_run():
-    # The README's table is bench/results/ as bench.summary prints it, not a copy by hand.
+    # The README's tables are bench/results/ as bench.summary prints them, not a copy by hand.
     readme = (REPO / "README.md").read_text()
     start, end = "<!-- python -m bench.summary -->", "<!-- end of python -m bench.summary -->"
     assert start in readme and end in readme
