@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import re
 import signal
 import sys
@@ -156,13 +157,14 @@ def _parser() -> argparse.ArgumentParser:
     statics.add_argument("--torque", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar="N")
     statics.add_argument("--frame")
     statics.add_argument("--reference", choices=("local", "world", "world_aligned"))
-    ik = query("ik", "a configuration that puts the frame at a target pose")
+    ik = query("ik", "a configuration that puts the frame at a target position or pose")
     ik.add_argument(
         "--target",
         nargs="+",
         required=True,
         metavar="V",
-        help="X Y Z [W QX QY QZ] in the base frame, or a JSON pose",
+        help="X Y Z (position only) or X Y Z W QX QY QZ (a pose) in the base frame, "
+        "or a JSON target",
     )
     ik.add_argument("--frame")
     ik.add_argument("--seed", type=float, nargs="+", metavar="Q")
@@ -257,7 +259,11 @@ def _compact(body: dict[str, Any]) -> dict[str, Any]:
 
 
 def _target(values: list[str]) -> Any:
-    """Return the wire pose of ``--target``: JSON text, or 3 or 7 numbers."""
+    """Return the wire target of ``--target``: JSON text, or 3 or 7 numbers.
+
+    Three numbers are a position, ``{"position"}`` alone (position-only IK); seven a
+    pose, the quaternion scalar first as on the wire.
+    """
     if len(values) == 1 and values[0].lstrip().startswith("{"):
         try:
             return json.loads(values[0])
@@ -267,8 +273,10 @@ def _target(values: list[str]) -> Any:
         numbers = [float(v) for v in values]
     except ValueError as exc:
         raise InvalidInput("target", "X Y Z [W QX QY QZ] numbers or a JSON pose") from exc
+    if not all(math.isfinite(v) for v in numbers):  # JSON cannot carry them to the worker
+        raise InvalidInput("target", "finite numbers (X Y Z [W QX QY QZ])", " ".join(values))
     if len(numbers) == 3:
-        numbers += [1.0, 0.0, 0.0, 0.0]
+        return {"position": numbers}
     if len(numbers) != 7:
         raise InvalidInput("target", "3 or 7 numbers (X Y Z [W QX QY QZ])", f"{len(numbers)}")
     w, x, y, z = numbers[3:]

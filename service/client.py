@@ -46,11 +46,12 @@ import numpy as np
 import orjson
 import zenoh
 from qpik.robots.errors import InvalidInput, QpikError
+from qpik.robots.validation import as_vector
 from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
 from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
-from .codec import decode, none_to_inf, pose_from_json
+from .codec import check_numbers, decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
@@ -404,12 +405,14 @@ class Client:
         method: str | None = None,
         solver: str | None = None,
     ) -> IkReply:
-        """Find ``q`` putting ``frame`` at ``target`` (4x4 or a wire pose) on the worker.
+        """Find ``q`` putting ``frame`` at ``target`` on the worker.
 
+        ``target``: a 4x4 pose, a 3-vector position (position-only IK: ``success`` on
+        the position error alone), or a wire target, in the base frame [m].
         ``tolerance``: one number for both errors, or ``(position [m], orientation [rad])``.
         """
         body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
-        body["target"] = _pose(target)
+        body["target"] = _ik_target(target, "target")
         return IkReply.from_json(self.request(f"{robot}/ik", body))
 
     def ik_many(
@@ -453,7 +456,9 @@ class Client:
 
         Args:
             robot: The robot's name.
-            targets: 4x4 arrays or wire poses of ``frame`` in the base frame [m].
+            targets: Targets of ``frame`` in the base frame [m], each as
+                :meth:`ik` takes one: a 4x4 pose, a 3-vector position
+                (position-only IK) or a wire target.
             frame: The frame to place (default: the tip).
             seed: First configuration tried (default: the middle of the ranges).
             tolerance: One number for both errors, or ``(position [m], orientation [rad])``.
@@ -580,10 +585,10 @@ class Client:
 
 
 def _targets(targets: Any) -> list[Any]:
-    """The batch's targets as wire values (a 4x4 array as ``{"matrix"}``), at least one."""
+    """The batch's targets as wire values (:func:`_ik_target`), at least one."""
     if isinstance(targets, (str, bytes, dict)) or not isinstance(targets, Iterable):
         raise InvalidInput("targets", "a sequence of poses", type(targets).__name__)
-    poses = [_pose(target) for target in targets]
+    poses = [_ik_target(target, f"targets[{i}]") for i, target in enumerate(targets)]
     if not poses:
         raise InvalidInput("targets", "a sequence of at least one pose", "none")
     return poses
@@ -643,10 +648,26 @@ def _matching(querier: zenoh.Querier) -> bool:
     return bool(status.matching if isinstance(status, zenoh.MatchingStatus) else status)
 
 
-def _pose(value: Any) -> Any:
-    """A 4x4 array as ``{"matrix"}`` (exact, no quaternion round trip); else as given."""
-    if isinstance(value, np.ndarray) and value.shape == (4, 4):
-        return {"matrix": value.tolist()}
+def _ik_target(value: Any, field: str) -> Any:
+    """An ``ik`` target as its wire value.
+
+    A 4x4 array as ``{"matrix"}`` (exact, no quaternion round trip); a flat vector (an
+    array, list or tuple of numbers) as the position ``{"position"}``, checked here so
+    that a wrong length or a NaN is named by ``field`` (JSON cannot carry a NaN to the
+    worker); anything else as given, for the worker to check.
+
+    Raises:
+        InvalidInput: A flat vector that is not 3 finite numbers.
+    """
+    if isinstance(value, np.ndarray):
+        if value.shape == (4, 4):
+            return {"matrix": value.tolist()}
+        if value.ndim == 1:
+            return {"position": as_vector(value, 3, field).tolist()}
+    elif isinstance(value, (list, tuple)) and not any(
+        isinstance(v, (list, tuple, dict, np.ndarray)) for v in value
+    ):
+        return {"position": as_vector(check_numbers(list(value), field), 3, field).tolist()}
     return value
 
 

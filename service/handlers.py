@@ -153,7 +153,7 @@ def solve_step(served: ServedRobot, request: StepRequest) -> StepResult:
 
 
 def ik(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
-    """``ik``: position IK of one target, or of a batch sharing one time budget.
+    """``ik``: position IK of one target (a pose or a position), or of a batch sharing one budget.
 
     The budget is what is left of the request's deadline (``timeout_ms`` after
     the worker received it, so time spent waiting for the robot counts).
@@ -178,10 +178,10 @@ def ik(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, 
 def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -> dict[str, Any]:
     """Solve one target of an ``ik`` request within ``budget_ms`` [ms].
 
-    ``"qp"`` calls :func:`~qpik.solvers.solve_ik` with the smaller of the two
-    tolerances (it takes one for both errors); ``success`` is judged against
-    the request's own two tolerances.
+    The library judges ``success`` against the request's two tolerances (the
+    position's alone for a position target).
     """
+    tolerance = (request.position_tolerance, request.orientation_tolerance)
     solution: IKSolution | IKResult
     if request.method == "qp":
         solution = solve_ik(
@@ -189,7 +189,7 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
             target,
             frame=request.frame,
             seed=request.seed,
-            tolerance=min(request.position_tolerance, request.orientation_tolerance),
+            tolerance=tolerance,
             timeout_ms=budget_ms,
             solver=request.solver or DEFAULT_SOLVER,
         )
@@ -200,15 +200,11 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
             frame=request.frame,
             seed=request.seed,
             method=request.method,  # type: ignore[arg-type]
-            tolerance=(request.position_tolerance, request.orientation_tolerance),
+            tolerance=tolerance,
             timeout_ms=budget_ms,
             restarts=None,
         )
-    success = (
-        solution.position_error <= request.position_tolerance
-        and solution.orientation_error <= request.orientation_tolerance
-    )
-    return ik_to_json(solution, success)
+    return ik_to_json(solution)
 
 
 def fault(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:

@@ -1,4 +1,11 @@
-"""The ``ik`` request: one target pose or a batch, a method, a tolerance, a time budget.
+"""The ``ik`` request: one target or a batch, a method, a tolerance, a time budget.
+
+A target is a pose (``{"position", "orientation"}`` or ``{"matrix"}``, as
+:func:`~qpik.service.codec.pose_from_json` reads it) or a position alone,
+``{"position": [x, y, z]}`` without ``orientation``: position-only IK, passed
+to the library as the 3-vector its functions take for it (only the position
+error decides ``success``; the orientation error is reported against the base
+frame's axes).
 
 ``method`` picks the library function: ``"qp"`` is
 :func:`qpik.solvers.solve_ik` (iterated QP steps within the position limits,
@@ -18,8 +25,9 @@ from typing import Any
 import numpy as np
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
+from qpik.robots.validation import as_vector
 
-from .codec import pose_from_json
+from .codec import check_numbers, finite_floats, pose_from_json
 from .protocol import check_fields, configuration, frame_name, request_timeout_ms
 
 #: IK methods of the protocol.
@@ -38,7 +46,8 @@ class IkRequest:
     """A checked ``ik`` request.
 
     Attributes:
-        targets: 4x4 target poses in the base frame [m] (one unless ``batch``).
+        targets: In the base frame, each a 4x4 pose or a position ``(3,)``
+            (position-only) [m]; one unless ``batch``.
         batch: Whether the request used ``"targets"`` (the reply is ``{"results"}``).
         frame: The frame to place.
         seed: First configuration tried, or None (the middle of the ranges).
@@ -69,6 +78,30 @@ def _positive(value: Any, field: str) -> float:
     return number
 
 
+_TARGET = (
+    'a target {"position": [x, y, z]} (position only), with "orientation": {"w", "x", "y", "z"} '
+    '(a pose), or {"matrix"}'
+)
+
+
+def target_from_json(value: Any, field: str) -> np.ndarray:
+    """Return an ``ik`` target: a 4x4 pose, or for ``{"position"}`` alone the position (3,) [m].
+
+    Raises:
+        InvalidInput: Not a target, naming the sub-field at fault (``target.position``,
+            ``targets[2].orientation``, ...).
+    """
+    if type(value) is not dict:
+        raise InvalidInput(field, _TARGET, type(value).__name__)
+    if "orientation" in value or "matrix" in value:
+        return pose_from_json(value, field)
+    if set(value) != {"position"}:
+        raise InvalidInput(field, _TARGET, f"keys {sorted(value)}")
+    position = value["position"]
+    at = f"{field}.position"
+    return np.array(finite_floats(position, 3) or as_vector(check_numbers(position, at), 3, at))
+
+
 def default_timeout_ms(body: dict[str, Any]) -> float:
     """Return the budget [ms] of an ``ik`` request without ``timeout_ms``: 5 ms per target."""
     targets = body.get("targets")
@@ -89,9 +122,9 @@ def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
             raise InvalidInput(
                 "targets", f"a list of 1 to {MAX_TARGETS} poses", type(values).__name__
             )
-        targets = tuple(pose_from_json(v, f"targets[{i}]") for i, v in enumerate(values))
+        targets = tuple(target_from_json(v, f"targets[{i}]") for i, v in enumerate(values))
     else:
-        targets = (pose_from_json(body["target"], "target"),)
+        targets = (target_from_json(body["target"], "target"),)
     tolerance = body.get("tolerance", {})
     if not isinstance(tolerance, dict):
         raise InvalidInput("tolerance", '{"position"?, "orientation"?}', type(tolerance).__name__)

@@ -88,10 +88,10 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
     return body
 
 
-def ik_to_json(solution: IKSolution | IKResult, success: bool) -> dict[str, Any]:
-    """Return one ``ik`` result (``success`` judged against the request's tolerances)."""
+def ik_to_json(solution: IKSolution | IKResult) -> dict[str, Any]:
+    """Return one ``ik`` result."""
     return {
-        "success": success,
+        "success": solution.success,
         "q": solution.q.tolist(),
         "iterations": solution.iterations,
         "position_error": solution.position_error,
@@ -253,11 +253,13 @@ class IkReply:
     """One ``ik`` result.
 
     Attributes:
-        success: Whether both errors are within the request's tolerances.
+        success: Whether the position error, and for a pose target the orientation
+            error, are within the request's tolerances.
         q: The configuration found (the best iterate when unsuccessful) [rad or m].
         iterations: Iterations over all attempts.
         position_error: [m].
-        orientation_error: [rad].
+        orientation_error: [rad]; for a position target, against the base frame's
+            axes, for information only.
         time_ms: Worker time spent on this target [ms].
         restarts: Random restarts used.
         status: Why the solver stopped (``"converged"``, ``"timeout"``, ...).

@@ -151,6 +151,18 @@ COMMON: Schema = {
                 },
             ],
         },
+        "ik_target": {
+            "description": "An ik target: a pose, or a position alone (position-only IK) [m].",
+            "oneOf": [
+                {"$ref": "#/$defs/pose"},
+                {
+                    "type": "object",
+                    "properties": {"position": {"$ref": "#/$defs/vector3"}},
+                    "required": ["position"],
+                    "additionalProperties": False,
+                },
+            ],
+        },
         "reference": {"enum": ["world_aligned", "local", "world"]},
         "cost": {
             "description": "A weight >= 0: one number, or one per error coordinate.",
@@ -466,10 +478,10 @@ SCHEMAS: dict[str, Schema] = {
     "ik.request": {
         **_request(
             {
-                "target": _ref("pose"),
+                "target": _ref("ik_target"),
                 "targets": {
                     "type": "array",
-                    "items": _ref("pose"),
+                    "items": _ref("ik_target"),
                     "minItems": 1,
                     "maxItems": MAX_TARGETS,
                 },

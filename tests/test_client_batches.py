@@ -246,7 +246,7 @@ EASY = "easy"
         ([], "targets"),
         ("not poses", "targets"),
         (42, "targets"),
-        ([EASY, {"position": [0.0, 0.0]}, EASY], "targets[1]"),
+        ([EASY, {"position": [0.0, 0.0]}, EASY], "targets[1].position"),
         ([EASY] * 5 + [{"matrix": (2.0 * np.eye(4)).tolist()}], "targets[5].matrix"),
         (
             [EASY] * 40 + [{"position": [0, 0, 0], "orientation": {"w": 2}}],

@@ -449,10 +449,10 @@ BAD: list[tuple[str, bytes | None, str, str | None, str]] = [
     ),
     (
         "ik",
-        body("ik", targets=[POSE, {"position": [0, 0, 0]}]),
+        body("ik", targets=[POSE, {"position": [0, 0]}]),
         "invalid_request",
-        "targets[1]",
-        "targets[1]: expected a pose",
+        "targets[1].position",
+        "targets[1].position: expected 3 finite floats",
     ),
     (
         "ik",
