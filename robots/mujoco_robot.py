@@ -5,6 +5,14 @@ backend, on a ``mujoco.MjModel`` (from an MJCF file, or a bundled URDF
 compiled by MuJoCo). Frames are the model's sites, bodies and geoms, by name
 (a site wins over a body or geom of the same name, a body over a geom).
 
+Joints that are not on the chain from ``base_frame`` to ``tip_frame`` (the
+joints of the tip's body and its ancestors, less those of the base's body and
+its ancestors) are locked, as :func:`~qpik.robots.load_urdf` locks a URDF's:
+at the value given in ``locked_joints``, else at 0 clipped into the joint's
+range. The MuJoCo model keeps every joint; the robot computes on the full
+``qpos`` with the locked joints at their values and reports Jacobian columns
+for the chain's joints only.
+
 What MJCF models do not say:
 
 * velocity limits: MJCF has none. ``load_mjcf(velocity_limits=...)`` gives
@@ -26,7 +34,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from .errors import InvalidInput, ModelError
+from .errors import InvalidInput, ModelError, UnknownFrame
 from .jacobian import JointAxes
 from .robot import Robot
 from .spatial import rotation_6d, shift_reference_point
@@ -38,8 +46,10 @@ class MujocoRobot(Robot):
     """A :class:`Robot` computed by MuJoCo on a ``mink.Configuration``.
 
     Attributes:
-        mj_model: The compiled MuJoCo model (do not modify).
-        configuration: This robot's own ``mink.Configuration`` (holds the ``MjData``).
+        mj_model: The compiled MuJoCo model, locked joints included (do not modify).
+        configuration: This robot's own ``mink.Configuration`` (holds the ``MjData``);
+            its ``q`` is the full model's ``qpos``, locked joints at their values.
+        locked_joints: Values [rad or m] of the joints locked off the chain.
     """
 
     backend = "mujoco"
@@ -52,36 +62,54 @@ class MujocoRobot(Robot):
         tip_frame: str,
         base_frame: str | None = None,
         velocity_limits: Mapping[str, float] | None = None,
+        locked_joints: Mapping[str, float] | None = None,
     ) -> None:
         self.mj_model = mj_model
         self.configuration = mink.Configuration(mj_model)
-        joint_names, prismatic, lower, upper = _joints(mj_model)
+        model_joints, prismatic, lower, upper = _joints(mj_model)
         velocity = dict(velocity_limits or {})
-        unknown = sorted(set(velocity) - set(joint_names))
+        unknown = sorted(set(velocity) - set(model_joints))
         if unknown:
             raise InvalidInput("velocity_limits", f"joint names of the model, got {unknown}")
         self._velocity_limits = velocity
         self._frames, frame_ids = _index_frames(mj_model)
         base = base_frame if base_frame is not None else mj_model.body(0).name or "world"
-        if base not in frame_ids:  # the world body may be nameless
+        if base_frame is None and base not in frame_ids:  # the world body may be nameless
             frame_ids[base] = len(self._frames)
             self._frames.append((_BODY, 0))
+        for frame, field in ((tip_frame, "tip_frame"), (base, "base_frame")):
+            if frame not in frame_ids:
+                raise UnknownFrame(frame, name, field=field)
+        chain = _chain_joints(
+            mj_model,
+            tip_body=self._body(frame_ids[tip_frame]),
+            base_body=self._body(frame_ids[base]),
+        )
+        if chain.size == 0:
+            raise ModelError(
+                f"tip_frame: no joint moves {tip_frame!r} relative to {base!r}", field="tip_frame"
+            )
+        self._qpos = _locked_qpos(model_joints, lower, upper, chain, locked_joints)
+        off_chain = np.setdiff1d(np.arange(mj_model.njnt), chain)
+        self.locked_joints = {model_joints[j]: float(self._qpos[j]) for j in off_chain}
+        # A contiguous chain (the usual case) is a slice: q and the Jacobian
+        # columns are views, not fancy-indexed copies, on the solvers' hot path.
+        self._chain = _as_slice(chain)
+        chain_joints = tuple(model_joints[j] for j in chain)
         super().__init__(
             name=name,
-            joint_names=joint_names,
-            lower=lower,
-            upper=upper,
-            velocity_limit=np.array([velocity.get(j, np.inf) for j in joint_names]),
-            prismatic=prismatic,
+            joint_names=chain_joints,
+            lower=lower[chain],
+            upper=upper[chain],
+            velocity_limit=np.array([velocity.get(j, np.inf) for j in chain_joints]),
+            prismatic=prismatic[chain],
             frame_ids=frame_ids,
             tip_frame=tip_frame,
             base_frame=base,
         )
-        base_id = self.frame_id(base)
-        if np.any(self.carriers(base_id)):
-            raise ModelError(f"base_frame: {base!r} is moved by joints of the model")
-        self.configuration.update(np.zeros(mj_model.nq))
-        world_base = self._pose_world(base_id)
+        # the base is moved by locked joints at most: its pose is constant
+        self.configuration.update(self._qpos)
+        world_base = self._pose_world(self.frame_id(base))
         self._rotation_base_world = world_base[:3, :3].T.copy()
         self._position_base_world = -self._rotation_base_world @ world_base[:3, 3]
         self._base_is_world = bool(np.array_equal(world_base, np.eye(4)))
@@ -97,9 +125,24 @@ class MujocoRobot(Robot):
             tip_frame=self.tip_frame,
             base_frame=self.base_frame,
             velocity_limits=self._velocity_limits,
+            locked_joints=self.locked_joints,
         )
 
     # -- MuJoCo primitives -------------------------------------------------------------------
+
+    def _update(self, q: np.ndarray) -> None:
+        """Run MuJoCo's kinematics on the full ``qpos``: ``q`` on the chain, locked values off."""
+        self._qpos[self._chain] = q
+        self.configuration.update(self._qpos)
+
+    def _body(self, frame_id: int) -> int:
+        """Return the id of the body that carries a frame (a site's or geom's body)."""
+        kind, index = self._frames[frame_id]
+        if kind == _SITE:
+            return int(self.mj_model.site_bodyid[index])
+        if kind == _GEOM:
+            return int(self.mj_model.geom_bodyid[index])
+        return index
 
     def _pose_world(self, frame_id: int) -> np.ndarray:
         kind, index = self._frames[frame_id]
@@ -125,7 +168,7 @@ class MujocoRobot(Robot):
 
     def unchecked_pose(self, q: np.ndarray, frame_id: int) -> np.ndarray:
         """Return the pose of a frame in the base frame (``mj_kinematics`` through mink)."""
-        self.configuration.update(q)
+        self._update(q)
         return self._to_base(self._pose_world(frame_id))
 
     def unchecked_jacobian_and_pose(
@@ -133,16 +176,20 @@ class MujocoRobot(Robot):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(pose, J)`` from ``mj_jacSite`` / ``mj_jacBody`` / ``mj_jacGeom``.
 
-        MuJoCo gives the frame origin's velocity in world axes (``world_aligned``);
-        the other references follow by the transforms of :mod:`qpik.robots.spatial`.
+        MuJoCo gives the frame origin's velocity in world axes (``world_aligned``)
+        for every dof of the model; the locked joints' columns are dropped. The
+        other references follow by the transforms of :mod:`qpik.robots.spatial`.
         """
-        self.configuration.update(q)
+        self._update(q)
         kind, index = self._frames[frame_id]
         data = self.configuration.data
         jac = (mujoco.mj_jacSite, mujoco.mj_jacBody, mujoco.mj_jacGeom)[kind]
         jac(self.mj_model, data, self._jacp, self._jacr, index)
         J = np.vstack(
-            [self._rotation_base_world @ self._jacp, self._rotation_base_world @ self._jacr]
+            [
+                self._rotation_base_world @ self._jacp[:, self._chain],
+                self._rotation_base_world @ self._jacr[:, self._chain],
+            ]
         )
         pose = self._to_base(self._pose_world(frame_id))
         if reference == pin.ReferenceFrame.LOCAL:
@@ -152,28 +199,19 @@ class MujocoRobot(Robot):
         return pose, J
 
     def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
-        """Return the joint axes from MuJoCo's ``xaxis`` and ``xanchor``."""
-        self.configuration.update(q)
+        """Return the chain joints' axes from MuJoCo's ``xaxis`` and ``xanchor``."""
+        self._update(q)
         data = self.configuration.data
-        axes = data.xaxis[: self.dof] @ self._rotation_base_world.T
-        origins = data.xanchor[: self.dof] @ self._rotation_base_world.T + self._position_base_world
+        R = self._rotation_base_world
+        axes = data.xaxis[self._chain] @ R.T
+        origins = data.xanchor[self._chain] @ R.T + self._position_base_world
         return JointAxes(axes=axes, origins=origins, prismatic=self.prismatic.copy())
 
     def carriers(self, frame_id: int) -> np.ndarray:
-        """Return the mask of joints on the path from the world to the frame's body."""
-        kind, index = self._frames[frame_id]
-        model = self.mj_model
-        if kind == _SITE:
-            body = int(model.site_bodyid[index])
-        elif kind == _GEOM:
-            body = int(model.geom_bodyid[index])
-        else:
-            body = index
-        ancestors = set()
-        while body != 0:
-            ancestors.add(int(body))
-            body = model.body_parentid[body]
-        return np.array([int(model.jnt_bodyid[j]) in ancestors for j in range(self.dof)])
+        """Return the mask of chain joints on the path from the world to the frame's body."""
+        ancestors = _ancestors(self.mj_model, self._body(frame_id))
+        bodies = self.mj_model.jnt_bodyid[self._chain]
+        return np.array([int(body) in ancestors for body in bodies], dtype=bool)
 
 
 def _joints(model: mujoco.MjModel) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
@@ -195,6 +233,58 @@ def _joints(model: mujoco.MjModel) -> tuple[tuple[str, ...], np.ndarray, np.ndar
         lower.append(model.jnt_range[j, 0] if limited else -np.inf)
         upper.append(model.jnt_range[j, 1] if limited else np.inf)
     return tuple(names), np.array(prismatic, bool), np.array(lower), np.array(upper)
+
+
+def _ancestors(model: mujoco.MjModel, body: int) -> set[int]:
+    """Return a body and its ancestors, the world body excluded."""
+    bodies = set()
+    while body != 0:
+        bodies.add(int(body))
+        body = int(model.body_parentid[body])
+    return bodies
+
+
+def _chain_joints(model: mujoco.MjModel, *, tip_body: int, base_body: int) -> np.ndarray:
+    """Return the ids of the joints that move the tip's body relative to the base's body."""
+    tip_path = _ancestors(model, tip_body)
+    base_path = _ancestors(model, base_body)
+    moving = [j for j in range(model.njnt) if int(model.jnt_bodyid[j]) in tip_path - base_path]
+    return np.array(moving, dtype=int)
+
+
+def _locked_qpos(
+    joint_names: tuple[str, ...],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    chain: np.ndarray,
+    locked_joints: Mapping[str, float] | None,
+) -> np.ndarray:
+    """Return the full ``qpos`` [rad or m]: given values, else 0 clipped into range.
+
+    Raises:
+        InvalidInput: A name of ``locked_joints`` is not a joint of the model,
+            or is a joint of the chain.
+    """
+    locked = dict(locked_joints or {})
+    unknown = sorted(set(locked) - set(joint_names))
+    if unknown:
+        raise InvalidInput("locked_joints", f"joint names of the model, got {unknown}")
+    on_chain = [joint_names[j] for j in chain if joint_names[j] in locked]
+    if on_chain:
+        raise InvalidInput("locked_joints", f"joints off the chain, {on_chain[0]!r} is on it")
+    qpos = np.clip(np.zeros(len(joint_names)), lower, upper)
+    for j, joint in enumerate(joint_names):
+        if joint in locked:
+            qpos[j] = float(locked[joint])
+    return qpos
+
+
+def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
+    """Return consecutive indices as the equal slice, other indices unchanged."""
+    first, last = int(indices[0]), int(indices[-1])
+    if last - first + 1 == indices.size:
+        return slice(first, last + 1)
+    return indices
 
 
 def _index_frames(model: mujoco.MjModel) -> tuple[list[tuple[int, int]], dict[str, int]]:
@@ -219,6 +309,7 @@ def load_mjcf(
     base_frame: str | None = None,
     velocity_limits: Mapping[str, float] | None = None,
     name: str | None = None,
+    locked_joints: Mapping[str, float] | None = None,
 ) -> MujocoRobot:
     """Load a MuJoCo (MJCF) model as a :class:`MujocoRobot`.
 
@@ -229,10 +320,15 @@ def load_mjcf(
         velocity_limits: Joint velocity limits [rad/s or m/s] by joint name
             (MJCF has none; default: unlimited).
         name: Robot name (default: the model's name).
+        locked_joints: Values [rad or m] for joints off the chain (default 0,
+            clipped into range).
 
     Raises:
-        ModelError: MuJoCo cannot compile the model, or it has free or ball joints.
+        ModelError: MuJoCo cannot compile the model, it has free or ball
+            joints, or no joint moves the tip relative to the base.
         UnknownFrame: ``tip_frame`` or ``base_frame`` does not exist.
+        InvalidInput: ``locked_joints`` or ``velocity_limits`` names a joint
+            the model does not have (or, for ``locked_joints``, one on the chain).
     """
     text = str(source)
     try:
@@ -248,6 +344,7 @@ def load_mjcf(
         tip_frame=tip_frame,
         base_frame=base_frame,
         velocity_limits=velocity_limits,
+        locked_joints=locked_joints,
     )
 
 

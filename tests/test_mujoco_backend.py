@@ -112,6 +112,9 @@ def test_mjcf_base_frame(rng):
         expected = np.linalg.inv(world.fk(q, "base")) @ world.fk(q)
         np.testing.assert_allclose(T, expected, atol=1e-12)
         np.testing.assert_allclose(based.fk(q, "base"), np.eye(4), atol=1e-12)
+    # joints that move the base are off the chain: locked, at 0 clipped into range
+    above = load_mjcf(ARM_MJCF, "tool", base_frame="link2")
+    assert above.joint_names == ("pitch",) and above.locked_joints == {"yaw": 0.0, "slide": 0.0}
 
 
 @pytest.mark.parametrize(
@@ -135,8 +138,6 @@ def test_bad_mjcf_input():
         load_mjcf(ARM_MJCF, "nope")
     with pytest.raises(InvalidInput, match="velocity_limits"):
         load_mjcf(ARM_MJCF, "tool", velocity_limits={"elbow": 1.0})
-    with pytest.raises(ModelError, match="is moved by joints"):
-        load_mjcf(ARM_MJCF, "tool", base_frame="link2")
     with pytest.raises(InvalidInput, match="backend: expected one of"):
         load("panda", backend="bullet")
 
