@@ -3,6 +3,7 @@
 from .catalog import BACKENDS, available, load
 from .errors import (
     InvalidInput,
+    MissingTipFrame,
     ModelError,
     QpikError,
     RepresentationSingularity,
@@ -10,9 +11,9 @@ from .errors import (
     UnknownRobot,
 )
 from .jacobian import JointAxes, geometric_jacobian
-from .loader import load_urdf
+from .loader import load_urdf, urdf_tip_candidates
 from .mujoco_model import mujoco_model
-from .mujoco_robot import MujocoRobot, load_mjcf
+from .mujoco_robot import MujocoRobot, load_mjcf, mjcf_tip_candidates
 from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
 from .singularity import SingularityAnalysis, analyze
@@ -21,6 +22,7 @@ __all__ = [
     "BACKENDS",
     "InvalidInput",
     "JointAxes",
+    "MissingTipFrame",
     "ModelError",
     "MujocoRobot",
     "PinocchioRobot",
@@ -36,5 +38,7 @@ __all__ = [
     "load",
     "load_mjcf",
     "load_urdf",
+    "mjcf_tip_candidates",
     "mujoco_model",
+    "urdf_tip_candidates",
 ]

@@ -6,11 +6,12 @@ import importlib.metadata
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
+from typing import NoReturn
 
-from .errors import InvalidInput, ModelError, UnknownRobot
-from .loader import load_urdf
+from .errors import InvalidInput, MissingTipFrame, ModelError, UnknownRobot
+from .loader import load_urdf, urdf_tip_candidates
 from .mujoco_model import mujoco_model
-from .mujoco_robot import MujocoRobot
+from .mujoco_robot import MujocoRobot, mjcf_tip_candidates
 from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
 
@@ -56,6 +57,11 @@ CATALOG: dict[str, RobotSpec] = {
         {"gripper_left_joint": 0.0},
     ),
 }
+
+
+#: Model files by suffix (as ``qpik serve --robot PATH:TIP`` takes them): the
+#: kind, and the frames that :func:`load` offers as tips when one is named bare.
+MODEL_FILES = {".urdf": ("URDF", urdf_tip_candidates), ".xml": ("MJCF", mjcf_tip_candidates)}
 
 
 def robots_folder() -> Path:
@@ -114,12 +120,27 @@ def load(name: str, backend: str = "pinocchio") -> Robot:
 
     Raises:
         UnknownRobot: ``name`` is not in :func:`available`.
+        MissingTipFrame: ``name`` is a URDF or MJCF file (``.urdf``, ``.xml``),
+            which needs a tip frame (:func:`load_urdf`, :func:`load_mjcf`).
         InvalidInput: ``backend`` is not one of :data:`BACKENDS`.
     """
     if not isinstance(name, str) or name not in CATALOG:
-        raise UnknownRobot(str(name), available())
+        _not_bundled(name)
     if backend == "pinocchio":
         return _load_cached(name).copy()
     if backend == "mujoco":
         return _mujoco_cached(name).copy()
     raise InvalidInput("backend", f"one of {list(BACKENDS)}", repr(backend))
+
+
+def _not_bundled(name: object) -> NoReturn:
+    """Raise for a name that is not bundled, listing tip frames if it is a model file."""
+    suffix = Path(name).suffix.lower() if isinstance(name, str) else ""
+    if not isinstance(name, str) or suffix not in MODEL_FILES:
+        raise UnknownRobot(str(name), available())
+    kind, candidates = MODEL_FILES[suffix]
+    try:
+        tips = candidates(name)
+    except ModelError as exc:
+        raise MissingTipFrame(name, kind, None, unreadable=exc.message) from exc
+    raise MissingTipFrame(name, kind, tips)

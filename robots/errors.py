@@ -85,6 +85,45 @@ class ModelError(QpikError):
     code = "invalid_request"
 
 
+class MissingTipFrame(ModelError):
+    """A URDF or MJCF file named without the tip frame that ends its chain.
+
+    Attributes:
+        source: The model file's path, as given.
+        kind: ``"URDF"`` or ``"MJCF"``.
+        candidates: Frames that can end a chain (a URDF's leaf links, an MJCF's
+            sites and leaf bodies, each moved by a joint), or None when the file
+            could not be read to list them.
+    """
+
+    #: Per kind: the loader a library user calls, and what the candidates are.
+    KINDS = {"URDF": ("load_urdf", "leaf links"), "MJCF": ("load_mjcf", "sites and leaf bodies")}
+
+    def __init__(
+        self,
+        source: str,
+        kind: str,
+        candidates: list[str] | tuple[str, ...] | None,
+        field: str = "robot",
+        unreadable: str | None = None,
+    ) -> None:
+        loader, what = self.KINDS[kind]
+        message = (
+            f"{field}: {kind} file {source!r} needs its tip frame: give it as "
+            f"{source + ':TIP'!r} (in Python: {loader}(path, tip_frame))"
+        )
+        if candidates:
+            message += f"; candidate tips, its {what}: {list(candidates)}"
+        elif candidates is not None:
+            message += f"; it has no {what} moved by a joint"
+        else:
+            message += f"; its {what} cannot be listed: {unreadable}"
+        super().__init__(message, field=field)
+        self.source = source
+        self.kind = kind
+        self.candidates = None if candidates is None else tuple(candidates)
+
+
 class RepresentationSingularity(QpikError, ArithmeticError):
     """An orientation representation is singular here (e.g. ZYZ Euler at sin(theta) = 0).
 

@@ -44,10 +44,7 @@ def _read_source(source: str | os.PathLike[str]) -> str:
 
 def _normalise_joints(urdf: str) -> str:
     """Bound continuous joints and give every ``<limit>`` the attributes urdfdom insists on."""
-    try:
-        root = ET.fromstring(urdf)
-    except ET.ParseError as exc:
-        raise ModelError(f"source: not valid URDF XML: {exc}", field="source") from exc
+    root = _parse(urdf)
     for limit in root.iter("limit"):
         for attribute in ("velocity", "effort"):
             if limit.get(attribute) is None:
@@ -163,8 +160,43 @@ def load_urdf(
     )
 
 
-def _urdf_name(urdf: str) -> str:
+def urdf_tip_candidates(source: str | os.PathLike[str]) -> list[str]:
+    """Return the URDF's leaf links that a joint moves, in file order: likely tip frames.
+
+    A leaf link is the child of no joint. One attached to the root by fixed
+    joints only (a UR arm's ``base``) never moves, so it ends no chain.
+
+    Raises:
+        ModelError: The URDF cannot be read or is not valid XML.
+    """
+    root = _parse(_read_source(source))
+    joints = {}  # child link -> (parent link, joint type)
+    for joint in root.findall("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is not None and child is not None:
+            joints[child.get("link", "")] = (parent.get("link", ""), joint.get("type", ""))
+    parents = {parent for parent, _ in joints.values()}
+    links = [link.get("name", "") for link in root.findall("link")]
+    return [link for link in links if link and link not in parents and _moved(link, joints)]
+
+
+def _moved(link: str, joints: Mapping[str, tuple[str, str]]) -> bool:
+    """Return whether a joint other than a fixed one lies between the root link and ``link``."""
+    seen = set()
+    while link in joints and link not in seen:  # a malformed URDF may loop
+        seen.add(link)
+        link, joint_type = joints[link]
+        if joint_type != "fixed":
+            return True
+    return False
+
+
+def _parse(urdf: str) -> ET.Element:
     try:
-        return ET.fromstring(urdf).get("name") or "robot"
+        return ET.fromstring(urdf)
     except ET.ParseError as exc:
         raise ModelError(f"source: not valid URDF XML: {exc}", field="source") from exc
+
+
+def _urdf_name(urdf: str) -> str:
+    return _parse(urdf).get("name") or "robot"

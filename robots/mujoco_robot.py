@@ -348,6 +348,37 @@ def load_mjcf(
     )
 
 
+def mjcf_tip_candidates(source: str | os.PathLike[str]) -> list[str]:
+    """Return the MJCF's sites and leaf bodies that a joint moves, in model order.
+
+    These are likely tip frames. The model is parsed, not compiled, so mesh
+    files need not exist. Unnamed sites and bodies cannot be addressed and are
+    left out.
+
+    Raises:
+        ModelError: MuJoCo cannot parse the model.
+    """
+    text = str(source)
+    try:
+        if text.lstrip().startswith("<"):
+            spec = mujoco.MjSpec.from_string(text)
+        else:
+            spec = mujoco.MjSpec.from_file(text)
+    except ValueError as exc:
+        raise ModelError(f"source: MuJoCo cannot parse the model: {exc}", field="source") from exc
+    candidates: list[str] = []
+    pending = [(body, False) for body in spec.worldbody.bodies]
+    while pending:
+        body, moved = pending.pop(0)
+        moved = moved or len(body.joints) > 0
+        if moved:
+            candidates += [site.name for site in body.sites if site.name]
+            if not body.bodies and body.name:
+                candidates.append(body.name)
+        pending[:0] = [(child, moved) for child in body.bodies]
+    return list(dict.fromkeys(candidates))
+
+
 def _model_name(model: mujoco.MjModel) -> str:
     raw = bytes(model.names)
     return raw[: raw.index(b"\0")].decode() or "mujoco"
