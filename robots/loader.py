@@ -6,6 +6,7 @@ How URDF details are handled (also in ``docs/robots.md``):
   mesh files are missing loads fine.
 * A ``continuous`` joint becomes a ``revolute`` joint with range [-pi, pi]
   (every orientation of it stays reachable, and ``q`` keeps one number per joint).
+  A ``revolute`` joint without ``lower``/``upper`` (read as 0, 0) is unlimited.
 * A joint whose URDF velocity limit is missing or zero gets ``inf``: no
   velocity limit is applied to it. (urdfdom rejects a ``<limit>`` without a
   ``velocity`` attribute; qpik fills in 0, meaning none, before parsing.)

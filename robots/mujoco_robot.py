@@ -21,7 +21,9 @@ What MJCF models do not say:
   (``-inf``/``inf``), and :meth:`Robot.random` samples it in [-pi, pi].
 
 Only hinge and slide joints are supported; free and ball joints raise
-:class:`~qpik.robots.errors.ModelError`.
+:class:`~qpik.robots.errors.ModelError`. MuJoCo compiles the model, which
+opens its mesh and texture files, so they must exist (``docs/robots.md``
+shows how to strip them).
 """
 
 from __future__ import annotations

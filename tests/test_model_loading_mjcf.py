@@ -8,6 +8,9 @@ Jacobian with the locked columns dropped, on seeded random configurations.
 
 from __future__ import annotations
 
+import textwrap
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -86,6 +89,28 @@ GRIPPER_ARM_MJCF = """<mujoco model="gripper_arm">
     <key name="home" qpos="0 0 0 0 -1.57 0.04 0.04"/>
   </keyframe>
 </mujoco>"""
+
+#: The same arm with asset files that do not exist: the camera mount's only
+#: geom (so its only mass) a textured mesh, and a visual mesh on the hand.
+MESHED_MJCF = (
+    GRIPPER_ARM_MJCF.replace(
+        "<worldbody>",
+        """<asset>
+    <mesh name="shell" file="absent/shell.stl"/>
+    <texture name="paint" type="2d" file="absent/paint.png"/>
+    <material name="painted" texture="paint"/>
+  </asset>
+  <worldbody>""",
+    )
+    .replace(
+        '<geom type="box" size="0.02 0.02 0.02"/>',
+        '<geom type="mesh" mesh="shell" material="painted"/>',
+    )
+    .replace(
+        '<geom type="box" size="0.02 0.1 0.03"/>',
+        '<geom type="box" size="0.02 0.1 0.03"/><geom name="hand_shell" type="mesh" mesh="shell"/>',
+    )
+)
 
 JOINTS = ("joint1", "pan", "joint2", "joint3", "joint4", "finger_joint1", "finger_joint2")
 ARM = ("joint1", "joint2", "joint3", "joint4")
@@ -281,3 +306,37 @@ def test_locked_joint_errors(mjcf_path):
     with pytest.raises(UnknownFrame, match="no frame 'table'") as frame:
         load_mjcf(mjcf_path, "hand", base_frame="table")
     assert frame.value.field == "base_frame"
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "robots.md"
+
+
+def documented_mesh_procedure() -> str:
+    """The Python block of docs/robots.md's "Meshes must exist." rule, as written there."""
+    text = DOCS.read_text(encoding="utf-8")
+    rule = text[text.index("**Meshes must exist.**") :]
+    start = rule.index("```python\n") + len("```python\n")
+    return textwrap.dedent(rule[start : rule.index("```", start)])
+
+
+def test_missing_mesh_files_fail_to_compile(tmp_path):
+    path = tmp_path / "panda.xml"
+    path.write_text(MESHED_MJCF)
+    with pytest.raises(ModelError, match="MuJoCo cannot compile the model: .*absent/shell.stl"):
+        load_mjcf(path, "hand")
+
+
+def test_the_documented_mesh_procedure_loads_the_kinematics(tmp_path, monkeypatch, rng):
+    (tmp_path / "panda.xml").write_text(MESHED_MJCF)
+    monkeypatch.chdir(tmp_path)  # the procedure names "panda.xml"
+    namespace: dict[str, object] = {}
+    exec(documented_mesh_procedure(), namespace)
+    robot = namespace["robot"]
+    assert isinstance(robot, MujocoRobot) and robot.joint_names == ARM
+    assert "hand_shell" not in robot.frames and "camera_mount" in robot.frames
+    meshless = load_mjcf(GRIPPER_ARM_MJCF, "hand")
+    for _ in range(10):
+        q = robot.random(rng)
+        for frame in ("hand", "camera", "camera_mount", "left_pad"):
+            np.testing.assert_allclose(robot.fk(q, frame), meshless.fk(q, frame), atol=1e-12)
+        np.testing.assert_allclose(robot.jacobian(q), meshless.jacobian(q), atol=1e-12)

@@ -18,7 +18,7 @@ from qpik.robots import (
     urdf_tip_candidates,
 )
 from qpik.robots.catalog import CATALOG, robots_folder
-from test_model_loading_mjcf import GRIPPER_ARM_MJCF
+from test_model_loading_mjcf import GRIPPER_ARM_MJCF, MESHED_MJCF
 
 #: Leaf links of the installed URDFs; UR's ``base`` hangs off ``base_link`` by
 #: a fixed joint, so it never moves and ends no chain.
@@ -30,11 +30,6 @@ URDF_TIPS = {
 #: In model order: each moved body's sites, then the body itself if a leaf.
 #: link0 carries no joint, so nothing on it moves.
 MJCF_TIPS = ["camera", "camera_mount", "attachment_site", "left_pad", "left_finger", "right_finger"]
-
-#: The same arm with a visual mesh whose file does not exist.
-MESHED_MJCF = GRIPPER_ARM_MJCF.replace(
-    "<worldbody>", '<asset><mesh name="shell" file="absent/shell.stl"/></asset>\n  <worldbody>'
-).replace('<site name="camera"', '<geom type="mesh" mesh="shell"/><site name="camera"')
 
 
 def urdf_path(name: str) -> str:
@@ -70,7 +65,7 @@ def test_mjcf_candidates_need_no_mesh_files(tmp_path):
     path.write_text(MESHED_MJCF)
     assert mjcf_tip_candidates(path) == MJCF_TIPS
     with pytest.raises(ModelError, match="absent/shell.stl"):
-        load_mjcf(path, "camera")  # compiling does need them
+        load_mjcf(path, "camera")  # compiling does open them
 
 
 def test_bad_sources_for_candidates(tmp_path):
