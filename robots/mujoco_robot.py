@@ -29,7 +29,8 @@ shows how to strip them).
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 import mink
 import mujoco
@@ -42,6 +43,9 @@ from .robot import Robot
 from .spatial import rotation_6d, shift_reference_point
 
 _SITE, _BODY, _GEOM = 0, 1, 2
+
+#: What MuJoCo reads an MJCF source into (an ``MjModel`` or an ``MjSpec``).
+_Read = TypeVar("_Read")
 
 
 class MujocoRobot(Robot):
@@ -332,14 +336,9 @@ def load_mjcf(
         InvalidInput: ``locked_joints`` or ``velocity_limits`` names a joint
             the model does not have (or, for ``locked_joints``, one on the chain).
     """
-    text = str(source)
-    try:
-        if text.lstrip().startswith("<"):
-            model = mujoco.MjModel.from_xml_string(text)
-        else:
-            model = mujoco.MjModel.from_xml_path(text)
-    except ValueError as exc:
-        raise ModelError(f"source: MuJoCo cannot compile the model: {exc}", field="source") from exc
+    model = _read_mjcf(
+        source, mujoco.MjModel.from_xml_string, mujoco.MjModel.from_xml_path, "compile"
+    )
     return MujocoRobot(
         model,
         name=name or _model_name(model),
@@ -360,14 +359,7 @@ def mjcf_tip_candidates(source: str | os.PathLike[str]) -> list[str]:
     Raises:
         ModelError: MuJoCo cannot parse the model.
     """
-    text = str(source)
-    try:
-        if text.lstrip().startswith("<"):
-            spec = mujoco.MjSpec.from_string(text)
-        else:
-            spec = mujoco.MjSpec.from_file(text)
-    except ValueError as exc:
-        raise ModelError(f"source: MuJoCo cannot parse the model: {exc}", field="source") from exc
+    spec = _read_mjcf(source, mujoco.MjSpec.from_string, mujoco.MjSpec.from_file, "parse")
     candidates: list[str] = []
     pending = [(body, False) for body in spec.worldbody.bodies]
     while pending:
@@ -379,6 +371,28 @@ def mjcf_tip_candidates(source: str | os.PathLike[str]) -> list[str]:
                 candidates.append(body.name)
         pending[:0] = [(child, moved) for child in body.bodies]
     return list(dict.fromkeys(candidates))
+
+
+def _read_mjcf(
+    source: str | os.PathLike[str],
+    from_text: Callable[[str], _Read],
+    from_path: Callable[[str], _Read],
+    action: str,
+) -> _Read:
+    """Return what MuJoCo reads from an MJCF source; its refusal as a :class:`ModelError`.
+
+    Args:
+        source: Path to an ``.xml`` file, or the MJCF text itself.
+        from_text: MuJoCo's reader of MJCF text.
+        from_path: MuJoCo's reader of an MJCF file.
+        action: What the reader does, for the message (``"compile"``, ``"parse"``).
+    """
+    text = str(source)
+    try:
+        return from_text(text) if text.lstrip().startswith("<") else from_path(text)
+    except ValueError as exc:
+        message = f"source: MuJoCo cannot {action} the model: {exc}"
+        raise ModelError(message, field="source") from exc
 
 
 def _model_name(model: mujoco.MjModel) -> str:
