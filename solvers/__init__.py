@@ -13,11 +13,26 @@ from .damping import ConstantDamping, Damping, ErrorAdaptiveDamping, SingularVal
 from .diff_ik import DiffIK
 from .errors import DeadlineExceeded, NoSolution, UnknownSolver
 from .iterative_ik import IKResult, iterative_ik
-from .limits import AccelerationLimit, ConfigurationLimit, Constraint, Limit, VelocityLimit
+from .limits import (
+    AccelerationLimit,
+    BoxLimit,
+    ConfigurationLimit,
+    Constraint,
+    Limit,
+    RowLimit,
+    VelocityLimit,
+)
 from .pose_error import pose_error
 from .position_ik import IKSolution, solve_ik
 from .problem import ActiveLimit, Problem, RelaxedLimit
-from .step_result import LevelReport, SingularityReport, StepResult, TaskReport
+from .step_result import (
+    ActiveRows,
+    InequalityRows,
+    LevelReport,
+    SingularityReport,
+    StepResult,
+    TaskReport,
+)
 from .tasks import (
     FrameTask,
     JointLimitTask,
@@ -30,7 +45,9 @@ from .tasks import (
 __all__ = [
     "AccelerationLimit",
     "ActiveLimit",
+    "ActiveRows",
     "AdaptiveDamping",
+    "BoxLimit",
     "ClosedFormResult",
     "Comparison",
     "ConfigurationLimit",
@@ -43,6 +60,7 @@ __all__ = [
     "FrameTask",
     "IKResult",
     "IKSolution",
+    "InequalityRows",
     "JointLimitTask",
     "LevelReport",
     "Limit",
@@ -55,6 +73,7 @@ __all__ = [
     "PseudoInverseAnswer",
     "RelativeFrameTask",
     "RelaxedLimit",
+    "RowLimit",
     "SingularValueDamping",
     "SingularValueFilter",
     "SingularityReport",

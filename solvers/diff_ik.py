@@ -6,10 +6,11 @@ One step at configuration ``q`` over ``dt`` solves for the joint displacement
 .. math::
    \min_{dq} \; \sum_k \tfrac12 \| W_k (J_k\,dq - \alpha_k e_k) \|^2 + \tfrac12 \lambda \|dq\|^2
    \quad \text{s.t.} \quad \mathrm{lower}(q, dt) \le dq \le \mathrm{upper}(q, dt),
+   \quad G(q, dt)\, dq \le h(q, dt),
 
 with the tasks' errors and Jacobians (:mod:`qpik.solvers.tasks`), the damping
-``lambda`` (:mod:`qpik.solvers.damping`), the limits as bounds
-(:mod:`qpik.solvers.limits`), weighted or strict priorities
+``lambda`` (:mod:`qpik.solvers.damping`), the box limits as bounds and the row
+limits as rows ``G dq <= h`` (:mod:`qpik.solvers.limits`), weighted or strict priorities
 (:mod:`qpik.solvers.priorities`) and a QP backend
 (:mod:`qpik.solvers.backends`). See ``docs/formulation.md``.
 """
@@ -32,10 +33,17 @@ from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
 from .errors import NoSolution
 from .kinematics import Kinematics
-from .limits import Bounds, ConfigurationLimit, Limit, VelocityLimit
+from .limits import (
+    Bounds,
+    BoxLimit,
+    ConfigurationLimit,
+    Limit,
+    RowLimit,
+    VelocityLimit,
+)
 from .priorities import Level, solve_strict
 from .problem import BoxBounds, Problem, RelaxedLimit
-from .step_result import EvaluatedTask, LevelSolve, Mode, StepResult
+from .step_result import EvaluatedTask, InequalityRows, LevelSolve, Mode, StepResult
 from .step_workspace import Layout, StepWorkspace
 from .tasks import Task
 
@@ -65,8 +73,8 @@ class DiffIK:
     """Differential IK for one robot, with warm QP workspaces kept between steps.
 
     Owns, explicitly: the backend (and through it the solvers' workspaces and
-    warm starts) and one preallocated joint-space :class:`Problem` whose ``H``
-    and ``c`` every step overwrites. Not thread-safe: one ``DiffIK`` per thread,
+    warm starts) and one preallocated joint-space :class:`Problem` whose ``H``,
+    ``c``, bounds and rows every step overwrites. Not thread-safe: one ``DiffIK`` per thread,
     like the robot it drives.
 
     Args:
@@ -76,6 +84,7 @@ class DiffIK:
             passes every backend test.
         limits: Limits applied at every step (default: the robot's
             :class:`ConfigurationLimit` and :class:`VelocityLimit`); ``[]`` for none.
+            Box limits become bounds, row limits rows (:mod:`qpik.solvers.limits`).
         damping: A float ``lambda >= 0`` (constant), or a rule from
             :mod:`qpik.solvers.damping` (default ``1e-6``).
         mode: ``"weighted"`` (one QP, costs decide) or ``"strict"`` (a cascade).
@@ -104,10 +113,8 @@ class DiffIK:
         self.backend = make_backend(solver, **(solver_options or {}))
         self.solver = self.backend.name
         if limits is None:
-            self.limits: tuple[Limit, ...] = (ConfigurationLimit(robot), VelocityLimit(robot))
-        else:
-            self.limits = self._check_limits(limits)
-        self._names = tuple(limit.name for limit in self.limits)
+            limits = (ConfigurationLimit(robot), VelocityLimit(robot))
+        self.limits = limits  # the setter checks them and splits boxes from rows
         self.damping = damping  # the setter checks and converts
         self.mode = _check_mode(mode)
         self.compare = bool(compare)
@@ -126,6 +133,17 @@ class DiffIK:
             f"DiffIK(robot={self.robot.name!r}, solver={self.solver!r}, mode={self.mode!r}, "
             f"limits={[limit.name for limit in self.limits]}, damping={self.damping!r})"
         )
+
+    @property
+    def limits(self) -> tuple[Limit, ...]:
+        """The limits of every step (a list may be assigned: it is checked)."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, value: Sequence[Limit]) -> None:
+        self._split = self._check_limits(value)  # box limits, and row limits with their index
+        self._limits = tuple(value)
+        self._names = tuple(limit.name for limit in self._split[0])
 
     @property
     def damping(self) -> Damping:
@@ -167,25 +185,30 @@ class DiffIK:
 
         Raises:
             InvalidInput: Malformed input (the field is named, e.g. ``tasks[1].target``).
-            UnknownFrame: A task names a frame the robot lacks.
-            NoSolution: The backend failed; a copy of the problem and its status are attached.
+            UnknownFrame: A task or a limit names a frame the robot lacks.
+            NoSolution: The backend failed, or the rows contradict each other or
+                the bounds; a copy of the problem and its status are attached.
         """
         start = time.perf_counter_ns()
-        q, dt, evaluated, layout, damping, outside = self._prepare(
+        q, dt, evaluated, layout, damping, outside, inequalities = self._prepare(
             q, tasks, dt, limits, velocity_previous
         )
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
         problem = workspace.problem
         if chosen_mode == "weighted" or len(layout.levels) == 1:
-            # One QP of every task: the lean path (bounds only, no intermediate objects).
+            # One QP of every task: without rows, the lean path (no intermediate objects).
             workspace.fill(layout.A, layout.b, damping)
             backend = self.backend
             solve_start = time.perf_counter_ns()
             assert problem.lower is not None and problem.upper is not None  # set by _bounds
-            dq, solver_status, iterations = backend.solve_box(
-                problem.H, problem.c, problem.lower, problem.upper
-            )
+            if inequalities is None:
+                dq, solver_status, iterations = backend.solve_box(
+                    problem.H, problem.c, problem.lower, problem.upper
+                )
+            else:
+                solved = backend.solve(problem)
+                dq, solver_status, iterations = solved.x, solved.status, solved.iterations
             solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
             if dq is None:
                 raise NoSolution(
@@ -231,6 +254,7 @@ class DiffIK:
             self.backend.tolerance,  # tolerance
             evaluated,  # evaluated
             level_solves,  # level_solves
+            inequalities,  # inequalities
         )
         if relaxed or outside:
             logger.info(
@@ -261,9 +285,10 @@ class DiffIK:
         """Return the weighted QP of a step (a copy that owns its arrays), without solving it.
 
         Every task is included, weighted by its cost (in strict mode, ``step``
-        solves this problem with only the priority-0 tasks first).
+        solves this problem with only the priority-0 tasks first); the row
+        limits' rows are ``G, h`` (None when none gave rows).
         """
-        _, _, _, layout, damping, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
+        _, _, _, layout, damping, _, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
         return self._workspace.fill(layout.A, layout.b, damping).copy()
 
     def reset(self) -> None:
@@ -279,19 +304,28 @@ class DiffIK:
         dt: Any,
         limits: Sequence[Limit] | None,
         velocity_previous: Any,
-    ) -> tuple[np.ndarray, float, tuple[EvaluatedTask, ...], Layout, float, tuple[str, ...]]:
+    ) -> tuple[
+        np.ndarray,
+        float,
+        tuple[EvaluatedTask, ...],
+        Layout,
+        float,
+        tuple[str, ...],
+        InequalityRows | None,
+    ]:
         """Check the input, evaluate and stack every task, merge the limits, choose the damping.
 
-        Returns ``(q, dt, evaluated, layout, damping, outside)``: the stacked
-        residual is in ``layout`` (the workspace's buffers) and the bounds in the
-        workspace problem.
+        Returns ``(q, dt, evaluated, layout, damping, outside, inequalities)``:
+        the stacked residual is in ``layout`` (the workspace's buffers), the
+        bounds and rows in the workspace problem, and ``inequalities`` names
+        the rows (None when there are none).
         """
         robot = self.robot
         q, outside = self._check_configuration(q)
         if type(dt) is not float or not 0.0 < dt < math.inf:
             dt = as_dt(dt)
         tasks = self._check_tasks(tasks)
-        chosen_limits = self.limits if limits is None else self._check_limits(limits)
+        box_limits, row_limits = self._split if limits is None else self._check_limits(limits)
         v_prev = (
             None
             if velocity_previous is None
@@ -301,7 +335,13 @@ class DiffIK:
         dof = self._dof
         evaluated, rows = _evaluate_all(tasks, kinematics, dof)
         layout = self._workspace.stack(evaluated, rows, tuple([task.priority for task in tasks]))
-        self._bounds(self._workspace.problem, q, dt, v_prev, chosen_limits)
+        problem = self._workspace.problem
+        self._bounds(problem, q, dt, v_prev, box_limits)
+        inequalities = self._rows(kinematics, dt, v_prev, row_limits) if row_limits else None
+        if inequalities is not None:
+            problem.G, problem.h = inequalities.G, inequalities.h
+        elif problem.G is not None:  # the reused problem must not keep an earlier step's rows
+            problem.G = problem.h = None
         damping = self._constant_damping
         if damping is None:
             _, A_0, b_0, _ = layout.levels[0]
@@ -313,6 +353,7 @@ class DiffIK:
             layout,
             damping if damping > MIN_DAMPING else MIN_DAMPING,
             outside,
+            inequalities,
         )
 
     def _check_tasks(self, tasks: Any) -> Sequence[Task]:
@@ -329,17 +370,70 @@ class DiffIK:
         self._checked_tasks = tuple(checked)
         return checked
 
-    def _check_limits(self, limits: Any) -> tuple[Limit, ...]:
+    def _check_limits(
+        self, limits: Any
+    ) -> tuple[tuple[BoxLimit, ...], tuple[tuple[int, RowLimit], ...]]:
+        """Return the box limits and the row limits (each with its index in ``limits``)."""
         if isinstance(limits, Limit) or not isinstance(limits, Sequence):
             raise InvalidInput("limits", "a list of Limit objects", type(limits).__name__)
+        boxes: list[BoxLimit] = []
+        rows: list[tuple[int, RowLimit]] = []
         for index, limit in enumerate(limits):
-            if not isinstance(limit, Limit):
-                raise InvalidInput(f"limits[{index}]", "a Limit", type(limit).__name__)
+            if isinstance(limit, BoxLimit):
+                boxes.append(limit)
+            elif isinstance(limit, RowLimit):
+                rows.append((index, limit))
+            else:
+                raise InvalidInput(
+                    f"limits[{index}]", "a BoxLimit or a RowLimit", type(limit).__name__
+                )
             if limit.dof != self.robot.dof:
                 raise InvalidInput(
                     f"limits[{index}]", f"a limit for {self.robot.dof} joints", f"{limit.dof}"
                 )
-        return tuple(limits)
+        return tuple(boxes), tuple(rows)
+
+    def _rows(
+        self,
+        kinematics: Kinematics,
+        dt: float,
+        velocity_previous: np.ndarray | None,
+        limits: tuple[tuple[int, RowLimit], ...],
+    ) -> InequalityRows | None:
+        """Return the row limits' rows stacked, each block named after its limit.
+
+        None when every row limit is inactive this step.
+
+        Raises:
+            InvalidInput: A limit's rows are malformed (named ``limits[i]``).
+            UnknownFrame: A limit names a frame the robot lacks.
+        """
+        n = self._dof
+        Gs: list[np.ndarray] = []
+        hs: list[np.ndarray] = []
+        names: list[str] = []
+        stops: list[int] = []
+        for index, limit in limits:
+            try:
+                G, h = limit.compute_constraint(kinematics, dt, velocity_previous)
+            except UnknownFrame as exc:
+                raise UnknownFrame(
+                    exc.name, exc.robot, field=f"limits[{index}].{exc.field}"
+                ) from exc
+            if G is None or G.shape[0] == 0:  # inactive: no rows this step
+                continue
+            if G.ndim != 2 or G.shape[1] != n or h is None or h.shape != (G.shape[0],):
+                got = f"{G.shape} and {None if h is None else h.shape}"
+                raise InvalidInput(f"limits[{index}]", f"rows G (m, {n}) and h (m,)", got)
+            Gs.append(G)
+            hs.append(h)
+            names.append(limit.name)
+            stops.append(G.shape[0] + (stops[-1] if stops else 0))
+        if not Gs:
+            return None
+        if len(Gs) == 1:
+            return InequalityRows(Gs[0], hs[0], tuple(names), tuple(stops))
+        return InequalityRows(np.vstack(Gs), np.concatenate(hs), tuple(names), tuple(stops))
 
     def _bounds(
         self,
@@ -347,14 +441,14 @@ class DiffIK:
         q: np.ndarray,
         dt: float,
         velocity_previous: np.ndarray | None,
-        limits: tuple[Limit, ...],
+        limits: tuple[BoxLimit, ...],
     ) -> None:
-        """Intersect the limits' boxes into ``problem``; relax contradictions.
+        """Intersect the box limits' boxes into ``problem``; relax contradictions.
 
         ``lower = max_k lower_k``, ``upper = min_k upper_k``; ``problem.box``
         keeps each limit's own box so that an active bound can be named later.
         """
-        names = self._names if limits is self.limits else tuple(limit.name for limit in limits)
+        names = self._names if limits is self._split[0] else tuple(limit.name for limit in limits)
         if not limits:
             n = self.robot.dof
             lower, upper = np.full(n, -np.inf), np.full(n, np.inf)
@@ -377,7 +471,7 @@ class DiffIK:
         self,
         joints: np.ndarray,
         boxes: tuple[Bounds, ...],
-        limits: tuple[Limit, ...],
+        limits: tuple[BoxLimit, ...],
         lower: np.ndarray,
         upper: np.ndarray,
     ) -> tuple[RelaxedLimit, ...]:

@@ -1,13 +1,14 @@
 r"""Priorities between tasks: one weighted QP, or a strict cascade of QPs.
 
 Both take the tasks' residuals ``1/2 ||A_k dq - b_k||^2`` (see
-:class:`~qpik.solvers.tasks.Task`), the damping ``lambda`` and the joint-space
-bounds ``lower <= dq <= upper`` of the limits.
+:class:`~qpik.solvers.tasks.Task`), the damping ``lambda``, the joint-space
+bounds ``lower <= dq <= upper`` of the box limits and the rows ``G dq <= h``
+of the row limits.
 
 **Weighted** (what mink and pink do): every task in one QP, the costs deciding,
 
 .. math:: \min_{dq} \tfrac12 \textstyle\sum_k \|A_k dq - b_k\|^2 + \tfrac12 \lambda \|dq\|^2
-   \quad \text{s.t.} \quad \mathrm{lower} \le dq \le \mathrm{upper}.
+   \quad \text{s.t.} \quad \mathrm{lower} \le dq \le \mathrm{upper}, \quad G\,dq \le h.
 
 **Strict**: one QP per priority level ``p = 0, 1, ...`` (the stacked tasks of
 that level as ``(A_p, b_p)``). Level ``p`` minimises its own residual and the
@@ -21,15 +22,21 @@ cascade writes ``dq = dq_{p-1} + Z_p z`` with ``Z_p`` an orthonormal basis of
 
 .. math:: \min_z \tfrac12 \|A_p (dq_{p-1} + Z_p z) - b_p\|^2
    + \tfrac12 \lambda \|dq_{p-1} + Z_p z\|^2
-   \quad \text{s.t.} \quad \mathrm{lower} - dq_{p-1} \le Z_p z \le \mathrm{upper} - dq_{p-1}.
+   \quad \text{s.t.} \quad \mathrm{lower} - dq_{p-1} \le Z_p z \le \mathrm{upper} - dq_{p-1},
+   \quad G Z_p z \le h - G\,dq_{p-1}.
+
+Every limit is carried to every level as rows on ``z`` (the bounds become
+``[Z_p; -Z_p]``, finite sides only), each right-hand side clipped at 0 so that
+``z = 0``, the higher levels' answer, stays feasible when a solver left
+``dq_{p-1}`` a hair outside.
 
 Without active limits ``dq_{p-1}`` lies in the row space of the higher levels
 (``Z_p^T dq_{p-1} = 0``), so the damping splits, ``z`` is the damped
 least-squares answer of ``A_p Z_p z = b_p - A_p dq_{p-1}``, and the cascade is
 exactly the recursive null-space projection (Siciliano & Slotine 1991) with
 ``closed_form`` damping ``sqrt(lambda)``. With active limits it is its
-limit-respecting analogue; ``z = 0`` is always feasible, so no level can make
-the problem infeasible.
+limit-respecting analogue; ``z = 0`` is always feasible, so no level below
+the top can make the problem infeasible.
 """
 
 from __future__ import annotations
@@ -139,7 +146,7 @@ def solve_strict(
         H = AZ.T @ AZ
         H.ravel()[:: r + 1] += damping
         c = AZ.T @ (level.A @ dq - level.b) + damping * (Z.T @ dq)
-        G, h = _shifted_rows(Z, dq, problem.lower, problem.upper)
+        G, h = _shifted_rows(Z, dq, problem)
         result = _solve(backend, Problem(H, c, G, h), f"strict QP of priority {level.priority}")
         dq = dq + Z @ result.x
         status = result.status
@@ -181,24 +188,26 @@ def _null_space(AZ: np.ndarray, Z: np.ndarray | None, A: np.ndarray) -> np.ndarr
 
 
 def _shifted_rows(
-    Z: np.ndarray, dq: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None
+    Z: np.ndarray, dq: np.ndarray, problem: Problem
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Return ``G z <= h`` for ``lower <= dq + Z z <= upper``, finite rows only.
+    """Return ``G_z z <= h_z`` for the limits of ``problem`` on ``dq + Z z``.
 
+    ``lower <= dq + Z z <= upper`` (finite sides only) and ``G (dq + Z z) <= h``.
     The right-hand sides are clipped at 0 so that ``z = 0`` (the higher levels'
-    answer) stays feasible when the solver left ``dq`` a hair outside a bound.
+    answer) stays feasible when the solver left ``dq`` a hair outside a limit.
     """
-    if lower is None or upper is None:
-        return None, None
-    has_upper = np.isfinite(upper)
-    has_lower = np.isfinite(lower)
-    G = np.vstack([Z[has_upper], -Z[has_lower]])
+    blocks: list[np.ndarray] = []
+    sides: list[np.ndarray] = []
+    lower, upper = problem.lower, problem.upper
+    if lower is not None and upper is not None:
+        has_upper = np.isfinite(upper)
+        has_lower = np.isfinite(lower)
+        blocks += [Z[has_upper], -Z[has_lower]]
+        sides += [upper[has_upper] - dq[has_upper], dq[has_lower] - lower[has_lower]]
+    if problem.G is not None and problem.h is not None:
+        blocks.append(problem.G @ Z)
+        sides.append(problem.h - problem.G @ dq)
+    G = np.vstack(blocks) if blocks else np.zeros((0, Z.shape[1]))
     if G.shape[0] == 0:
         return None, None
-    h = np.concatenate(
-        [
-            np.maximum(upper[has_upper] - dq[has_upper], 0.0),
-            np.maximum(dq[has_lower] - lower[has_lower], 0.0),
-        ]
-    )
-    return G, h
+    return G, np.maximum(np.concatenate(sides), 0.0)

@@ -77,6 +77,52 @@ class LevelReport:
     solve_time_us: float
 
 
+class ActiveRows(NamedTuple):
+    """The rows of one row limit that the answer touches.
+
+    Attributes:
+        limit: The row limit's name (e.g. ``"frame_velocity"``).
+        rows: Indices of the touching rows among that limit's own rows.
+    """
+
+    limit: str
+    rows: tuple[int, ...]
+
+
+class InequalityRows(NamedTuple):
+    """The general inequalities ``G dq <= h`` of a step and the limit of each block of rows.
+
+    Attributes:
+        G: The stacked rows (m, n).
+        h: Their right-hand sides (m,).
+        limit_names: Per row limit that gave rows, its name.
+        stops: Per such limit, the end of its block in ``G`` (its rows are
+            ``G[stops[k-1]:stops[k]]``, from 0).
+    """
+
+    G: np.ndarray
+    h: np.ndarray
+    limit_names: tuple[str, ...]
+    stops: tuple[int, ...]
+
+    def active(self, x: np.ndarray, tolerance: float) -> tuple[ActiveRows, ...]:
+        """Return, per limit with any, the rows ``x`` (n,) touches to ``tolerance``.
+
+        A row touches when ``x`` lies within ``tolerance`` [units of x] of its
+        plane: ``h_i - g_i^T x <= tolerance ||g_i||`` (a zero row only if ``h_i <= 0``).
+        """
+        slack = self.h - self.G @ x
+        touching = slack <= tolerance * np.linalg.norm(self.G, axis=1)
+        active = []
+        start = 0
+        for name, stop in zip(self.limit_names, self.stops, strict=True):
+            rows = np.flatnonzero(touching[start:stop])
+            if rows.size:
+                active.append(ActiveRows(name, tuple(rows.tolist())))
+            start = stop
+        return tuple(active)
+
+
 class EvaluatedTask(NamedTuple):
     """A task's error and Jacobian at the step's configuration (kept for the reports)."""
 
@@ -140,10 +186,12 @@ class StepResult:
         comparison: The pseudo-inverse answer to the same tasks, when asked for.
         box: The joint-space bounds of the step and their sources.
         tolerance: Distance to a bound under which it counts as active [rad or m].
+        inequalities: The step's general rows ``G dq <= h`` and their limits
+            (None when no row limit gave rows).
 
     The diagnostics below are computed on first access, so a control loop that
-    reads only ``velocity`` does not pay for them: ``active_limits``, ``tasks``,
-    ``singularity``, ``levels``.
+    reads only ``velocity`` does not pay for them: ``active_limits``,
+    ``active_rows``, ``tasks``, ``singularity``, ``levels``.
     """
 
     velocity: np.ndarray
@@ -165,12 +213,19 @@ class StepResult:
     tolerance: float = field(repr=False)
     evaluated: tuple[EvaluatedTask, ...] = field(default=(), repr=False)
     level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
+    inequalities: InequalityRows | None = field(default=None, repr=False)
     comparison: Comparison | None = None
 
     @lazy_property
     def active_limits(self) -> tuple[ActiveLimit, ...]:
         """The bounds the answer touches, each named after its limit."""
         return self.box.active(self.dq, self.tolerance)
+
+    @lazy_property
+    def active_rows(self) -> tuple[ActiveRows, ...]:
+        """Per row limit, the rows ``G dq <= h`` the answer touches (see ``InequalityRows``)."""
+        rows = self.inequalities
+        return () if rows is None else rows.active(self.dq, self.tolerance)
 
     @lazy_property
     def tasks(self) -> tuple[TaskReport, ...]:

@@ -1,15 +1,17 @@
-"""Limits on the joint displacement of one step: position, velocity, acceleration."""
+"""Limits on the joint displacement of one step: box bounds and general rows."""
 
 from .acceleration_limit import AccelerationLimit
 from .configuration_limit import ConfigurationLimit
-from .limit import Bounds, Constraint, Limit
+from .limit import Bounds, BoxLimit, Constraint, Limit, RowLimit
 from .velocity_limit import VelocityLimit
 
 __all__ = [
     "AccelerationLimit",
     "Bounds",
+    "BoxLimit",
     "ConfigurationLimit",
     "Constraint",
     "Limit",
+    "RowLimit",
     "VelocityLimit",
 ]

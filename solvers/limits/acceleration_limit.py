@@ -8,10 +8,10 @@ import numpy as np
 from qpik.robots import Robot
 
 from ..checks import as_positive_vector
-from .limit import Bounds, Limit
+from .limit import Bounds, BoxLimit
 
 
-class AccelerationLimit(Limit):
+class AccelerationLimit(BoxLimit):
     """``|dq / dt - v_prev| <= a_max dt``: the velocity changes by at most ``a_max dt``.
 
     Implements ``(v_prev - a_max dt) dt <= dq <= (v_prev + a_max dt) dt``, with

@@ -7,10 +7,10 @@ from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 
 from ..checks import as_scalar
-from .limit import Bounds, Limit
+from .limit import Bounds, BoxLimit
 
 
-class ConfigurationLimit(Limit):
+class ConfigurationLimit(BoxLimit):
     """``q_min <= q + dq <= q_max``, approached at a rate set by ``gain``.
 
     Implements ``gain (q_min + margin - q) <= dq <= gain (q_max - margin - q)``:

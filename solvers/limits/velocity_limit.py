@@ -8,10 +8,10 @@ import numpy as np
 from qpik.robots import Robot
 
 from ..checks import as_positive_vector
-from .limit import Bounds, Limit
+from .limit import Bounds, BoxLimit
 
 
-class VelocityLimit(Limit):
+class VelocityLimit(BoxLimit):
     """``|dq| <= v_max dt``: no joint faster than its velocity limit.
 
     Args:
