@@ -2,6 +2,7 @@
 
 from .acceleration_limit import AccelerationLimit
 from .configuration_limit import ConfigurationLimit
+from .frame_velocity_limit import FrameVelocityLimit
 from .limit import Bounds, BoxLimit, Constraint, Limit, RowLimit
 from .velocity_limit import VelocityLimit
 
@@ -11,6 +12,7 @@ __all__ = [
     "BoxLimit",
     "ConfigurationLimit",
     "Constraint",
+    "FrameVelocityLimit",
     "Limit",
     "RowLimit",
     "VelocityLimit",
