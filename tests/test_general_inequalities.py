@@ -18,11 +18,13 @@ import scipy.optimize
 from qpik.robots import InvalidInput, Robot, UnknownFrame
 from qpik.solvers import (
     ActiveRows,
+    BoxLimit,
     ConfigurationLimit,
     Constraint,
     DiffIK,
     FrameTask,
     FrameVelocityLimit,
+    Limit,
     NoSolution,
     PostureTask,
     Problem,
@@ -485,3 +487,14 @@ def test_malformed_rows_and_missing_frames_are_named_after_the_limit(panda):
     with pytest.raises(UnknownFrame) as elsewhere:
         DiffIK(panda, limits=[Elsewhere(panda)]).step(panda.middle(), [task], DT)
     assert elsewhere.value.field == "limits[0].frame"
+
+
+def test_a_limit_that_gives_neither_form_is_refused(panda):
+    class Neither(Limit):
+        name = "neither"
+
+    with pytest.raises(InvalidInput) as info:
+        DiffIK(panda, limits=[VelocityLimit(panda), Neither(panda.dof)])
+    assert info.value.field == "limits[1]" and "BoxLimit or a RowLimit" in str(info.value)
+    assert isinstance(VelocityLimit(panda), BoxLimit)
+    assert isinstance(FrameVelocityLimit(panda, max_linear_speed=1.0), RowLimit)
