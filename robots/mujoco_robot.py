@@ -138,6 +138,9 @@ class MujocoRobot(Robot):
 
     def _update(self, q: np.ndarray) -> None:
         """Run MuJoCo's kinematics on the full ``qpos``: ``q`` on the chain, locked values off."""
+        if not self.locked_joints:  # q is the whole qpos: saves a copy into it (0.3 us)
+            self.configuration.update(q)
+            return
         self._qpos[self._chain] = q
         self.configuration.update(self._qpos)
 
@@ -191,12 +194,10 @@ class MujocoRobot(Robot):
         data = self.configuration.data
         jac = (mujoco.mj_jacSite, mujoco.mj_jacBody, mujoco.mj_jacGeom)[kind]
         jac(self.mj_model, data, self._jacp, self._jacr, index)
-        J = np.vstack(
-            [
-                self._rotation_base_world @ self._jacp[:, self._chain],
-                self._rotation_base_world @ self._jacr[:, self._chain],
-            ]
-        )
+        jacp, jacr = self._jacp, self._jacr
+        if self.locked_joints:  # else J has every column already: saves two slices (0.5 us)
+            jacp, jacr = jacp[:, self._chain], jacr[:, self._chain]
+        J = np.vstack([self._rotation_base_world @ jacp, self._rotation_base_world @ jacr])
         pose = self._to_base(self._pose_world(frame_id))
         if reference == pin.ReferenceFrame.LOCAL:
             J = rotation_6d(pose[:3, :3].T) @ J

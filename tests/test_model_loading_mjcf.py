@@ -258,6 +258,48 @@ def test_jacobian_is_the_full_models_without_locked_columns(case, mjcf_path, rng
         np.testing.assert_allclose(robot.jacobian(q, "left_pad"), J_world, atol=1e-12)
 
 
+TWO_LINK_MJCF = """<mujoco model="two_link">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="upper" pos="0 0 0.2" euler="0.3 0 0">{side}
+      <joint name="shoulder" axis="0 0 1" range="-2 2"/>
+      <geom type="sphere" size="0.05"/>
+      <body name="lower" pos="0.4 0 0">
+        <joint name="elbow" axis="0 1 0" range="-2 2"/>
+        <geom type="sphere" size="0.05"/>
+        <site name="tip" pos="0.3 0.05 0" euler="0 0.2 0.1"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+#: A side body listed first: its joint gets id 0, and the chain is ids 1, 2.
+SIDE_BODY = """
+      <body name="side" pos="0 0.1 0"><joint name="side" axis="1 0 0"/>
+        <geom type="sphere" size="0.02"/></body>"""
+
+
+def test_without_locked_joints_the_same_kinematics(rng):
+    """A model with nothing to lock takes no copy or slice: the same numbers as with one locked."""
+    plain = load_mjcf(TWO_LINK_MJCF.format(side=""), "tip")
+    sided = load_mjcf(TWO_LINK_MJCF.format(side=SIDE_BODY), "tip", locked_joints={"side": 0.7})
+    assert plain.locked_joints == {} and sided.locked_joints == {"side": 0.7}
+    assert plain.joint_names == sided.joint_names == ("shoulder", "elbow")
+    for _ in range(20):
+        q = plain.random(rng)
+        for frame in ("tip", "lower", "upper"):
+            np.testing.assert_allclose(plain.fk(q, frame), sided.fk(q, frame), atol=1e-15)
+            np.testing.assert_array_equal(
+                plain.carriers(plain.frame_id(frame)), sided.carriers(sided.frame_id(frame))
+            )
+            for reference in REFERENCES:
+                J = plain.jacobian(q, frame, reference)
+                np.testing.assert_allclose(J, sided.jacobian(q, frame, reference), atol=1e-15)
+                np.testing.assert_allclose(
+                    plain.geometric_jacobian(q, frame, reference), J, atol=1e-12
+                )
+
+
 def test_copies_keep_the_locked_values(mjcf_path, rng):
     robot = load_mjcf(mjcf_path, "left_pad", locked_joints={"finger_joint2": 0.03, "pan": 0.7})
     other = robot.copy()
