@@ -98,6 +98,7 @@ class MujocoRobot(Robot):
         self._qpos = _locked_qpos(model_joints, lower, upper, chain, locked_joints)
         off_chain = np.setdiff1d(np.arange(mj_model.njnt), chain)
         self.locked_joints = {model_joints[j]: float(self._qpos[j]) for j in off_chain}
+        self._locks = off_chain.size > 0
         # A contiguous chain (the usual case) is a slice: q and the Jacobian
         # columns are views, not fancy-indexed copies, on the solvers' hot path.
         self._chain = _as_slice(chain)
@@ -138,7 +139,7 @@ class MujocoRobot(Robot):
 
     def _update(self, q: np.ndarray) -> None:
         """Run MuJoCo's kinematics on the full ``qpos``: ``q`` on the chain, locked values off."""
-        if not self.locked_joints:  # q is the whole qpos: saves a copy into it (0.3 us)
+        if not self._locks:  # q is the whole qpos: saves a copy into it (0.3 us)
             self.configuration.update(q)
             return
         self._qpos[self._chain] = q
@@ -195,7 +196,7 @@ class MujocoRobot(Robot):
         jac = (mujoco.mj_jacSite, mujoco.mj_jacBody, mujoco.mj_jacGeom)[kind]
         jac(self.mj_model, data, self._jacp, self._jacr, index)
         jacp, jacr = self._jacp, self._jacr
-        if self.locked_joints:  # else J has every column already: saves two slices (0.5 us)
+        if self._locks:  # else J has every column already: saves two slices (0.5 us)
             jacp, jacr = jacp[:, self._chain], jacr[:, self._chain]
         J = np.vstack([self._rotation_base_world @ jacp, self._rotation_base_world @ jacr])
         pose = self._to_base(self._pose_world(frame_id))
