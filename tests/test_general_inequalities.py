@@ -498,3 +498,17 @@ def test_a_limit_that_gives_neither_form_is_refused(panda):
     assert info.value.field == "limits[1]" and "BoxLimit or a RowLimit" in str(info.value)
     assert isinstance(VelocityLimit(panda), BoxLimit)
     assert isinstance(FrameVelocityLimit(panda, max_linear_speed=1.0), RowLimit)
+
+
+def test_the_rows_of_one_step_do_not_linger_in_the_next(panda, rng):
+    box = [ConfigurationLimit(panda), VelocityLimit(panda)]
+    ik = DiffIK(panda, limits=box)
+    plain = DiffIK(panda, limits=box)
+    q = interior(panda, rng)
+    tasks = [FrameTask(panda.tip_frame, panda.fk(panda.random(rng)), gain=1.0)]
+    slow = box + [FrameVelocityLimit(panda, max_linear_speed=0.01)]
+    assert ik.step(q, tasks, DT, limits=slow).inequalities is not None
+    after = ik.step(q, tasks, DT)
+    assert after.inequalities is None and ik.build(q, tasks, DT).G is None
+    np.testing.assert_allclose(after.dq, plain.step(q, tasks, DT).dq, rtol=0, atol=1e-12)
+    assert linear_speed(panda, q, after.dq) > 0.01  # the limit is gone
