@@ -14,17 +14,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from qpik.robots import Robot
 
 from . import closed_form
 from .lazy_property import lazy_property
+from .levels import EvaluatedTask, residual_norm
 from .problem import ActiveLimit
-
-if TYPE_CHECKING:
-    from .step_result import EvaluatedTask, StepResult
 
 #: Violations smaller than this are not reported [rad, rad/s].
 VIOLATION_TOLERANCE = 1e-6
@@ -48,6 +46,23 @@ class LimitViolation(NamedTuple):
     value: float
     bound: float
     amount: float
+
+
+class _TaskAfter(Protocol):
+    error_after: float
+
+
+class QPAnswer(Protocol):
+    """What the comparison reads of the QP's step (a :class:`~qpik.solvers.StepResult`)."""
+
+    q: np.ndarray
+    dt: float
+    damping: float
+    velocity: np.ndarray
+    q_next: np.ndarray
+    evaluated: tuple[EvaluatedTask, ...]
+    tasks: Sequence[_TaskAfter]
+    active_limits: tuple[ActiveLimit, ...]
 
 
 class PseudoInverseAnswer:
@@ -107,21 +122,7 @@ class PseudoInverseAnswer:
         evaluated = self._evaluated
         members = self._members
         levels = [range(len(evaluated))] if members is None else members
-        return tuple(
-            [
-                math.sqrt(
-                    sum(
-                        [
-                            evaluated[k].task.qp_residual_squared(
-                                evaluated[k].error, evaluated[k].jacobian, dq
-                            )
-                            for k in level
-                        ]
-                    )
-                )
-                for level in levels
-            ]
-        )
+        return tuple([residual_norm(tuple([evaluated[k] for k in level]), dq) for level in levels])
 
 
 class Comparison:
@@ -142,7 +143,7 @@ class Comparison:
         self,
         pinv: PseudoInverseAnswer,
         velocity_difference: float,
-        result: StepResult,
+        result: QPAnswer,
         robot: Robot,
     ) -> None:
         self.pinv = pinv
@@ -209,25 +210,8 @@ def limit_violations(
     return (*position_low, *position_high, *velocity_low, *velocity_high)
 
 
-def pseudo_inverse_step(
-    levels: Sequence[tuple[np.ndarray, np.ndarray]], damping: float
-) -> np.ndarray:
-    """Return the closed-form prioritized ``dq`` for the QP levels ``(A_p, b_p)``.
-
-    The levels come from a step, already checked (float64, finite, one column
-    count), so this calls :func:`closed_form.prioritized_step_checked`: the
-    recursion of :func:`closed_form.solve_prioritized` without re-validating
-    them, one SVD for each level but the last, the last by Cholesky.
-
-    Args:
-        levels: Per priority level, highest first, the stacked ``(A_p, b_p)``.
-        damping: The QP damping ``lambda``; the closed form gets ``sqrt(lambda)``.
-    """
-    return closed_form.prioritized_step_checked(levels, damping=math.sqrt(damping))
-
-
 def compare_with_pseudo_inverse(
-    result: StepResult,
+    result: QPAnswer,
     levels: Sequence[tuple[np.ndarray, np.ndarray]],
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
@@ -241,8 +225,8 @@ def compare_with_pseudo_inverse(
     Args:
         result: The QP step (its configuration, duration, damping, tasks and answer).
         levels: Per priority level, highest first, the stacked ``(A_p, b_p)`` of the
-            step (checked arrays: the step's own, see :func:`pseudo_inverse_step`);
-            they may be the step's workspace: they are read here, not later.
+            step (checked arrays: the step's own); they may be the step's
+            workspace: they are read here, not later.
         robot: The robot (joint names, limits).
         members: Per level, the indices (in ``result.evaluated``) of its tasks;
             None: every task is in the one level.

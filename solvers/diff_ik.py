@@ -31,8 +31,8 @@ from .backends import DEFAULT_SOLVER, make_backend
 from .checks import as_dt, as_float_vector
 from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
-from .errors import NoSolution
 from .kinematics import Kinematics
+from .levels import EvaluatedTask, Level
 from .limits import (
     Bounds,
     BoxLimit,
@@ -41,9 +41,9 @@ from .limits import (
     RowLimit,
     VelocityLimit,
 )
-from .priorities import Level, solve_strict
+from .priorities import solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
-from .step_result import EvaluatedTask, InequalityRows, LevelSolve, Mode, StepResult
+from .step_result import InequalityRows, Mode, StepResult
 from .step_workspace import Layout, StepWorkspace
 from .tasks import Task
 
@@ -195,66 +195,37 @@ class DiffIK:
         )
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
-        problem = workspace.problem
-        if chosen_mode == "weighted" or len(layout.levels) == 1:
-            # One QP of every task: without rows, the lean path (no intermediate objects).
-            workspace.fill(layout.A, layout.b, damping)
-            backend = self.backend
-            solve_start = time.perf_counter_ns()
-            assert problem.lower is not None and problem.upper is not None  # set by _bounds
-            if inequalities is None:
-                dq, solver_status, iterations = backend.solve_box(
-                    problem.H, problem.c, problem.lower, problem.upper
-                )
-            else:
-                solved = backend.solve(problem)
-                dq, solver_status, iterations = solved.x, solved.status, solved.iterations
-            solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
-            if dq is None:
-                raise NoSolution(
-                    f"{backend.name} found no solution to the weighted QP: {solver_status}",
-                    status=solver_status,
-                    problem=problem.copy(),
-                )
-            level_solves: tuple[LevelSolve, ...] = (
-                LevelSolve(
-                    layout.levels[0][0],
-                    evaluated,
-                    self._dof,
-                    solver_status,
-                    iterations,
-                    solve_time_us,
-                ),
-            )
+        levels = _levels(layout, evaluated)
+        if chosen_mode == "weighted" or len(levels) == 1:
+            everything = Level(levels[0].priority, evaluated, layout.A, layout.b)
+            outcome = solve_weighted(workspace, everything, damping, self.backend)
         else:
-            outcome = solve_strict(_levels(layout, evaluated), damping, workspace, self.backend)
-            dq, solver_status, iterations = outcome.dq, outcome.status, outcome.iterations
-            solve_time_us, level_solves = outcome.solve_time_us, outcome.levels
-        box = problem.box
+            outcome = solve_strict(levels, damping, workspace, self.backend)
+        box = workspace.problem.box
         assert box is not None  # set by _bounds
         relaxed = box.relaxed
-        # Positional, in the fields' order: matching 19 keywords costs 0.8 us a step.
+        dq = outcome.dq
         result = StepResult(
-            dq / dt,  # velocity
-            dq,  # dq
-            q,  # q
-            q + dq,  # q_next
-            dt,  # dt
-            "recovered" if relaxed or outside else "ok",  # status
-            chosen_mode,  # mode
-            self.solver,  # solver
-            solver_status,  # solver_status
-            iterations,  # iterations
-            solve_time_us,  # solve_time_us
-            0.0,  # time_us
-            damping,  # damping
-            relaxed,  # relaxed_limits
-            outside,  # outside_limits
-            box,  # box
-            self.backend.tolerance,  # tolerance
-            evaluated,  # evaluated
-            level_solves,  # level_solves
-            inequalities,  # inequalities
+            velocity=dq / dt,
+            dq=dq,
+            q=q,
+            q_next=q + dq,
+            dt=dt,
+            status="recovered" if relaxed or outside else "ok",
+            mode=chosen_mode,
+            solver=self.solver,
+            solver_status=outcome.status,
+            iterations=outcome.iterations,
+            solve_time_us=outcome.solve_time_us,
+            time_us=0.0,
+            damping=damping,
+            relaxed_limits=relaxed,
+            outside_limits=outside,
+            box=box,
+            tolerance=self.backend.tolerance,
+            evaluated=evaluated,
+            level_solves=outcome.levels,
+            inequalities=inequalities,
         )
         if relaxed or outside:
             logger.info(
@@ -263,13 +234,14 @@ class DiffIK:
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if self.compare if compare is None else compare:
-            levels = layout.levels
-            result.comparison = compare_with_pseudo_inverse(
+            comparison = compare_with_pseudo_inverse(
                 result,
-                [(A_p, b_p) for _, A_p, b_p, _ in levels],
+                [(level.A, level.b) for level in levels],
                 self.robot,
-                [members for _, _, _, members in levels],
+                [members for _, _, _, members in layout.levels],
             )
+            result.comparison = comparison
+            result.primary_singular_values = comparison.pinv.top_singular_values
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result
 

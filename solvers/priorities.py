@@ -41,6 +41,7 @@ the top can make the problem infeasible.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -49,20 +50,11 @@ import numpy as np
 from . import linalg
 from .backends import Backend, BackendResult
 from .errors import NoSolution
+from .levels import Level, LevelSolve
 from .problem import Problem
-from .step_result import EvaluatedTask, LevelSolve
 from .step_workspace import StepWorkspace
 
 _EPS = float(np.finfo(float).eps)
-
-
-class Level(NamedTuple):
-    """The tasks of one priority level and their stacked residual ``1/2 ||A dq - b||^2``."""
-
-    priority: int
-    tasks: tuple[EvaluatedTask, ...]
-    A: np.ndarray
-    b: np.ndarray
 
 
 class Outcome(NamedTuple):
@@ -107,17 +99,32 @@ def solve_weighted(
         NoSolution: The backend failed (a copy of the problem is attached).
     """
     problem = workspace.fill(level.A, level.b, damping)
-    result = _solve(backend, problem, "weighted QP")
-    solved = LevelSolve(
-        level.priority,
-        level.tasks,
-        workspace.n,
-        result.status,
-        result.iterations,
-        result.solve_time_us,
+    start = time.perf_counter_ns()
+    if problem.G is None and problem.lower is not None and problem.upper is not None:
+        # Bounds only (the usual step): the backend's lean call skips the Problem
+        # copy and the result object of ``solve``, ~2 us; the same solver, the same answer.
+        dq, status, iterations = backend.solve_box(
+            problem.H, problem.c, problem.lower, problem.upper
+        )
+    else:
+        solved = backend.solve(problem)
+        dq, status, iterations = solved.x, solved.status, solved.iterations
+    solve_time_us = (time.perf_counter_ns() - start) * 1e-3
+    if dq is None:
+        raise NoSolution(
+            f"{backend.name} found no solution to the weighted QP: {status}",
+            status=status,
+            problem=problem.copy(),
+        )
+    solved_level = LevelSolve(
+        priority=level.priority,
+        tasks=level.tasks,
+        freedom=workspace.n,
+        status=status,
+        iterations=iterations,
+        solve_time_us=solve_time_us,
     )
-    assert result.x is not None  # _solve raised otherwise
-    return Outcome(result.x, (solved,), result.status, result.iterations, result.solve_time_us)
+    return Outcome(dq, (solved_level,), status, iterations, solve_time_us)
 
 
 def solve_strict(

@@ -4,18 +4,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal, NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
 from . import linalg
+from .comparison import Comparison
 from .lazy_property import lazy_property
+from .levels import EvaluatedTask, LevelSolve, residual_norm
 from .problem import ActiveLimit, BoxBounds, RelaxedLimit
-from .tasks.task import Residual
-
-if TYPE_CHECKING:
-    from .comparison import Comparison
-    from .tasks import Task
 
 Mode = Literal["weighted", "strict"]
 
@@ -123,45 +120,6 @@ class InequalityRows(NamedTuple):
         return tuple(active)
 
 
-class EvaluatedTask(NamedTuple):
-    """A task's error and Jacobian at the step's configuration (kept for the reports)."""
-
-    task: Task
-    error: np.ndarray
-    jacobian: np.ndarray
-
-    def rows(self) -> np.ndarray:
-        """Mask of the error coordinates with non-zero cost."""
-        return self.task.weights(self.error.shape[0]) > 0.0
-
-    def predicted_error(self, dq: np.ndarray) -> float:
-        """Return ``||e - J dq||`` over the rows with non-zero cost."""
-        rest = self.error - self.jacobian @ dq
-        if not self.task.weighs_every_row:
-            rest = rest[self.rows()]
-        return math.sqrt(float(rest @ rest))
-
-    def residual(self) -> Residual:
-        """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
-        return self.task.compute_qp_residual(self.error, self.jacobian)
-
-    def current_error(self) -> float:
-        """Return ``||e||`` over the rows with non-zero cost."""
-        e = self.error if self.task.weighs_every_row else self.error[self.rows()]
-        return math.sqrt(float(e @ e))
-
-
-class LevelSolve(NamedTuple):
-    """A solved level before its report: the level's tasks and the solver's word."""
-
-    priority: int
-    tasks: tuple[EvaluatedTask, ...]
-    freedom: int
-    status: str
-    iterations: int | None
-    solve_time_us: float
-
-
 @dataclass(eq=False)
 class StepResult:
     """The answer of :meth:`DiffIK.step <qpik.solvers.DiffIK.step>` (treat as read-only).
@@ -188,6 +146,11 @@ class StepResult:
         tolerance: Distance to a bound under which it counts as active [rad or m].
         inequalities: The step's general rows ``G dq <= h`` and their limits
             (None when no row limit gave rows).
+        evaluated: Each task's error and Jacobian at ``q`` (order given).
+        level_solves: Each QP solved, with its level's tasks.
+        primary_singular_values: The singular values of the priority-0 level's
+            stacked weighted Jacobian ``A_0``, when the step computed its SVD
+            (None otherwise); the singularity report reuses them.
 
     The diagnostics below are computed on first access, so a control loop that
     reads only ``velocity`` does not pay for them: ``active_limits``,
@@ -214,6 +177,7 @@ class StepResult:
     evaluated: tuple[EvaluatedTask, ...] = field(default=(), repr=False)
     level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
     inequalities: InequalityRows | None = field(default=None, repr=False)
+    primary_singular_values: np.ndarray | None = field(default=None, repr=False)
     comparison: Comparison | None = None
 
     @lazy_property
@@ -231,8 +195,8 @@ class StepResult:
     def tasks(self) -> tuple[TaskReport, ...]:
         """Per task (in the order given): error before and predicted error after.
 
-        ``EvaluatedTask.current_error`` and ``predicted_error``, inlined: one mask
-        per task for both, the reports built positionally.
+        ``||e||`` and :meth:`EvaluatedTask.predicted_error` over the same rows,
+        inlined so that one mask per task serves both.
         """
         dq = self.dq
         reports = []
@@ -243,11 +207,11 @@ class StepResult:
                 error, rest = error[rows], rest[rows]
             reports.append(
                 TaskReport(
-                    task.name,  # name
-                    task.kind,  # kind
-                    task.priority,  # priority
-                    math.sqrt(error @ error),  # error_before
-                    math.sqrt(rest @ rest),  # error_after
+                    name=task.name,
+                    kind=task.kind,
+                    priority=task.priority,
+                    error_before=math.sqrt(error @ error),
+                    error_after=math.sqrt(rest @ rest),
                 )
             )
         return tuple(reports)
@@ -257,13 +221,10 @@ class StepResult:
         """One report per QP solved (per priority level in strict mode)."""
         reports = []
         for level in self.level_solves:
-            squared = 0.0
-            for item in level.tasks:
-                squared += item.task.qp_residual_squared(item.error, item.jacobian, self.dq)
             reports.append(
                 LevelReport(
                     priority=level.priority,
-                    residual=math.sqrt(squared),
+                    residual=residual_norm(level.tasks, self.dq),
                     freedom=level.freedom,
                     status=level.status,
                     iterations=level.iterations,
@@ -276,15 +237,15 @@ class StepResult:
     def singularity(self) -> SingularityReport:
         """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost).
 
-        When the pseudo-inverse comparison already has the singular values of the
-        primary level's weighted ``A_0`` and every primary task weighs all its rows
-        with one same cost ``c`` (the usual frame task: costs 1), ``A_0 = c J``, so
-        its values divided by ``c`` are ``J``'s and no second SVD is made.
+        When the step already has the singular values of the primary level's
+        weighted ``A_0`` and every primary task weighs all its rows with one same
+        cost ``c`` (the usual frame task: costs 1), ``A_0 = c J``, so its values
+        divided by ``c`` are ``J``'s and no second SVD is made.
         """
         evaluated = self.evaluated
         top = min([item.task.priority for item in evaluated], default=0)
         primary = [item for item in evaluated if item.task.priority == top]
-        s = self._shared_primary_spectrum(primary)
+        s = _unweighted(self.primary_singular_values, primary)
         if s is None:
             blocks = [
                 item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
@@ -310,16 +271,17 @@ class StepResult:
             damping=self.damping,
         )
 
-    def _shared_primary_spectrum(self, primary: list[EvaluatedTask]) -> np.ndarray | None:
-        """The primary Jacobian's singular values from the comparison's SVD, if it has them."""
-        comparison = self.comparison
-        spectrum = None if comparison is None else comparison.pinv.top_singular_values
-        if spectrum is None or not primary:
+
+def _unweighted(
+    spectrum: np.ndarray | None, primary: list[EvaluatedTask]
+) -> np.ndarray | None:
+    """The primary Jacobian's singular values from ``A_0``'s, when one cost weighs every row."""
+    if spectrum is None or not primary:
+        return None
+    cost = primary[0].task.uniform_cost
+    if cost is None:
+        return None
+    for item in primary[1:]:
+        if item.task.uniform_cost != cost:
             return None
-        cost = primary[0].task.uniform_cost
-        if cost is None:
-            return None
-        for item in primary[1:]:
-            if item.task.uniform_cost != cost:
-                return None
-        return spectrum if cost == 1.0 else spectrum / cost
+    return spectrum if cost == 1.0 else spectrum / cost

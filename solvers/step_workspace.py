@@ -22,8 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .levels import EvaluatedTask
 from .problem import Problem
-from .step_result import EvaluatedTask
 
 
 class Layout(NamedTuple):

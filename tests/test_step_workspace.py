@@ -14,7 +14,7 @@ from qpik.solvers import (
     RelativeFrameTask,
 )
 from qpik.solvers.kinematics import Kinematics
-from qpik.solvers.step_result import EvaluatedTask
+from qpik.solvers.levels import EvaluatedTask
 from qpik.solvers.step_workspace import StepWorkspace
 from qpik.solvers.tasks import Task
 

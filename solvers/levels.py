@@ -1,0 +1,79 @@
+r"""A step's tasks as evaluated at its configuration, and the priority levels they form.
+
+A step evaluates every task once (:class:`EvaluatedTask`: its error and
+Jacobian), stacks their residuals by priority into levels (:class:`Level`:
+``(A_p, b_p)``), and solves one QP per level (:class:`LevelSolve`). The QP,
+the pseudo-inverse comparison and every report of the
+:class:`~qpik.solvers.StepResult` read these same arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .tasks import Task
+    from .tasks.task import Residual
+
+
+class EvaluatedTask(NamedTuple):
+    """A task's error ``e`` (k,) and Jacobian ``J`` (k, n) at the step's configuration."""
+
+    task: Task
+    error: np.ndarray
+    jacobian: np.ndarray
+
+    def rows(self) -> np.ndarray:
+        """Mask of the error coordinates with non-zero cost."""
+        return self.task.weights(self.error.shape[0]) > 0.0
+
+    def predicted_error(self, dq: np.ndarray) -> float:
+        """Return ``||e - J dq||`` over the rows with non-zero cost."""
+        rest = self.error - self.jacobian @ dq
+        if not self.task.weighs_every_row:
+            rest = rest[self.rows()]
+        return math.sqrt(float(rest @ rest))
+
+    def residual(self) -> Residual:
+        """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
+        return self.task.compute_qp_residual(self.error, self.jacobian)
+
+
+class Level(NamedTuple):
+    """The tasks of one priority level and their stacked residual ``1/2 ||A dq - b||^2``."""
+
+    priority: int
+    tasks: tuple[EvaluatedTask, ...]
+    A: np.ndarray
+    b: np.ndarray
+
+
+class LevelSolve(NamedTuple):
+    """A solved level before its report: the level's tasks and the solver's word.
+
+    Attributes:
+        priority: The level's priority.
+        tasks: Its tasks.
+        freedom: Number of variables it could still move (``n`` at the top).
+        status: The solver's status, or ``"no freedom left"``.
+        iterations: Solver iterations (None when not reported).
+        solve_time_us: Backend wall time [us].
+    """
+
+    priority: int
+    tasks: tuple[EvaluatedTask, ...]
+    freedom: int
+    status: str
+    iterations: int | None
+    solve_time_us: float
+
+
+def residual_norm(tasks: tuple[EvaluatedTask, ...], dq: np.ndarray) -> float:
+    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over ``tasks``."""
+    squared = 0.0
+    for item in tasks:
+        squared += item.task.qp_residual_squared(item.error, item.jacobian, dq)
+    return math.sqrt(squared)
