@@ -471,53 +471,18 @@ def solve_prioritized_checked(
     adaptive: AdaptiveDamping | None = None,
     rank_tolerance: float | None = None,
 ) -> PrioritizedResult:
-    """:func:`solve_prioritized` for levels already checked: the QP comparison's lean path.
+    """:func:`solve_prioritized` for levels already checked.
 
     ``levels`` are float64 ``(J_k, dx_k)`` pairs, ``J_k`` (m_k, n) with m_k >= 1 and
-    one ``n`` for all, ``dx_k`` (m_k,), all finite; ``damping >= 0`` a float. The
-    same recursion, one SVD per level (through LAPACK directly,
-    :mod:`qpik.solvers.linalg`), without any check of its own.
+    one ``n`` for all, ``dx_k`` (m_k,), all finite; ``damping >= 0`` a float.
+    Every level's SVD is computed (for its rank and the final projector), then
+    :func:`prioritized_dq` runs the recursion on them.
     """
-    n = levels[0][0].shape[1]
-    dq: np.ndarray | None = None  # None: still zero, before the first level
-    Z: np.ndarray | None = None  # None: the identity, N_0 = I
-    ranks: list[int] = []
-    lambdas: list[float] = []
-    for J_k, dx_k in levels:
-        m_k = J_k.shape[0]
-        P = J_k if Z is None else J_k @ Z
-        if P.shape[1] == 0:
-            ranks.append(0)
-            lambdas.append(0.0)
-            continue
-        if rank_tolerance is None:
-            tol = max(m_k, n) * _EPS * math.sqrt(float(np.vdot(J_k, J_k)))
-        else:
-            tol = rank_tolerance
-        svd = _svd_solve(
-            P,
-            dx_k if dq is None else dx_k - J_k @ dq,
-            tolerance=tol,
-            damping=damping,
-            adaptive=adaptive,
-            filtering=None,
-            # V must be complete (its rows beyond the rank span the null space); a thin
-            # SVD has it when m_k >= the columns of P, and then costs less (U is m x n).
-            full_matrices=m_k < P.shape[1],
-        )
-        step, rank, Vt = svd.y, svd.rank, svd.Vt
-        if Z is None:
-            dq = step if dq is None else dq + step
-            Z = Vt[rank:].T
-        else:
-            dq = (Z @ step) if dq is None else dq + Z @ step
-            Z = Z @ Vt[rank:].T
-        ranks.append(rank)
-        lambdas.append(svd.damping)
-
-    if dq is None:
-        dq = np.zeros(n)
-    projector = np.eye(n) if Z is None else Z @ Z.T
+    chain = NullSpaceChain([J_k for J_k, _ in levels], rank_tolerance)
+    ranks = tuple([chain.svd(k).rank for k in range(len(levels))])
+    dq, lambdas = prioritized_dq(chain, [dx_k for _, dx_k in levels], damping, adaptive)
+    Z = chain.basis(len(levels))
+    projector = np.eye(chain.n) if Z is None else Z @ Z.T
     residuals = []
     for J_k, dx_k in levels:
         r = J_k @ dq - dx_k
@@ -525,86 +490,154 @@ def solve_prioritized_checked(
     return PrioritizedResult(
         dq=dq,
         residuals=tuple(residuals),
-        ranks=tuple(ranks),
-        damping=tuple(lambdas),
+        ranks=ranks,
+        damping=lambdas,
         projector=projector,
     )
 
 
-def prioritized_step_checked(
-    levels: Sequence[tuple[np.ndarray, np.ndarray]], *, damping: float
-) -> np.ndarray:
-    """Return only ``dq`` of :func:`solve_prioritized` for checked levels: the lean path.
+def level_rank_tolerance(A: np.ndarray) -> float:
+    """Return ``max(m, n) eps ||A||_F``, the rank tolerance of a priority level ``A`` (m, n).
 
-    See :func:`prioritized_step_and_spectrum`, which also returns the first
-    level's singular values.
+    The singular values of the level projected on what the higher levels left
+    free, ``A Z``, at or below it count as zero. It is relative to ``A`` rather
+    than to ``A Z``, so that a level in full conflict with the higher ones reads
+    as rank 0.
     """
-    return prioritized_step_and_spectrum(levels, damping=damping)[0]
+    m, n = A.shape
+    return max(m, n) * _EPS * math.sqrt(float(np.vdot(A, A)))
 
 
-def prioritized_step_and_spectrum(
-    levels: Sequence[tuple[np.ndarray, np.ndarray]], *, damping: float
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Return ``dq`` of :func:`solve_prioritized` for checked levels, and ``J_0``'s spectrum.
+class LevelSVD(NamedTuple):
+    """The SVD ``P = U diag(s) V^T`` of one projected level ``P = A Z`` and its rank.
 
-    What the QP's pseudo-inverse comparison needs, per step: the same recursion
-    and rank tolerance as :func:`solve_prioritized_checked`, with one SVD for each
-    level but the last (it gives that level's step and the null space left to
-    the next), and the last level's damped least squares solved from its normal
-    equations instead (:func:`step_checked`: ``P^T (P P^T + lambda^2 I)^-1 r`` or
-    ``(P^T P + lambda^2 I)^-1 P^T r``, one Cholesky factorisation of the smaller
-    side, condition number at most ``1 + (sigma_max / lambda)^2``). No null
-    space is needed after the last level, so no projector, rank or result object
-    is built. The two agree to rounding, except that the truncation of singular
-    values at or below the rank tolerance ``t`` changes the last level's step by
-    at most ``t ||r|| / lambda^2``.
+    ``U``, ``s`` and ``Vt`` are None for a level left no freedom (``Z`` has no column).
+    """
 
-    The second value is the singular values of the first level's ``J_0``
-    (descending, ``min(m, n)`` of them) from the SVD the recursion computed
-    anyway, for a caller that reports them (the step's singularity report);
-    None when the first level is also the last one and was solved by Cholesky.
+    U: np.ndarray | None
+    s: np.ndarray | None
+    Vt: np.ndarray | None
+    rank: int
+
+
+class NullSpaceChain:
+    """The projected levels of a priority recursion and their SVDs, each computed once.
+
+    For levels ``A_0, A_1, ...`` (each (m_k, n)), ``Z_0 = I`` and ``Z_{k+1} = Z_k
+    V_k[:, rank_k:]`` with ``A_k Z_k = U_k diag(s_k) V_k^T``: an orthonormal basis
+    of the joint motions that leave every level up to ``k`` unchanged. The
+    strict QP cascade, the closed-form recursion and the singularity report of
+    a step read the same chain, so no level is decomposed twice; a level's SVD
+    is computed only when someone asks for it (the last level's null space is
+    rarely needed).
+
+    The chain reads the level arrays when asked, so they must not change
+    meanwhile (a step's workspace: the chain lives for one step).
 
     Args:
-        levels: Checked float64 ``(J_k, dx_k)``, highest priority first (see
-            :func:`solve_prioritized_checked`).
-        damping: ``lambda`` of every level; > 0 for the lean last level (0 solves
-            it by SVD, as the checked path does).
+        levels: The levels ``A_k`` (m_k, n), float64 and finite, highest first.
+        tolerance: Rank tolerance of every level (None: :func:`level_rank_tolerance`
+            of each).
     """
-    n = levels[0][0].shape[1]
-    dq: np.ndarray | None = None
-    Z: np.ndarray | None = None
-    spectrum: np.ndarray | None = None
-    last = len(levels) - 1
-    for k, (J_k, dx_k) in enumerate(levels):
-        P = J_k if Z is None else J_k @ Z
+
+    def __init__(self, levels: Sequence[np.ndarray], tolerance: float | None = None) -> None:
+        self.levels = levels
+        self.n = levels[0].shape[1]
+        self._tolerance = tolerance
+        self._projected: list[np.ndarray] = []
+        self._svds: list[LevelSVD] = []
+        self._bases: list[np.ndarray | None] = [None]  # Z_0 = I
+
+    def basis(self, k: int) -> np.ndarray | None:
+        """Return ``Z_k`` (n, r_k), the freedom left to level ``k`` (None: ``I``, at the top)."""
+        while len(self._bases) <= k:
+            self.svd(len(self._bases) - 1)
+        return self._bases[k]
+
+    def projected(self, k: int) -> np.ndarray:
+        """Return ``P_k = A_k Z_k`` (m_k, r_k)."""
+        while len(self._projected) <= k:
+            index = len(self._projected)
+            Z = self.basis(index)
+            A = self.levels[index]
+            self._projected.append(A if Z is None else A @ Z)
+        return self._projected[k]
+
+    def has_svd(self, k: int) -> bool:
+        """Whether level ``k``'s SVD has been computed."""
+        return len(self._svds) > k
+
+    def svd(self, k: int) -> LevelSVD:
+        """Return level ``k``'s SVD (computed once, with the higher levels' first)."""
+        while len(self._svds) <= k:
+            index = len(self._svds)
+            P = self.projected(index)
+            Z = self._bases[index]
+            A = self.levels[index]
+            if P.shape[0] == 0 or P.shape[1] == 0:
+                self._svds.append(LevelSVD(None, None, None, 0))
+                self._bases.append(Z)
+                continue
+            # V must be complete (its rows beyond the rank span the null space); a thin
+            # SVD has it when m_k >= the columns of P, and then costs less (U is m x n).
+            U, s, Vt = linalg.svd(P, full_matrices=A.shape[0] < P.shape[1])
+            tol = level_rank_tolerance(A) if self._tolerance is None else self._tolerance
+            rank = len([x for x in s.tolist() if x > tol])  # s descending
+            self._svds.append(LevelSVD(U, s, Vt, rank))
+            null = Vt[rank:].T
+            self._bases.append(null if Z is None else Z @ null)
+        return self._svds[k]
+
+
+def prioritized_dq(
+    chain: NullSpaceChain,
+    targets: Sequence[np.ndarray],
+    damping: float,
+    adaptive: AdaptiveDamping | None = None,
+) -> tuple[np.ndarray, tuple[float, ...]]:
+    """Return ``dq`` of the recursion of :func:`solve_prioritized`, and each level's ``lambda``.
+
+    ``dq_k = dq_{k-1} + Z_k (P_k)^# (dx_k - A_k dq_{k-1})`` over the levels of
+    ``chain`` (``P_k = A_k Z_k``) and their ``targets`` ``dx_k`` (m_k,), with
+    the truncated pseudo-inverse damped by ``damping`` (or ``adaptive``, from
+    each level's ``sigma_min``).
+    """
+    dq: np.ndarray | None = None  # None: still zero, before the first level
+    lambdas: list[float] = []
+    last = len(targets) - 1
+    for k, dx_k in enumerate(targets):
+        P = chain.projected(k)
         if P.shape[1] == 0:
-            break  # no freedom left: the lower levels cannot move dq
-        r = dx_k if dq is None else dx_k - J_k @ dq
-        if k == last and damping > 0.0:
+            lambdas.append(0.0)  # no freedom left: this level cannot move dq
+            continue
+        r = dx_k if dq is None else dx_k - chain.levels[k] @ dq
+        if k == last and adaptive is None and damping > 0.0 and not chain.has_svd(k):
+            # No one needs the last level's null space: its damped least squares
+            # from the normal equations (one Cholesky of the smaller side, condition
+            # number at most 1 + (sigma_max / lambda)^2) saves an SVD, ~8 us on a
+            # 7-joint arm. It differs from the truncated SVD step by rounding, and
+            # by at most t ||r|| / lambda^2 for singular values under the tolerance t.
             step = step_checked(P, r, damping=damping)
-            null = None
+            lam = damping
         else:
-            # _svd_solve's truncated damped step, its gains over Python floats (the
-            # same IEEE operations as its arrays, without their per-call overhead).
-            U, s, Vt = linalg.svd(P, full_matrices=J_k.shape[0] < P.shape[1])
-            tol = max(J_k.shape[0], n) * _EPS * math.sqrt(float(np.vdot(J_k, J_k)))
-            kept = [x for x in s.tolist() if x > tol]  # s descending: the leading rank values
-            rank = len(kept)
-            if damping > 0.0:
-                lam2 = damping * damping
+            U, s, Vt, rank = chain.svd(k)
+            assert U is not None and s is not None and Vt is not None  # P has columns
+            lam = adaptive.damping(float(s[-1])) if adaptive is not None else damping
+            # The gains over Python floats: the same IEEE operations as numpy's, without
+            # its per-call overhead on a handful of values.
+            kept = s.tolist()[:rank]
+            if lam > 0.0:
+                lam2 = lam * lam
                 gains = np.array([x / (x * x + lam2) for x in kept])
             else:
                 gains = 1.0 / s[:rank]
             step = Vt[:rank].T @ (gains * (U.T @ r)[:rank])
-            null = Vt[rank:].T
-            if k == 0:
-                spectrum = s
+        Z = chain.basis(k)
         if Z is not None:
             step = Z @ step
         dq = step if dq is None else dq + step
-        if null is not None:
-            Z = null if Z is None else Z @ null
-    return (np.zeros(n) if dq is None else dq), spectrum
+        lambdas.append(lam)
+    return (np.zeros(chain.n) if dq is None else dq), tuple(lambdas)
 
 
 # -- internals -------------------------------------------------------------------------------

@@ -212,7 +212,8 @@ def limit_violations(
 
 def compare_with_pseudo_inverse(
     result: QPAnswer,
-    levels: Sequence[tuple[np.ndarray, np.ndarray]],
+    chain: closed_form.NullSpaceChain,
+    targets: Sequence[np.ndarray],
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
 ) -> Comparison:
@@ -220,20 +221,20 @@ def compare_with_pseudo_inverse(
 
     Only ``dq`` (and what costs one vector operation: the velocity, ``q_next``,
     the velocity difference) is computed here; every other report waits for
-    its first reading and reads the tasks' own arrays, never ``levels``.
+    its first reading and reads the tasks' own arrays, never the levels.
 
     Args:
         result: The QP step (its configuration, duration, damping, tasks and answer).
-        levels: Per priority level, highest first, the stacked ``(A_p, b_p)`` of the
-            step (checked arrays: the step's own); they may be the step's
+        chain: The step's levels ``A_p`` and their SVDs, highest first (those the
+            strict cascade computed are reused); they may be the step's
             workspace: they are read here, not later.
+        targets: Per level, the stacked ``b_p``.
         robot: The robot (joint names, limits).
         members: Per level, the indices (in ``result.evaluated``) of its tasks;
             None: every task is in the one level.
     """
-    dq, spectrum = closed_form.prioritized_step_and_spectrum(
-        levels, damping=math.sqrt(result.damping)
-    )
+    dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
+    spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
         robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum

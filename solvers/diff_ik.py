@@ -29,6 +29,7 @@ from qpik.robots.errors import InvalidInput, UnknownFrame
 
 from .backends import DEFAULT_SOLVER, make_backend
 from .checks import as_dt, as_float_vector
+from .closed_form import NullSpaceChain
 from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
 from .kinematics import Kinematics
@@ -196,11 +197,13 @@ class DiffIK:
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
         levels = _levels(layout, evaluated)
+        # The levels' SVDs, made when first needed and shared by the cascade and the comparison.
+        chain = NullSpaceChain([level.A for level in levels])
         if chosen_mode == "weighted" or len(levels) == 1:
             everything = Level(levels[0].priority, evaluated, layout.A, layout.b)
             outcome = solve_weighted(workspace, everything, damping, self.backend)
         else:
-            outcome = solve_strict(levels, damping, workspace, self.backend)
+            outcome = solve_strict(levels, damping, workspace, self.backend, chain)
         box = workspace.problem.box
         assert box is not None  # set by _bounds
         relaxed = box.relaxed
@@ -234,14 +237,15 @@ class DiffIK:
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if self.compare if compare is None else compare:
-            comparison = compare_with_pseudo_inverse(
+            result.comparison = compare_with_pseudo_inverse(
                 result,
-                [(level.A, level.b) for level in levels],
+                chain,
+                [level.b for level in levels],
                 self.robot,
                 [members for _, _, _, members in layout.levels],
             )
-            result.comparison = comparison
-            result.primary_singular_values = comparison.pinv.top_singular_values
+        if chain.has_svd(0):
+            result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result
 

@@ -16,9 +16,10 @@ damping subject to every limit and to the residuals of all higher levels held
 at their optimum. Since each higher level's optimal set is
 ``{dq : A_j dq = A_j dq*_j}`` (its cost is strictly convex in ``A_j dq``), the
 cascade writes ``dq = dq_{p-1} + Z_p z`` with ``Z_p`` an orthonormal basis of
-``null([A_0; ...; A_{p-1}])``, built recursively by SVD as in
-:func:`qpik.solvers.closed_form.solve_prioritized` (same rank tolerance
-``max(m_p, n) eps ||A_p||_F``):
+``null([A_0; ...; A_{p-1}])``, built recursively by SVD: the
+:class:`~qpik.solvers.closed_form.NullSpaceChain` of
+:func:`qpik.solvers.closed_form.solve_prioritized` (same rank tolerance,
+:func:`~qpik.solvers.closed_form.level_rank_tolerance`):
 
 .. math:: \min_z \tfrac12 \|A_p (dq_{p-1} + Z_p z) - b_p\|^2
    + \tfrac12 \lambda \|dq_{p-1} + Z_p z\|^2
@@ -47,14 +48,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import linalg
 from .backends import Backend, BackendResult
+from .closed_form import NullSpaceChain
 from .errors import NoSolution
 from .levels import Level, LevelSolve
 from .problem import Problem
 from .step_workspace import StepWorkspace
-
-_EPS = float(np.finfo(float).eps)
 
 
 class Outcome(NamedTuple):
@@ -128,9 +127,17 @@ def solve_weighted(
 
 
 def solve_strict(
-    levels: Sequence[Level], damping: float, workspace: StepWorkspace, backend: Backend
+    levels: Sequence[Level],
+    damping: float,
+    workspace: StepWorkspace,
+    backend: Backend,
+    chain: NullSpaceChain,
 ) -> Outcome:
     """Solve the strict cascade, one QP per level (see the module docstring).
+
+    ``chain`` holds the levels' ``A_p`` (the same arrays as ``levels``): the
+    null-space bases ``Z_p`` come from its SVDs, which a pseudo-inverse
+    comparison of the same step then reuses.
 
     Raises:
         NoSolution: A backend failed (the failing level's problem is attached).
@@ -143,18 +150,29 @@ def solve_strict(
     iterations = top.iterations
     solve_time = top.solve_time_us
     status = top.status
-    Z = _null_space(first.A, None, first.A)
-    for level in levels[1:]:
+    for p, level in enumerate(levels[1:], start=1):
+        Z = chain.basis(p)
+        assert Z is not None  # below the top level
         r = Z.shape[1]
         if r == 0:
-            solves.append(LevelSolve(level.priority, level.tasks, 0, "no freedom left", 0, 0.0))
+            solves.append(
+                LevelSolve(
+                    priority=level.priority,
+                    tasks=level.tasks,
+                    freedom=0,
+                    status="no freedom left",
+                    iterations=0,
+                    solve_time_us=0.0,
+                )
+            )
             continue
-        AZ = level.A @ Z
+        AZ = chain.projected(p)
         H = AZ.T @ AZ
         H.ravel()[:: r + 1] += damping
         c = AZ.T @ (level.A @ dq - level.b) + damping * (Z.T @ dq)
         G, h = _shifted_rows(Z, dq, problem)
         result = _solve(backend, Problem(H, c, G, h), f"strict QP of priority {level.priority}")
+        assert result.x is not None  # _solve raised otherwise
         dq = dq + Z @ result.x
         status = result.status
         iterations = (
@@ -165,33 +183,15 @@ def solve_strict(
         solve_time += result.solve_time_us
         solves.append(
             LevelSolve(
-                level.priority,
-                level.tasks,
-                r,
-                result.status,
-                result.iterations,
-                result.solve_time_us,
+                priority=level.priority,
+                tasks=level.tasks,
+                freedom=r,
+                status=result.status,
+                iterations=result.iterations,
+                solve_time_us=result.solve_time_us,
             )
         )
-        Z = _null_space(AZ, Z, level.A)
     return Outcome(dq, tuple(solves), status, iterations, solve_time)
-
-
-def _null_space(AZ: np.ndarray, Z: np.ndarray | None, A: np.ndarray) -> np.ndarray:
-    """Return an orthonormal basis of ``{Z y : A Z y = 0}`` (``Z = None``: the identity).
-
-    ``y`` spans the right singular vectors of ``A Z`` whose singular values are
-    at or below ``max(m, n) eps ||A||_F``, the rank tolerance of
-    :func:`qpik.solvers.closed_form.solve_prioritized`.
-    """
-    m, n = A.shape
-    if m == 0:
-        return np.eye(n) if Z is None else Z
-    _, s, Vt = linalg.svd(AZ)
-    tolerance = max(m, n) * _EPS * float(np.linalg.norm(A))
-    rank = int(np.count_nonzero(s > tolerance))
-    null = Vt[rank:].T
-    return null if Z is None else Z @ null
 
 
 def _shifted_rows(

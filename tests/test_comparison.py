@@ -15,6 +15,12 @@ DT = 0.01
 N = 7
 
 
+def lean(levels: list[tuple[np.ndarray, np.ndarray]], damping: float) -> np.ndarray:
+    """The step's comparison path: a fresh chain, so the last level goes by Cholesky."""
+    chain = closed_form.NullSpaceChain([J for J, _ in levels])
+    return closed_form.prioritized_dq(chain, [dx for _, dx in levels], damping)[0]
+
+
 def random_levels(
     rng: np.random.Generator, rows: list[int], rank_deficient: bool = False
 ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -37,29 +43,28 @@ def random_levels(
 def test_lean_path_equals_the_checked_recursion(rng, rows, damping, rank_deficient):
     for _ in range(5):
         levels = random_levels(rng, rows, rank_deficient)
-        lean = closed_form.prioritized_step_checked(levels, damping=damping)
+        fast = lean(levels, damping)
         checked = closed_form.solve_prioritized(levels, damping=damping)
         # The last level is solved by Cholesky instead of SVD: equal to rounding, the
         # rounding bounded by the condition number 1 + (sigma_max / damping)^2.
         scale = max(1.0, float(np.max(np.abs(checked.dq))))
-        np.testing.assert_allclose(lean, checked.dq, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(fast, checked.dq, rtol=0, atol=1e-9 * scale)
 
 
 def test_lean_path_without_damping_is_the_svd_recursion_itself(rng):
     for rows in ([6], [6, 7], [3, 3, 7]):
         levels = random_levels(rng, rows)
-        lean = closed_form.prioritized_step_checked(levels, damping=0.0)
         np.testing.assert_allclose(
-            lean, closed_form.solve_prioritized(levels).dq, rtol=0, atol=1e-12
+            lean(levels, 0.0), closed_form.solve_prioritized(levels).dq, rtol=0, atol=1e-12
         )
 
 
 def test_a_level_left_without_freedom_changes_nothing(rng):
     J0 = rng.normal(size=(N, N))  # full rank: nothing left for the next level
     levels = [(J0, rng.normal(size=N)), (rng.normal(size=(3, N)), rng.normal(size=3))]
-    lean = closed_form.prioritized_step_checked(levels, damping=0.0)
-    np.testing.assert_allclose(lean, np.linalg.solve(J0, levels[0][1]), atol=1e-10)
-    np.testing.assert_allclose(lean, closed_form.solve_prioritized(levels).dq, atol=1e-12)
+    dq = lean(levels, 0.0)
+    np.testing.assert_allclose(dq, np.linalg.solve(J0, levels[0][1]), atol=1e-10)
+    np.testing.assert_allclose(dq, closed_form.solve_prioritized(levels).dq, atol=1e-12)
 
 
 def interior(robot: Robot, rng: np.random.Generator) -> np.ndarray:
@@ -119,3 +124,25 @@ def test_limit_violations_match_a_joint_by_joint_test(panda, rng):
                     )
         assert limit_violations(panda, q_next, velocity) == tuple(expected)
     assert limit_violations(panda, panda.middle(), np.zeros(panda.dof)) == ()
+
+
+def test_a_level_s_svd_is_made_once_and_shared(rng):
+    levels = random_levels(rng, [6, 3, 7])
+    chain = closed_form.NullSpaceChain([J for J, _ in levels])
+    first = chain.svd(0)
+    assert chain.svd(0) is first and not chain.has_svd(1)
+    Z = chain.basis(2)  # the cascade asks for the freedom left to the last level
+    assert Z is not None and chain.has_svd(1) and not chain.has_svd(2)
+    for J, _ in levels[:2]:
+        np.testing.assert_allclose(J @ Z, 0.0, atol=1e-12)
+    np.testing.assert_allclose(Z.T @ Z, np.eye(Z.shape[1]), atol=1e-12)
+    # the recursion on a chain whose SVDs were made already is the one on a fresh chain
+    targets = [dx for _, dx in levels]
+    shared = closed_form.prioritized_dq(chain, targets, 1e-3)[0]
+    np.testing.assert_array_equal(shared, lean(levels, 1e-3))
+
+
+def test_the_rank_tolerance_is_max_m_n_eps_frobenius(rng):
+    A = rng.normal(size=(3, 7))
+    expected = 7 * np.finfo(float).eps * np.linalg.norm(A)
+    assert closed_form.level_rank_tolerance(A) == pytest.approx(expected, rel=1e-14)
