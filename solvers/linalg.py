@@ -6,7 +6,7 @@ costs more than the factorisation itself: an SVD of a 13x7 matrix takes about
 17 us through ``numpy.linalg.svd`` and 11 us through ``dgesdd`` directly. These
 helpers call SciPy's LAPACK wrappers (the same routines numpy uses) on arrays
 the caller has already checked, and fall back on ``numpy.linalg`` when LAPACK
-reports a failure, so that a failure raises numpy's ``LinAlgError`` as before.
+reports a failure, so that a failure raises numpy's ``LinAlgError``.
 """
 
 from __future__ import annotations

@@ -70,18 +70,15 @@ LM_BASE = 1e-10
 LM_SCALE = 1e-3
 
 #: An attempt is abandoned when ``STALL_ITERATIONS`` iterations in a row each cut
-#: the error by less than ``1 - STALL_RATIO``, or after ``MAX_ATTEMPT_ITERATIONS``
-#: (on panda and ur5, 99 % of the attempts that converge do so within 25 iterations,
-#: median 10; restarting from a random configuration beats restarting near the
-#: stalled one).
+#: the error by less than ``1 - STALL_RATIO``, or after ``MAX_ATTEMPT_ITERATIONS``;
+#: the next starts from a random configuration (docs/formulation.md, Restarts).
 STALL_ITERATIONS = 3
 STALL_RATIO = 0.9
 MAX_ATTEMPT_ITERATIONS = 20
 
 #: ... or, from iteration ``SLOW_AFTER`` on, when the error has not at least halved
 #: (``SLOW_FACTOR``) over the last ``SLOW_WINDOW`` iterations: a crawl, typically near
-#: a singular configuration. On 4,000 UR5 targets it took the share solved within 200
-#: iterations from 99.87 % to 99.97 % (the Panda: 99.79 % to 99.83 %).
+#: a singular configuration.
 SLOW_AFTER = 8
 SLOW_WINDOW = 6
 SLOW_FACTOR = 0.5
@@ -89,9 +86,7 @@ SLOW_FACTOR_SQUARED = SLOW_FACTOR * SLOW_FACTOR
 
 #: ... or at once when the QP's step promises to cut ``1/2 ||e||^2`` by less than
 #: this times ``||e||^2`` (to first order; a full Gauss-Newton step promises about 1):
-#: pinned against the limits. Over 4,000 targets x 3 restart seeds, it cut the
-#: Panda's mean iterations by 6 % and its share not solved within 200 iterations
-#: by a third on one target set, by nothing on another; the UR5 is unchanged.
+#: pinned against the limits.
 MIN_PROMISED_DECREASE = 0.2
 
 #: A revolute joint whose range is at least this wide is wrapped rather than clamped [rad].
@@ -103,10 +98,8 @@ FULL_TURN = 2.0 * math.pi
 #: other joints stay, and a new attempt starts there [rad]. At its lower limit ``l``
 #: the other end ``u = l + range`` is the angle ``l - gap`` (modulo 2 pi): the joint
 #: goes on the way the QP was pushing it, across the gap the limits leave out, which
-#: the iterates may not cross. It is tried once per random start. On the Panda
-#: (64,000 runs: 8 sets of 4,000 targets, 2 restart seeds each) it took the share
-#: solved within 100 iterations from 99.52 % to 99.66 %, within 150 from 99.83 % to
-#: 99.88 %, within 200 from 99.92 % to 99.93 %, and the mean iterations from 14.7 to 13.8.
+#: the iterates may not cross. It is tried once per random start (what it gains:
+#: docs/formulation.md, Turning over).
 TURN_GAP = 1.0
 
 #: A joint this close to a limit counts as at it (the QP's own tolerance is 1e-9) [rad].

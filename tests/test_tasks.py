@@ -202,11 +202,8 @@ def test_objective_is_the_expanded_weighted_residual(panda, rng):
         kinematics = Kinematics(panda, q)
         error, jacobian = task.compute_error_and_jacobian(kinematics)
         W = np.diag(task.weights(error.shape[0]))
-        H, c = task.compute_qp_objective(kinematics)
-        H_added, c_added = np.zeros((7, 7)), np.zeros(7)
-        task.add_qp_objective(error, jacobian, H_added, c_added)
-        np.testing.assert_allclose(H_added, H, atol=1e-12, err_msg=repr(task))
-        np.testing.assert_allclose(c_added, c, atol=1e-12, err_msg=repr(task))
+        A, b = task.compute_qp_residual(error, jacobian)
+        H, c = A.T @ A, -(A.T @ b)  # the step's objective of the task (StepWorkspace.fill)
         for _ in range(3):
             dq = rng.normal(size=7)
             residual = W @ (jacobian @ dq - task.gain * error)

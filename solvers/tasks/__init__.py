@@ -5,13 +5,12 @@ from .joint_limit_task import JointLimitTask
 from .manipulability_task import ManipulabilityTask
 from .posture_task import PostureTask
 from .relative_frame_task import RelativeFrameTask
-from .task import Objective, Residual, Task
+from .task import Residual, Task
 
 __all__ = [
     "FrameTask",
     "JointLimitTask",
     "ManipulabilityTask",
-    "Objective",
     "PostureTask",
     "RelativeFrameTask",
     "Residual",

@@ -24,18 +24,6 @@ class Residual(NamedTuple):
     b: np.ndarray
 
 
-class Objective(NamedTuple):
-    """A quadratic cost ``1/2 dq^T H dq + c^T dq``.
-
-    Attributes:
-        H: Hessian (n, n).
-        c: Linear term (n,).
-    """
-
-    H: np.ndarray
-    c: np.ndarray
-
-
 class Task(abc.ABC):
     r"""A task: drive an error ``e(q)`` to zero with first-order dynamics.
 
@@ -47,12 +35,12 @@ class Task(abc.ABC):
     .. math:: \frac{1}{2} \| W (J\,dq - \alpha e) \|^2 = \frac{1}{2} \| A\,dq - b \|^2,
        \quad A = W J, \; b = \alpha W e, \; W = \mathrm{diag}(\mathrm{cost}),
 
-    i.e. the issue's ``||W (J dq + alpha e')||^2`` with ``e' = -e`` (mink's and
-    pink's sign). As a QP objective this is ``H = A^T A``, ``c = -A^T b``.
+    which is ``||W (J dq + alpha e')||^2`` with ``e' = -e``, mink's and pink's sign.
+    As a QP objective this is ``H = A^T A``, ``c = -A^T b``.
 
     Subclasses implement :meth:`compute_error` and :meth:`compute_jacobian`
     (and may override :meth:`compute_error_and_jacobian` to share work); the
-    residual and the objective are derived here and nowhere else.
+    residual ``(A, b)`` and with it the objective are derived here and nowhere else.
 
     Attributes:
         cost: Weight of each error coordinate (``W`` diagonal) [1/unit of e];
@@ -197,16 +185,3 @@ class Task(abc.ABC):
             return
         np.multiply(self._row_weight, jacobian, out=A_out)
         np.multiply(self._gained_cost, error, out=b_out)
-
-    def compute_qp_objective(self, kinematics: Kinematics) -> Objective:
-        """Return ``(H, c) = (A^T A, -A^T b)``: this task's cost as a QP objective."""
-        A, b = self.compute_qp_residual(*self.compute_error_and_jacobian(kinematics))
-        return Objective(A.T @ A, -(A.T @ b))
-
-    def add_qp_objective(
-        self, error: np.ndarray, jacobian: np.ndarray, H: np.ndarray, c: np.ndarray
-    ) -> None:
-        """Add this task's objective to ``H += A^T A`` and ``c -= A^T b``, in place."""
-        A, b = self.compute_qp_residual(error, jacobian)
-        H += A.T @ A
-        c -= b @ A
