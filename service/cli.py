@@ -35,12 +35,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import zenoh
 from qpik.robots import Robot, available, load, load_mjcf, load_urdf
 from qpik.robots.errors import InvalidInput, QpikError
 
-from .config import DEFAULT_PREFIX, MODES, ROUTER_CONFIG, build_config, listen_endpoints
+from .config import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_PREFIX,
+    MODES,
+    ROUTER_CONFIG,
+    build_config,
+    listen_endpoints,
+)
 from .protocol import MAX_PAYLOAD_BYTES
+from .session import EndpointInUse, open_session
 from .worker import Worker
 
 logger = logging.getLogger(__name__)
@@ -85,7 +92,7 @@ def _network_arguments(parser: argparse.ArgumentParser) -> None:
         "--listen",
         action="append",
         metavar="ENDPOINT",
-        help="repeatable; default tcp/127.0.0.1:7447",
+        help=f"repeatable; default {DEFAULT_ENDPOINT}, none in client mode",
     )
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
     parser.add_argument(
@@ -319,8 +326,11 @@ def _router(args: argparse.Namespace) -> int:
         return _fail("router", exc)
     stop = _stop_on_signals()
     try:
-        session = zenoh.open(config)
-    except Exception as exc:  # zenoh reports e.g. an endpoint in use as a ZError
+        session = open_session(config)
+    except EndpointInUse as exc:
+        print(f"qpik router: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # zenoh's own errors, as ZError
         print(f"qpik router: cannot start the zenoh session: {exc}", file=sys.stderr)
         return 1
     try:
@@ -355,7 +365,10 @@ def _serve(args: argparse.Namespace) -> int:
     stop = _stop_on_signals()
     try:
         worker.open()
-    except Exception as exc:  # zenoh reports e.g. an endpoint in use as a ZError
+    except EndpointInUse as exc:
+        print(f"qpik serve: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # zenoh's own errors, as ZError
         print(f"qpik serve: cannot start the zenoh session: {exc}", file=sys.stderr)
         return 1
     try:

@@ -57,6 +57,7 @@ from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .ik_request import MAX_TARGETS, default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
+from .session import open_session
 
 logger = logging.getLogger(__name__)
 
@@ -99,6 +100,7 @@ class Client:
 
     Raises:
         InvalidInput: A malformed endpoint, config or setting.
+        EndpointInUse: ``config`` listens on an endpoint another process holds.
     """
 
     def __init__(
@@ -118,7 +120,8 @@ class Client:
             protocol.request_timeout_ms({"timeout_ms": deadline_ms}, 0.0)  # checks it
         self.deadline_ms = deadline_ms
         self.prefix = prefix
-        self._session = zenoh.open(client_config(connect=connect, config=config))
+        zenoh_config = client_config(connect=connect, config=config)
+        self._session = open_session(zenoh_config)
         self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
         # (worker key, attempt wait [s]) -> its querier; at most WORKER_QUERIERS of them.
         self._worker_queriers: dict[tuple[str, float], zenoh.Querier] = {}

@@ -8,7 +8,9 @@ A worker's configuration is built in three layers, later ones winning:
    authentication and access control work as zenoh documents them; keys the
    file omits take zenoh's own defaults);
 2. ``--mode``, ``--listen`` and ``--connect`` when given, written with
-   ``zenoh.Config.insert_json5``.
+   ``zenoh.Config.insert_json5``. ``--mode client`` without ``--listen`` also
+   empties the listen endpoints: zenoh listens in client mode too, and two
+   client-mode workers on one host must not both take the default endpoint.
 
 A client's default is the same without listening: peer mode, connected to
 ``tcp/127.0.0.1:7447``, multicast scouting off. ``qpik router``'s default is
@@ -92,6 +94,8 @@ def build_config(
         if mode not in MODES:
             raise InvalidInput("mode", f"one of {list(MODES)}", repr(mode))
         config.insert_json5("mode", json.dumps(mode))
+        if mode == "client" and listen is None:
+            listen = []
     if listen is not None:
         config.insert_json5("listen/endpoints", _endpoints(listen, "listen"))
     if connect is not None:
@@ -128,19 +132,18 @@ def client_config(
 
 
 def listen_endpoints(config: zenoh.Config) -> list[str]:
-    """Return the endpoints a config listens on (for the start-up log line).
+    """Return the endpoints a config listens on, in its mode (for log lines and errors)."""
+    return _configured_endpoints(config, "listen")
 
-    None in client mode: a zenoh client only connects, whatever its config lists.
-    """
+
+def _configured_endpoints(config: zenoh.Config, section: str) -> list[str]:
+    # zenoh stores endpoints as a list, or as one list per mode ({"router": [...], "peer":
+    # [...]}: its own defaults, where a mode missing from the object has none).
     try:
-        if json.loads(config.get_json("mode")) == "client":
-            return []
-    except Exception:  # no mode set: zenoh's default, peer
-        pass
-    try:
-        value = json.loads(config.get_json("listen/endpoints"))
-    except Exception:  # a config may store listen endpoints per mode, or not at all
+        mode = json.loads(config.get_json("mode")) or "peer"  # null: zenoh's default mode
+        value = json.loads(config.get_json(f"{section}/endpoints"))
+    except Exception:  # zenoh raises ZError for a key it does not hold
         return []
     if isinstance(value, dict):
-        return [str(e) for values in value.values() for e in (values or [])]
-    return [str(e) for e in value or []]
+        value = value.get(mode)
+    return [str(endpoint) for endpoint in value or []]

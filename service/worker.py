@@ -61,6 +61,7 @@ from . import protocol
 from .config import DEFAULT_PREFIX, listen_endpoints
 from .dispatcher import Dispatcher, Reply
 from .executor import DRAIN_TIMEOUT, MAX_QUEUED, Executor, Job
+from .session import open_session
 
 logger = logging.getLogger(__name__)
 
@@ -135,8 +136,13 @@ class Worker:
         self.close()
 
     def open(self) -> None:
-        """Open the session, declare the queryables and the liveliness token, log them."""
-        session = zenoh.open(self._config)
+        """Open the session, declare the queryables and the liveliness token, log them.
+
+        Raises:
+            EndpointInUse: Another process listens on a listen endpoint of the config.
+            zenoh.ZError: zenoh could not open the session otherwise.
+        """
+        session = open_session(self._config)
         self._session = session
         try:
             self._declare_all(session)

@@ -37,6 +37,15 @@ def session_config(connect: list[str]) -> zenoh.Config:
     return config
 
 
+def client_session_config(connect: str) -> zenoh.Config:
+    """A zenoh *client* session connected to a router (listening on nothing)."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    return config
+
+
 #: The zenoh lease [ms] of the workers that ``peer_config_file`` configures: a hung worker
 #: is declared gone after about this long.
 LEASE_MS = 1000

@@ -1,0 +1,191 @@
+"""What a new user meets first: start-up on a shared host, scripts that end, the CLI's help.
+
+Real ``qpik serve`` / ``qpik router`` processes and real zenoh sessions on loopback with
+free ports, as in ``test_service_e2e.py``.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from qpik.robots import QpikError, load
+from qpik.service import Client, Worker
+from qpik.service.config import build_config
+from qpik.service.protocol import worker_key
+from qpik.service.session import EndpointInUse
+from service_helpers import (
+    QPIK,
+    WorkerProcess,
+    client_session_config,
+    only_reply,
+    start_router,
+    start_worker,
+    stop_worker,
+)
+
+#: The worker's and router's default listen endpoint (``qpik.service.config``).
+DEFAULT_PORT = 7447
+
+#: A script or command that should end promptly gets this long on a loaded two-core host [s].
+PROMPT = 15.0
+
+
+def run(*command: str, stdin: str | None = None, timeout: float = 60.0) -> tuple[int, str, str]:
+    """Run a command; return its exit code, stdout and stderr."""
+    result = subprocess.run(
+        command,
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
+    return result.returncode, result.stdout, result.stderr
+
+
+def listening_ports(pid: int) -> set[int]:
+    """The TCP ports process ``pid`` listens on, from ``/proc`` (Linux), not from its logs."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:  # closed meanwhile
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:[") : -1])
+    ports = set()
+    for table in ("tcp", "tcp6"):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # 0A: LISTEN
+                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def held_port(port: int = 0) -> socket.socket | None:
+    """A socket listening on ``127.0.0.1:port``; None when another process holds it already."""
+    sock = socket.socket()
+    try:
+        sock.bind(("127.0.0.1", port))
+    except OSError as exc:
+        sock.close()
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        return None
+    sock.listen()
+    return sock
+
+
+@pytest.fixture(scope="module")
+def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
+    process = start_worker(tmp_path_factory.mktemp("worker"), "--robot", "panda")
+    yield process
+    stop_worker(process)
+
+
+# -- 1. start-up on a host that already runs qpik --------------------------------------------
+
+
+def test_two_client_mode_workers_on_one_host_both_serve(tmp_path):
+    router = start_router(tmp_path)
+    probe = client_session_config(router.endpoint)
+    workers: list[WorkerProcess] = []
+    try:
+        for _ in range(2):
+            workers.append(
+                start_worker(
+                    tmp_path,
+                    "--robot",
+                    "ur5",
+                    "--mode",
+                    "client",
+                    connect=router.endpoint,
+                    listen=False,
+                    probe=probe,
+                )
+            )
+        robot = load("ur5")
+        q = [0.1, -0.5, 0.4, -1.0, 0.3, 0.2]
+        with zenoh.open(probe) as session:
+            for process in workers:
+                assert process.process.poll() is None
+                assert listening_ports(process.process.pid) == set()
+                assert f"qpik worker {process.zid} listening on no endpoint" in process.log_text()
+                ok, body = only_reply(
+                    session, worker_key("qpik", "ur5", "fk", process.zid), {"q": q}
+                )
+                assert ok, body
+                pose = np.array(body["poses"]["tool0"]["position"])
+                np.testing.assert_allclose(pose, robot.fk(q)[:3, 3], rtol=0, atol=1e-12)
+        with Client(config=client_session_config(router.endpoint), timeout=30.0) as client:
+            deadline = time.monotonic() + 30.0
+            while len(client.directory.serving("ur5")) < 2 and time.monotonic() < deadline:
+                client.directory.wait(0.5)
+            assert sorted(client.directory.serving("ur5")) == sorted(w.zid for w in workers)
+            for _ in range(4):  # spread over both
+                np.testing.assert_allclose(client.fk("ur5", q), robot.fk(q), atol=1e-12)
+    finally:
+        for process in workers:
+            stop_worker(process)
+        router.process.terminate()
+        router.process.wait(timeout=20)
+
+
+def in_use_line(command: str, port: int) -> str:
+    return (
+        f"qpik {command}: listen: tcp/127.0.0.1:{port} is already in use by another process; "
+        f"choose a free port with --listen tcp/127.0.0.1:<port>, or --listen tcp/127.0.0.1:0 "
+        "for one the system picks (reachable then only through --connect)"
+    )
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("serve", "--robot", "ur5"),
+        ("serve", "--robot", "ur5", "--mode", "router"),
+        ("router",),
+    ],
+    ids=["serve-peer", "serve-router", "router"],
+)
+@pytest.mark.parametrize("default", [False, True], ids=["listen-taken", "default-taken"])
+def test_a_taken_listen_port_is_one_clear_line(command, default):
+    sock = held_port(DEFAULT_PORT if default else 0)
+    port = DEFAULT_PORT if sock is None else sock.getsockname()[1]  # None: held elsewhere
+    listen = () if default else ("--listen", f"tcp/127.0.0.1:{port}")
+    try:
+        code, out, err = run(str(QPIK), *command, *listen, timeout=60.0)
+    finally:
+        if sock is not None:
+            sock.close()
+    assert (code, out) == (1, "")
+    assert err.splitlines() == [in_use_line(command[0], port)]
+
+
+@pytest.mark.parametrize("side", ["worker", "client"])
+def test_a_taken_listen_port_is_endpoint_in_use_in_the_library(side):
+    sock = held_port()
+    assert sock is not None
+    endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    config = build_config(listen=[endpoint])
+    try:
+        with pytest.raises(EndpointInUse) as info:
+            if side == "worker":
+                Worker([load("ur5")], config).open()
+            else:
+                Client(config=config, timeout=1.0)
+    finally:
+        sock.close()
+    error = info.value
+    assert isinstance(error, QpikError) and isinstance(error, OSError)
+    assert (error.endpoint, error.field) == (endpoint, "listen")
+    assert str(error).startswith(f"listen: {endpoint} is already in use by another process; ")
