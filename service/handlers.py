@@ -20,7 +20,6 @@ from qpik.robots.robot import Reference
 from qpik.robots.statics import joint_torques
 from qpik.solvers import (
     DeadlineExceeded,
-    IKResult,
     IKSolution,
     StepResult,
     iterative_ik,
@@ -182,7 +181,7 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
     position's alone for a position target).
     """
     tolerance = (request.position_tolerance, request.orientation_tolerance)
-    solution: IKSolution | IKResult
+    solution: IKSolution
     if request.method == "qp":
         solution = solve_ik(
             robot,

@@ -12,7 +12,9 @@ from .comparison import Comparison, LimitViolation, PseudoInverseAnswer
 from .damping import ConstantDamping, Damping, ErrorAdaptiveDamping, SingularValueDamping
 from .diff_ik import DiffIK
 from .errors import DeadlineExceeded, NoSolution, UnknownSolver
-from .iterative_ik import IKResult, iterative_ik
+from .ik_solution import IKResult as IKResult  # deprecated alias of IKSolution
+from .ik_solution import IKSolution
+from .iterative_ik import iterative_ik
 from .limits import (
     AccelerationLimit,
     BoxLimit,
@@ -24,7 +26,7 @@ from .limits import (
     VelocityLimit,
 )
 from .pose_error import pose_error
-from .position_ik import IKSolution, solve_ik
+from .position_ik import solve_ik
 from .problem import ActiveLimit, Problem, RelaxedLimit
 from .step_result import (
     ActiveRows,
@@ -60,7 +62,6 @@ __all__ = [
     "ErrorAdaptiveDamping",
     "FrameTask",
     "FrameVelocityLimit",
-    "IKResult",
     "IKSolution",
     "InequalityRows",
     "JointLimitTask",

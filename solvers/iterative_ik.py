@@ -33,7 +33,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -43,13 +42,13 @@ from qpik.robots.errors import InvalidInput
 
 from . import closed_form
 from .checks import as_count, as_scalar
+from .ik_solution import IKSolution, Status
 from .ik_target import as_ik_target, as_tolerance_pair
 from .pose_error import pose_error
 
 logger = logging.getLogger(__name__)
 
 Method = Literal["newton", "pinv", "dls", "gradient"]
-Status = Literal["converged", "max_iterations", "stalled", "timeout"]
 
 METHODS: tuple[str, ...] = ("newton", "pinv", "dls", "gradient")
 
@@ -63,34 +62,6 @@ STALL_FACTOR = 0.99
 SEED_LIMIT_SLACK = 1e-9
 
 _REFERENCE = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """Outcome of :func:`iterative_ik`.
-
-    Attributes:
-        success: Whether ``q`` meets the tolerances of the errors that count (the
-            position's alone for a position target or a zero orientation weight).
-        q: The best configuration found (within the joint limits) [rad or m].
-        iterations: Iterations done, over all attempts.
-        position_error: ``||p_t - p(q)||`` [m].
-        orientation_error: ``||log3(R_t R(q)^T)||`` [rad]; for a position target
-            ``R_t = I``, reported for information only.
-        time_ms: Wall time spent [ms].
-        restarts: Random restarts used.
-        status: Why it stopped: ``"converged"``, ``"max_iterations"``, ``"stalled"``
-            or ``"timeout"`` (the reason the last attempt ended when it failed).
-    """
-
-    success: bool
-    q: np.ndarray
-    iterations: int
-    position_error: float
-    orientation_error: float
-    time_ms: float
-    restarts: int
-    status: Status
 
 
 def iterative_ik(
@@ -113,7 +84,7 @@ def iterative_ik(
     rng: np.random.Generator | int = 0,
     joint_clamping: bool = True,
     stall_iterations: int | None = None,
-) -> IKResult:
+) -> IKSolution:
     """Find ``q`` within the joint limits that puts ``frame`` at ``target``.
 
     Args:
@@ -248,7 +219,7 @@ def iterative_ik(
         restart_count,
         elapsed_ms,
     )
-    return IKResult(
+    return IKSolution(
         success=success,
         q=best_q.copy(),
         iterations=iterations,

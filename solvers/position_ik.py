@@ -46,7 +46,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -57,6 +56,7 @@ from qpik.robots.errors import InvalidInput
 from .backends import DEFAULT_SOLVER, Backend, make_backend
 from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
+from .ik_solution import IKSolution, Status
 from .ik_target import as_ik_target, as_tolerance
 from .tasks.frame_task import rotation_error_and_jacobian
 
@@ -106,35 +106,6 @@ TURN_GAP = 1.0
 AT_LIMIT = 1e-7
 
 _WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-@dataclass(frozen=True)
-class IKSolution:
-    """The answer of :func:`solve_ik`.
-
-    Attributes:
-        success: Whether the position error, and for a pose target the orientation
-            error, are within their tolerances.
-        q: The configuration found, or the best iterate when unsuccessful (within
-            the position limits) [rad or m].
-        iterations: Kinematics evaluations (one per QP step, plus one per start),
-            over all attempts.
-        restarts: Random restarts used.
-        position_error: ``||p_t - p(q)||`` [m].
-        orientation_error: ``||log3(R_t R(q)^T)||`` [rad]; for a position target
-            ``R_t = I``, reported for information only.
-        time_ms: Wall time [ms].
-        status: ``"converged"``, ``"timeout"`` (budget spent without converging).
-    """
-
-    success: bool
-    q: np.ndarray
-    iterations: int
-    restarts: int
-    position_error: float
-    orientation_error: float
-    time_ms: float
-    status: str
 
 
 def solve_ik(
@@ -316,7 +287,7 @@ class _Search:
         squared_position_tolerance: float,
         squared_orientation_tolerance: float,
         deadline: float,
-    ) -> tuple[str, np.ndarray, float, float]:
+    ) -> tuple[Status, np.ndarray, float, float]:
         """Iterate from ``q`` until the task's errors are within tolerance or ``deadline`` passes.
 
         The task is the pose (6 rows), or the position alone (3 rows, ``position_only``:
@@ -341,7 +312,7 @@ class _Search:
         previous = math.inf
         history: list[float] = []  # this attempt's squared errors
         turned = False  # whether this attempt started from a turn-over (TURN_GAP)
-        status = "timeout"
+        status: Status = "timeout"
         while True:
             pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
             iterations += 1

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 from qpik.robots import InvalidInput, Robot, UnknownFrame
-from qpik.solvers import IKResult, closed_form, iterative_ik
+from qpik.solvers import IKSolution, closed_form, iterative_ik
 
 
 def pose_errors(robot: Robot, q: np.ndarray, target: np.ndarray) -> tuple[float, float]:
@@ -194,7 +194,7 @@ def test_iteration_cap_and_time_budget(ur5: Robot, rng) -> None:
     budget = iterative_ik(ur5, far, timeout_ms=2.0, restarts=None)
     assert not budget.success and budget.status == "timeout"
     assert budget.restarts >= 1 and budget.iterations > 0
-    assert isinstance(budget, IKResult) and budget.time_ms >= 2.0
+    assert isinstance(budget, IKSolution) and budget.time_ms >= 2.0
 
 
 def test_adaptive_damping_is_accepted_and_converges(panda: Robot, rng) -> None:
