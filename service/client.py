@@ -57,7 +57,7 @@ from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .ik_request import MAX_TARGETS, default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
-from .session import open_session
+from .session import close_at_exit, closed, open_session
 
 logger = logging.getLogger(__name__)
 
@@ -98,6 +98,9 @@ class Client:
             one (spreading and retries); False sends every request on the shared
             key, to the worker zenoh picks.
 
+    Close it, or use it in a ``with`` block; one still open when the interpreter
+    exits is closed then.
+
     Raises:
         InvalidInput: A malformed endpoint, config or setting.
         EndpointInUse: ``config`` listens on an endpoint another process holds.
@@ -128,6 +131,7 @@ class Client:
         self._lock = threading.Lock()
         self.directory = WorkerDirectory(self._session, prefix) if discover else None
         self._batch_pool: ThreadPoolExecutor | None = None
+        close_at_exit(self)
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -144,6 +148,7 @@ class Client:
 
     def close(self) -> None:
         """Undeclare the queriers and close the session (idempotent)."""
+        closed(self)
         with self._lock:
             if self.directory is not None:
                 self.directory.close()

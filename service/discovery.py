@@ -25,6 +25,7 @@ from collections.abc import Collection
 import zenoh
 
 from . import protocol
+from .session import serve
 
 logger = logging.getLogger(__name__)
 
@@ -56,8 +57,9 @@ class WorkerDirectory:
         self._counting = threading.Lock()
         self._turn = itertools.count()
         self._base = f"{prefix}/{protocol.WORKERS_CHUNK}/"
-        self._subscriber = session.liveliness().declare_subscriber(
-            f"{self._base}**", self._on_sample, history=True
+        key = f"{self._base}**"
+        self._subscriber = serve(
+            session.liveliness().declare_subscriber(key, history=True), self._on_sample, key
         )
 
     def close(self) -> None:

@@ -1,16 +1,29 @@
-"""The life of a qpik process's zenoh sessions: opening them.
+"""The life of a qpik process's zenoh sessions: opening, receiving, closing at exit.
 
-What a worker's and a client's session need beyond ``zenoh.open``:
+Three things a worker's and a client's session need beyond ``zenoh.open``:
 
 * :func:`open_session` reports a listen endpoint that another process holds as
   :class:`EndpointInUse`, one line that names it and says how to choose another,
-  instead of zenoh's error (which quotes its Rust sources).
+  instead of zenoh's error (which quotes its Rust sources);
+* :func:`serve` runs a callback on each query or sample an entity receives, one after
+  the other, on a daemon thread of its own. zenoh-python does the same for a Python
+  callback (through its default channel, on a thread of its own), but its thread is not a
+  daemon and ends only when the entity is undeclared, so a script that ends without
+  closing its session would wait for it at exit forever;
+* :func:`close_at_exit` closes a worker or client that is still open when the interpreter
+  exits, as a ``with`` block would have: after the program's own threads have ended
+  (``atexit``), so a thread still using it is never cut off.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
 import re
+import threading
+import weakref
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 from qpik.robots.errors import QpikError
@@ -18,6 +31,8 @@ from qpik.robots.errors import QpikError
 from .config import listen_endpoints
 
 logger = logging.getLogger(__name__)
+
+_Entity = TypeVar("_Entity", bound=Iterable[Any])
 
 #: How the operating system words EADDRINUSE in the error zenoh passes on (Linux, macOS, Windows).
 _IN_USE = re.compile(r"address already in use|os error (98|48|10048)\b", re.IGNORECASE)
@@ -69,3 +84,58 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
         bound = _BOUND_TO.search(text)
         endpoint = named[0] if named else bound.group(1) if bound else "a listen endpoint"
         raise EndpointInUse(endpoint) from exc
+
+
+def serve(entity: _Entity, callback: Callable[[Any], None], name: str) -> _Entity:
+    """Run ``callback`` on each item ``entity`` receives, in order, on a daemon thread.
+
+    Args:
+        entity: A queryable or subscriber declared with zenoh's default handler (a
+            FIFO channel); the thread ends when it is undeclared or its session closes.
+        callback: Called with each query or sample; an exception it raises is logged
+            and the thread goes on.
+        name: The thread's name.
+
+    Returns:
+        ``entity``, for the caller to keep and undeclare.
+    """
+    thread = threading.Thread(target=_deliver, args=(entity, callback), name=name, daemon=True)
+    thread.start()
+    return entity
+
+
+def _deliver(entity: Iterable[Any], callback: Callable[[Any], None]) -> None:
+    for item in entity:  # zenoh's iterator stops when the channel closes
+        try:
+            callback(item)
+        except Exception:
+            logger.exception(
+                "unexpected error in the callback of %s", threading.current_thread().name
+            )
+
+
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+#: Workers and clients opened and not closed yet (held weakly: one that is collected is gone).
+_OPEN: weakref.WeakSet[_Closable] = weakref.WeakSet()
+
+
+def close_at_exit(resource: _Closable) -> None:
+    """Have ``resource.close()`` called at interpreter exit unless :func:`closed` says it was."""
+    _OPEN.add(resource)
+
+
+def closed(resource: _Closable) -> None:
+    """Forget ``resource``: it was closed (a no-op for one never registered)."""
+    _OPEN.discard(resource)
+
+
+@atexit.register
+def _close_open() -> None:
+    for resource in list(_OPEN):
+        try:
+            resource.close()
+        except Exception:
+            logger.exception("closing %s at exit failed", type(resource).__name__)

@@ -22,8 +22,9 @@ wildcard, which stays silent for the keys that the worker serves itself. A
 query for a robot nobody serves reaches every worker's wildcard, and each
 worker answers ``unknown_robot`` once.
 
-zenoh-python runs each queryable's callback on a thread of its own. The
-callback stamps a query with its arrival time; an ``ik`` (which may run as long
+Each queryable's queries reach its callback one after the other, on a daemon
+thread of its own (:func:`~qpik.service.session.serve`). The callback stamps a
+query with its arrival time; an ``ik`` (which may run as long
 as its deadline), or any query whose robot is busy (a query waiting or running,
 or its lock held), is queued for the robot's thread
 (:class:`~qpik.service.executor.Executor`), so a long IK delays only the queries
@@ -31,14 +32,16 @@ for its own robot and every deadline counts from arrival. A short query
 (``fk``, ``step``, ...) that finds its robot idle is answered on the callback
 thread at once, which saves the thread switch; a query arriving meanwhile on
 another key of that robot finds it busy and is queued. The price: a query that
-zenoh hands to the same callback thread meanwhile waits inside zenoh for that
+arrives on the same key meanwhile waits in zenoh's channel for that
 answer (tens of microseconds to a few milliseconds) before it is stamped. A
 payload over the byte cap, or a query finding its robot's queue full, is
 refused at once.
 
 Closing (SIGTERM) first undeclares the tokens and queryables, so that clients
 turn to other workers, then answers the queries already queued (for at most
-:data:`~qpik.service.executor.DRAIN_TIMEOUT`), then closes the session.
+:data:`~qpik.service.executor.DRAIN_TIMEOUT`), then closes the session. A worker
+still open when the interpreter exits is closed then
+(:func:`~qpik.service.session.close_at_exit`).
 
 Replies go out on the queryable's own key expression, never the query's
 (which may hold wildcards); errors go out with ``reply_err`` and a JSON body.
@@ -61,7 +64,7 @@ from . import protocol
 from .config import DEFAULT_PREFIX, listen_endpoints
 from .dispatcher import Dispatcher, Reply
 from .executor import DRAIN_TIMEOUT, MAX_QUEUED, Executor, Job
-from .session import open_session
+from .session import close_at_exit, closed, open_session, serve
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +72,7 @@ logger = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 #: Endpoints always answered on the robot's thread: they may run as long as their deadline.
-#: The others (microseconds to milliseconds) are answered on zenoh's callback thread when
+#: The others (microseconds to milliseconds) are answered on their queryable's thread when
 #: their robot is idle, which saves the thread switch.
 QUEUED_ENDPOINTS = frozenset({"ik"})
 
@@ -144,6 +147,7 @@ class Worker:
         """
         session = open_session(self._config)
         self._session = session
+        close_at_exit(self)
         try:
             self._declare_all(session)
         except BaseException:
@@ -161,7 +165,9 @@ class Worker:
         dispatcher = self._dispatcher
         dispatcher.warm_up()
         robots_key = f"{self.prefix}/{protocol.ROBOTS_ENDPOINT}"
-        self._entities.append(session.declare_queryable(robots_key, self._on_robots, complete=True))
+        self._entities.append(
+            serve(session.declare_queryable(robots_key, complete=True), self._on_robots, robots_key)
+        )
         for robot in dispatcher.robot_names:
             executor = Executor(robot, self._answerer(robot), self._max_queued)
             self._executors[robot] = executor
@@ -171,8 +177,9 @@ class Worker:
                     protocol.worker_key(self.prefix, robot, endpoint, self.zid),
                 ):
                     self._declare(session, key, robot, endpoint, executor)
+        other_key = f"{self.prefix}/*/*"
         self._entities.append(
-            session.declare_queryable(f"{self.prefix}/*/*", self._on_other, complete=False)
+            serve(session.declare_queryable(other_key, complete=False), self._on_other, other_key)
         )
         # Tokens last: a client that sees one finds the worker's queryables already declared.
         liveliness = session.liveliness()
@@ -216,6 +223,7 @@ class Worker:
         self._executors.clear()
         self._session.close()
         self._session = None
+        closed(self)
         logger.info("qpik worker %s stopped", self.zid)
 
     # -- queries -----------------------------------------------------------------------------
@@ -264,7 +272,7 @@ class Worker:
             with query:
                 _send(query, key, dispatcher.reject(relative, error))
 
-        self._entities.append(session.declare_queryable(key, on_query, complete=True))
+        self._entities.append(serve(session.declare_queryable(key, complete=True), on_query, key))
 
     def _answerer(self, robot: str) -> Callable[[Job], None]:
         dispatcher = self._dispatcher

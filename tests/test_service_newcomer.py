@@ -10,6 +10,8 @@ import errno
 import os
 import socket
 import subprocess
+import sys
+import textwrap
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -189,3 +191,71 @@ def test_a_taken_listen_port_is_endpoint_in_use_in_the_library(side):
     assert isinstance(error, QpikError) and isinstance(error, OSError)
     assert (error.endpoint, error.field) == (endpoint, "listen")
     assert str(error).startswith(f"listen: {endpoint} is already in use by another process; ")
+
+
+# -- 2. scripts that end without close() ----------------------------------------------------
+
+
+def script_lines(connect: str) -> dict[str, str]:
+    """Scripts that print a result and end without closing what they opened."""
+    client = f"from qpik.service import Client\nclient = Client(connect={connect!r})\n"
+    return {
+        "client": client + "print(client.fk('panda', [0.0] * 7)[2, 3])\n",
+        "client-batch": client
+        + textwrap.dedent(
+            """\
+            targets = [client.fk('panda', [0.1 * k] * 7) for k in range(3)]
+            replies = client.ik_many('panda', targets, spread=True, chunk_size=1)
+            print(all(reply.success for reply in replies))
+            """
+        ),
+        "client-in-a-thread": client
+        + textwrap.dedent(
+            """\
+            import threading, time
+
+            def later():
+                time.sleep(0.5)  # the main thread has returned by now
+                print(client.fk('panda', [0.0] * 7)[2, 3], flush=True)
+
+            threading.Thread(target=later).start()
+            """
+        ),
+        "worker-and-client": textwrap.dedent(
+            """\
+            import socket
+            from qpik.robots import load
+            from qpik.service import Client, Worker
+            from qpik.service.config import build_config
+
+            with socket.socket() as sock:
+                sock.bind(("127.0.0.1", 0))
+                endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+            worker = Worker([load("panda")], build_config(listen=[endpoint]))
+            worker.open()
+            client = Client(connect=endpoint)
+            print(client.fk('panda', [0.0] * 7)[2, 3])
+            """
+        ),
+    }
+
+
+@pytest.mark.parametrize(
+    "name", ["client", "client-batch", "client-in-a-thread", "worker-and-client"]
+)
+def test_a_script_that_never_closes_exits_normally(worker, name):
+    script = script_lines(worker.endpoint)[name]
+    start = time.monotonic()
+    try:
+        code, out, err = run(sys.executable, "-c", script, timeout=60.0)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"{name}: still running after 60 s; printed {exc.stdout!r}")
+    elapsed = time.monotonic() - start
+    assert code == 0, err
+    printed = out.split()
+    assert len(printed) == 1, (out, err)
+    if name == "client-batch":
+        assert printed == ["True"]
+    else:
+        assert float(printed[0]) == pytest.approx(load("panda").fk(np.zeros(7))[2, 3], abs=1e-12)
+    assert elapsed < PROMPT
