@@ -141,10 +141,21 @@ def _parser() -> argparse.ArgumentParser:
 
     def query(name: str, help_text: str) -> argparse.ArgumentParser:
         sub = commands.add_parser(name, help=help_text)
-        sub.add_argument("--connect", action="append", metavar="ENDPOINT", help="repeatable")
+        sub.add_argument(
+            "--connect",
+            action="append",
+            metavar="ENDPOINT",
+            help=f"worker or router to reach, repeatable (default: {DEFAULT_ENDPOINT})",
+        )
         sub.add_argument("--config", metavar="FILE.json5", help="zenoh config file")
         sub.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default: qpik)")
-        sub.add_argument("--timeout", type=float, default=10.0, help="seconds (default: 10)")
+        sub.add_argument(
+            "--timeout",
+            type=float,
+            default=10.0,
+            metavar="SECONDS",
+            help="how long to wait for the reply, retries included (default: 10)",
+        )
         if name != "robots":
             sub.add_argument("robot", metavar="ROBOT")
         return sub

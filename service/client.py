@@ -52,7 +52,7 @@ from qpik.solvers.errors import DeadlineExceeded
 from . import protocol
 from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
 from .codec import check_numbers, decode, none_to_inf, pose_from_json
-from .config import DEFAULT_PREFIX, client_config
+from .config import DEFAULT_PREFIX, client_config, connect_endpoints
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .ik_request import MAX_TARGETS, default_timeout_ms
@@ -124,6 +124,7 @@ class Client:
         self.deadline_ms = deadline_ms
         self.prefix = prefix
         zenoh_config = client_config(connect=connect, config=config)
+        self._endpoints = connect_endpoints(zenoh_config)  # named when nothing answers
         self._session = open_session(zenoh_config)
         self._queriers: dict[tuple[str, bool], zenoh.Querier] = {}
         # (worker key, attempt wait [s]) -> its querier; at most WORKER_QUERIERS of them.
@@ -239,8 +240,11 @@ class Client:
                 warned.add(zid)
                 logger.warning("%s: worker %s gave no reply (attempt %d)", key, zid, attempts)
         raise DeadlineExceeded(
-            f"{key}: no worker replied within {self.timeout:g} s "
-            f"({attempts} attempt{'s' * (attempts != 1)})"
+            self._silence(
+                key,
+                f"no worker replied within {self.timeout:g} s "
+                f"({attempts} attempt{'s' * (attempts != 1)})",
+            )
         )
 
     def _attempt(self, key: str, payload: bytes | None, wait: float) -> zenoh.Reply | None:
@@ -304,7 +308,28 @@ class Client:
             if _matching(querier):
                 return key
         raise DeadlineExceeded(
-            f"{key}: no worker serves it (no matching queryable within {self.timeout:g} s)"
+            self._silence(
+                key, f"no worker serves it (no matching queryable within {self.timeout:g} s)"
+            )
+        )
+
+    def _silence(self, key: str, finding: str) -> str:
+        """The message of a call on ``key`` that got no reply within the timeout.
+
+        ``finding`` while this session reaches some zenoh node (a worker, a router);
+        when it reaches none, the endpoints it connects to, where nothing answered.
+        """
+        try:
+            info = self._session.info
+            reached = bool(info.peers_zid() or info.routers_zid())
+        except zenoh.ZError:  # the session was closed meanwhile: nothing more to say
+            reached = True
+        if reached:
+            return f"{key}: {finding}"
+        where = ", ".join(self._endpoints) or "any endpoint of its config"
+        return (
+            f"{key}: no worker reached: nothing answered at {where} within {self.timeout:g} s "
+            "(is a worker or router running and listening there?)"
         )
 
     # -- endpoints ---------------------------------------------------------------------------

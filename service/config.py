@@ -136,6 +136,11 @@ def listen_endpoints(config: zenoh.Config) -> list[str]:
     return _configured_endpoints(config, "listen")
 
 
+def connect_endpoints(config: zenoh.Config) -> list[str]:
+    """Return the endpoints a config connects to, in its mode (for error messages)."""
+    return _configured_endpoints(config, "connect")
+
+
 def _configured_endpoints(config: zenoh.Config, section: str) -> list[str]:
     # zenoh stores endpoints as a list, or as one list per mode ({"router": [...], "peer":
     # [...]}: its own defaults, where a mode missing from the object has none).

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -21,13 +22,16 @@ import pytest
 import zenoh
 from qpik.robots import QpikError, load
 from qpik.service import Client, Worker
+from qpik.service.cli import main
 from qpik.service.config import build_config
 from qpik.service.protocol import worker_key
 from qpik.service.session import EndpointInUse
+from qpik.solvers import DeadlineExceeded
 from service_helpers import (
     QPIK,
     WorkerProcess,
     client_session_config,
+    free_port,
     only_reply,
     start_router,
     start_worker,
@@ -259,3 +263,57 @@ def test_a_script_that_never_closes_exits_normally(worker, name):
     else:
         assert float(printed[0]) == pytest.approx(load("panda").fk(np.zeros(7))[2, 3], abs=1e-12)
     assert elapsed < PROMPT
+
+
+# -- 3. nothing to answer --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "command",
+    [("robots",), ("info", "ur5"), ("fk", "ur5", "--q", *["0"] * 6)],
+    ids=["robots", "info", "fk"],
+)
+def test_the_cli_names_the_endpoint_where_nothing_answered(command):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    start = time.monotonic()
+    code, out, err = run(str(QPIK), *command, "--connect", endpoint, "--timeout", "1")
+    elapsed = time.monotonic() - start
+    assert (code, out) == (1, "")
+    key = "qpik/robots" if command[0] == "robots" else f"qpik/ur5/{command[0]}"
+    assert err.splitlines() == [
+        f"qpik {command[0]}: timeout: {key}: no worker reached: nothing answered at {endpoint} "
+        "within 1 s (is a worker or router running and listening there?)"
+    ]
+    assert 1.0 <= elapsed < 1.0 + PROMPT / 2
+
+
+def test_a_client_that_reaches_nothing_names_its_endpoints():
+    endpoints = [f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"]
+    with Client(connect=endpoints, timeout=0.5) as client:
+        with pytest.raises(DeadlineExceeded) as info:
+            client.info("ur5")
+    assert str(info.value) == (
+        f"qpik/ur5/info: no worker reached: nothing answered at {', '.join(endpoints)} "
+        "within 0.5 s (is a worker or router running and listening there?)"
+    )
+
+
+QUERY_COMMANDS = ("robots", "info", "fk", "jacobian", "statics", "ik", "step")
+
+
+def help_text(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
+    with pytest.raises(SystemExit) as info:
+        main([*argv, "--help"])
+    assert info.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_every_query_command_takes_a_timeout_in_seconds(capsys):
+    listed = re.findall(r"^    (\w+) ", help_text(capsys), re.MULTILINE)
+    assert sorted(listed) == sorted(("serve", "router", *QUERY_COMMANDS))
+    for command in QUERY_COMMANDS:
+        text = " ".join(help_text(capsys, command).split())  # argparse wraps its lines
+        assert (
+            "--timeout SECONDS how long to wait for the reply, retries included (default: 10)"
+            in text
+        ), command
