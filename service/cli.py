@@ -48,6 +48,7 @@ from .config import (
 )
 from .protocol import MAX_PAYLOAD_BYTES
 from .session import EndpointInUse, open_session
+from .step_request import TASK_TYPES
 from .worker import Worker
 
 logger = logging.getLogger(__name__)
@@ -73,6 +74,23 @@ def load_robot(spec: str) -> Robot:
         return load_mjcf(Path(path), tip)
     return load(spec)
 
+
+#: ``qpik step --help``'s example: the smallest useful request body, and where the rest is.
+STEP_EPILOG = """\
+A minimal request body, for panda (7 joints): one 10 ms step of the tip toward a pose
+(a position [m] and a unit quaternion, scalar first) in the base frame:
+
+  {"q": [0, 0, 0, -1.5, 0, 1.5, 0.7], "dt": 0.01,
+   "tasks": [{"type": "frame",
+              "target": {"position": [0.5, 0.0, 0.5],
+                         "orientation": {"w": 0.0, "x": 1.0, "y": 0.0, "z": 0.0}}}]}
+
+  qpik step panda --request body.json     (or --request - to read it from stdin)
+
+""" + (
+    f"Task types: {', '.join(TASK_TYPES)}.\n"
+    'Every field, task, limit and default is in docs/protocol.md, section "step".\n'
+)
 
 #: Numbers argparse must not take for options: it only knows ``-1`` and ``-.5``, not ``-1e-3``.
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -139,8 +157,14 @@ def _parser() -> argparse.ArgumentParser:
     _network_arguments(router)
     router.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
 
-    def query(name: str, help_text: str) -> argparse.ArgumentParser:
-        sub = commands.add_parser(name, help=help_text)
+    def query(name: str, help_text: str, epilog: str | None = None) -> argparse.ArgumentParser:
+        sub = commands.add_parser(
+            name,
+            help=help_text,
+            description=help_text[0].upper() + help_text[1:] + ".",
+            epilog=epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,  # keeps the epilog's layout
+        )
         sub.add_argument(
             "--connect",
             action="append",
@@ -189,7 +213,7 @@ def _parser() -> argparse.ArgumentParser:
     ik.add_argument("--method", choices=("qp", "pinv", "dls"))
     ik.add_argument("--solver")
     ik.add_argument("--timeout-ms", type=float)
-    step = query("step", "one differential-IK step, request body from a file or stdin")
+    step = query("step", "one differential-IK step, request body from a file or stdin", STEP_EPILOG)
     step.add_argument("--request", required=True, metavar="FILE|-")
     return parser
 

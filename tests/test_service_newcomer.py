@@ -7,6 +7,7 @@ free ports, as in ``test_service_e2e.py``.
 from __future__ import annotations
 
 import errno
+import json
 import os
 import re
 import socket
@@ -317,3 +318,21 @@ def test_every_query_command_takes_a_timeout_in_seconds(capsys):
             "--timeout SECONDS how long to wait for the reply, retries included (default: 10)"
             in text
         ), command
+
+
+# -- 4. qpik step --help ---------------------------------------------------------------------
+
+
+def test_step_help_shows_a_request_body_that_a_worker_accepts(worker, capsys):
+    text = help_text(capsys, "step")
+    assert 'docs/protocol.md, section "step"' in text
+    found = re.search(r'^  (\{"q".*?\}\]\})$', text, re.MULTILINE | re.DOTALL)
+    assert found is not None, text
+    body = json.loads(found.group(1))
+    assert set(body) == {"q", "dt", "tasks"} and body["tasks"][0]["type"] == "frame"
+    code, out, err = run(
+        str(QPIK), "step", "panda", "--request", "-", "--connect", worker.endpoint, stdin=found[1]
+    )
+    assert code == 0, err
+    reply = json.loads(out)
+    assert reply["status"] == "ok" and len(reply["velocity"]) == 7
