@@ -1,6 +1,6 @@
 """What every benchmark suite shares: timing, statistics, tidy rows, run metadata, progress.
 
-Timing rules (issue 6), applied here once for every suite:
+Timing rules, applied here once for every suite:
 
 * warm-up first: :func:`interleave` runs ``warmup`` untimed rounds before the timed ones;
 * the same work for every system in the same process and run, interleaved:

@@ -36,7 +36,7 @@ time; ``throughput`` is completed requests per second over all of them, and
 each level's latency median and p99 are reported too.
 
 What qpik adds is the difference of the medians, ``qpik step`` minus ``zenoh
-echo`` (rows ``added_over_echo_median``); the issue's goal is under
+echo`` (rows ``added_over_echo_median``); the project's goal is under
 :data:`GOAL_ADDED_US` for ``fk`` and for ``step``.
 """
 
@@ -409,7 +409,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "Client, worker and echo are three processes on the same two-core machine; "
             "a round trip includes each side waking up.",
             "added_over_echo_median = median(qpik) - median(zenoh echo), from the same run; "
-            f"the issue's goal is under {GOAL_ADDED_US:g} us for qpik fk and for qpik step.",
+            f"the project's goal is under {GOAL_ADDED_US:g} us for qpik fk and for qpik step.",
             "library step is DiffIK.step plus the diagnostics the reply carries, in the client "
             "process: the part of qpik step that is the step itself.",
             "worker_<stage>_median: the worker's code on the same step requests in the client "

@@ -1,6 +1,6 @@
 """Soak: 100,000 queries against one ``qpik serve`` worker; its resident memory before and after.
 
-A reliability run rather than a speed benchmark (issue 7), so not part of
+A reliability run rather than a speed benchmark, so not part of
 ``python -m bench all``: ``python -m bench soak`` (``--quick``: 2,000 queries).
 
 One worker serving the robots (default panda and ur5) on a free loopback port;
@@ -20,7 +20,7 @@ Rows (system ``qpik serve``, robot the robots joined by ``+``): ``queries``,
 behind another; by code in the series), ``unexpected_failures`` (no reply at
 all, an ``internal`` error, any other exception, or a wrong ``fk`` answer),
 ``rss_start``, ``rss_end``, ``rss_peak`` [MiB], ``rss_growth`` [%] (end over
-start), ``throughput`` [queries/s]. The issue's bar: growth under a few percent.
+start), ``throughput`` [queries/s]. The bar: growth under a few percent.
 """
 
 from __future__ import annotations

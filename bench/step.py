@@ -105,11 +105,11 @@ STRICT = "qpik daqp strict"
 #: peer would flatter qpik.
 PEERS = ("mink", "pink")
 #: Fixed references, secondary rows beside the headline: mink with DAQP, and with
-#: ProxQP at qpsolvers' defaults (the configuration of the issue's ~165 us).
+#: ProxQP at qpsolvers' defaults (what mink's users get without choosing a solver).
 RATIO_REFERENCES = ("mink daqp", "mink proxqp")
 #: The times that ratios are given for.
 TIMES = ("step_time_median", "step_time_p90", "step_time_alone_median")
-#: Issue 12's goal: the plain step (``qpik daqp``, alone) at least this many times
+#: The project's goal: the plain step (``qpik daqp``, alone) at least this many times
 #: faster than mink's fastest configuration, on the Panda and the UR5.
 GOAL_SPEEDUP = 3.0
 
@@ -117,10 +117,9 @@ GOAL_SPEEDUP = 3.0
 #: the first offset (max over joints, relative to ``qpik daqp``'s largest speed).
 AGREE = 1e-2
 
-#: mink and pink run at qpsolvers' defaults (what their users get, and what the
-#: issue's ~165 us for mink was measured with), and mink once more with ProxQP at
-#: qpik's tolerance: qpsolvers' ProxQP default (eps_abs 1e-5) stops far from the
-#: optimum of this problem, whose Hessian has eigenvalues down to 1e-4.
+#: mink and pink run at qpsolvers' defaults (what their users get), and mink once
+#: more with ProxQP at qpik's tolerance: qpsolvers' ProxQP default (eps_abs 1e-5)
+#: stops far from the optimum of this problem, whose Hessian has eigenvalues down to 1e-4.
 QPSOLVERS_OPTIONS: dict[str, dict[str, Any]] = {
     TIGHT: {"eps_abs": 1e-12, "eps_rel": 0.0},
 }

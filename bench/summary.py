@@ -194,7 +194,7 @@ def goals() -> list[Goal]:
     return [
         Goal(
             f"plain step ({step.REFERENCE}, alone) >= {step.GOAL_SPEEDUP:g}x faster than "
-            f"{peer}'s fastest configuration in the same run (issue 12)",
+            f"{peer}'s fastest configuration in the same run",
             speedup,
             speedup_shown,
             lambda figure: figure >= step.GOAL_SPEEDUP,
