@@ -40,7 +40,7 @@ from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import orjson
@@ -352,18 +352,52 @@ class Client:
         """Return the robot's ``info`` (limits are None where the joint has none)."""
         return self.request(f"{robot}/info")
 
-    def fk(self, robot: str, q: Any, frame: str | None = None) -> np.ndarray:
-        """Return the 4x4 pose of ``frame`` (default: the tip) in the base frame [m]."""
-        body: dict[str, Any] = {"q": q}
-        if frame is not None:
-            body["frames"] = [frame]
-        poses = self.request(f"{robot}/fk", body)["poses"]
-        return pose_from_json(next(iter(poses.values())), "poses")
+    @overload
+    def fk(self, robot: str, q: Any, frame: str | None = None) -> np.ndarray: ...
 
-    def fk_many(self, robot: str, q: Any, frames: Sequence[str]) -> dict[str, np.ndarray]:
-        """Return the 4x4 poses of several frames in the base frame [m]."""
+    @overload
+    def fk(self, robot: str, q: Any, *, frames: Sequence[str]) -> dict[str, np.ndarray]: ...
+
+    def fk(
+        self,
+        robot: str,
+        q: Any,
+        frame: str | None = None,
+        *,
+        frames: Sequence[str] | None = None,
+    ) -> np.ndarray | dict[str, np.ndarray]:
+        """Return the pose of one frame, or of several, in the base frame [m].
+
+        Args:
+            robot: The robot's name.
+            q: The configuration [rad or m].
+            frame: The one frame (default: the tip); not with ``frames``.
+            frames: Several distinct frames, one request for all (the protocol's
+                ``frames``); not with ``frame``.
+
+        Returns:
+            With ``frame`` (or neither), its 4x4 homogeneous transform. With
+            ``frames``, a dict from each frame's name to its 4x4 transform, in the
+            order asked (one frame in the list still gives a dict).
+
+        Raises:
+            InvalidInput: Both ``frame`` and ``frames``, or ``frames`` not a sequence
+                of names (the worker checks that they exist and are distinct).
+        """
+        if frames is None:
+            body: dict[str, Any] = {"q": q} if frame is None else {"q": q, "frames": [frame]}
+            poses = self.request(f"{robot}/fk", body)["poses"]
+            return pose_from_json(next(iter(poses.values())), "poses")
+        if frame is not None:
+            raise InvalidInput("frames", "either frame or frames, not both", f"frame={frame!r} too")
+        if isinstance(frames, (str, bytes)) or not isinstance(frames, Sequence):
+            raise InvalidInput("frames", "a sequence of frame names", type(frames).__name__)
         poses = self.request(f"{robot}/fk", {"q": q, "frames": list(frames)})["poses"]
         return {name: pose_from_json(pose, f"poses.{name}") for name, pose in poses.items()}
+
+    def fk_many(self, robot: str, q: Any, frames: Sequence[str]) -> dict[str, np.ndarray]:
+        """Return the 4x4 poses of several frames in the base frame [m]: ``fk(frames=...)``."""
+        return self.fk(robot, q, frames=frames)
 
     def jacobian(
         self, robot: str, q: Any, frame: str | None = None, reference: str = "world_aligned"

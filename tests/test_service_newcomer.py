@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from qpik.robots import QpikError, load
+from qpik.robots import InvalidInput, QpikError, UnknownFrame, load
 from qpik.service import Client, Worker
 from qpik.service.cli import main
 from qpik.service.config import build_config
@@ -336,3 +336,43 @@ def test_step_help_shows_a_request_body_that_a_worker_accepts(worker, capsys):
     assert code == 0, err
     reply = json.loads(out)
     assert reply["status"] == "ok" and len(reply["velocity"]) == 7
+
+
+# -- 5. fk of several frames -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def client(worker) -> Iterator[Client]:
+    with Client(connect=worker.endpoint, timeout=20.0) as client:
+        yield client
+
+
+def test_fk_of_several_frames_is_a_dict_of_each_frames_pose(client, panda, rng):
+    q = panda.random(rng)
+    frames = [str(f) for f in rng.choice(panda.frames, size=4, replace=False)]
+    poses = client.fk("panda", q, frames=frames)
+    assert list(poses) == frames
+    for frame in frames:
+        np.testing.assert_allclose(poses[frame], panda.fk(q, frame), rtol=0, atol=1e-12)
+    one = client.fk("panda", q, frames=frames[:1])
+    assert list(one) == frames[:1]
+    np.testing.assert_allclose(one[frames[0]], panda.fk(q, frames[0]), rtol=0, atol=1e-12)
+    # The one-frame call is unchanged: an array.
+    np.testing.assert_allclose(client.fk("panda", q), panda.fk(q), rtol=0, atol=1e-12)
+    tip = client.fk("panda", q, frames[1])
+    assert isinstance(tip, np.ndarray)
+    np.testing.assert_allclose(tip, panda.fk(q, frames[1]), rtol=0, atol=1e-12)
+
+
+def test_fk_frames_errors_name_the_field(client):
+    q = np.zeros(7)
+    with pytest.raises(InvalidInput, match="^frames: expected either frame or frames, not both"):
+        client.fk("panda", q, "panda_link7", frames=["panda_link7"])
+    with pytest.raises(InvalidInput, match="^frames: expected a sequence of frame names, got str"):
+        client.fk("panda", q, frames="panda_link7")
+    with pytest.raises(UnknownFrame) as info:
+        client.fk("panda", q, frames=["panda_link7", "nowhere"])
+    assert info.value.field == "frames[1]"
+    with pytest.raises(InvalidInput) as invalid:
+        client.fk("panda", q, frames=["panda_link7", "panda_link7"])
+    assert invalid.value.field == "frames[1]"
