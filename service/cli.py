@@ -65,9 +65,13 @@ def load_robot(spec: str) -> Robot:
 
     Raises:
         UnknownRobot: Not a bundled name (and not a model file spec).
+        MissingTipFrame: A model file without its tip frame (``PATH`` or ``PATH:``);
+            the message lists the model's candidate tips.
         ModelError, UnknownFrame: The model cannot be loaded with that tip frame.
     """
     path, colon, tip = spec.rpartition(":")
+    if colon and not tip:
+        return load(path)  # a model file with an empty tip: the tip-frame advice
     if colon and path.lower().endswith(".urdf"):
         return load_urdf(Path(path), tip)
     if colon and path.lower().endswith(".xml"):

@@ -376,3 +376,16 @@ def test_fk_frames_errors_name_the_field(client):
     with pytest.raises(InvalidInput) as invalid:
         client.fk("panda", q, frames=["panda_link7", "panda_link7"])
     assert invalid.value.field == "frames[1]"
+
+
+@pytest.mark.parametrize("suffix", ["", ":"])
+def test_a_model_file_without_its_tip_asks_for_it(suffix):
+    """``--robot arm.urdf`` and ``--robot arm.urdf:`` both get the PATH:TIP advice."""
+    from qpik.robots import MissingTipFrame
+    from qpik.robots.catalog import CATALOG, robots_folder
+    from qpik.service.cli import load_robot
+
+    path = robots_folder() / CATALOG["ur5"].urdf
+    with pytest.raises(MissingTipFrame, match=re.escape(f"give it as '{path}:TIP'")) as info:
+        load_robot(f"{path}{suffix}")
+    assert info.value.candidates == ("ee_link", "tool0")
