@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
@@ -194,6 +195,82 @@ class Problem:
         if self.lower is not None and self.upper is not None:
             worst = max(worst, float(np.max(self.lower - x)), float(np.max(x - self.upper)))
         return worst
+
+    def kkt_residual(self, x: np.ndarray, active: float) -> float:
+        r"""Return how far ``x`` (n,) is from the optimum: 0 at a KKT point.
+
+        The larger of the primal violation ``max_i (g_i^T x - h_i) / ||g_i||``
+        over the rows ``g_i`` of ``G`` (each scaled to unit norm, so that it is a
+        distance) and the bounds [units of x], and the relative stationarity
+        residual
+
+        .. math:: \|H x + c + N y\|_\infty \,/\, \max(\|H x\|_\infty, \|c\|_\infty, \|N y\|_\infty)
+
+        where ``N`` holds the outward unit normals of the constraints within
+        ``active`` of their bound (so complementarity holds to ``active``) and
+        ``y >= 0`` their multipliers, fitted by least squares and clipped at 0
+        (a bound active on both sides fixes its variable: one multiplier of
+        either sign). Any ``y >= 0`` certifies the residual it gives, so the
+        value can only overstate the true residual (when active normals are
+        linearly dependent), never understate it.
+
+        Args:
+            x: A point, finite.
+            active: Distance under which a constraint counts as active [units of x].
+        """
+        n = self.n
+        gradient = self.H @ x + self.c
+        G, h = self.G, self.h
+        if G is None or h is None or not G.shape[0]:
+            G = h = None
+        if not np.all(np.isfinite(gradient)) or (
+            G is not None and not (np.all(np.isfinite(G)) and np.all(np.isfinite(h)))
+        ):
+            return math.inf  # no multipliers balance a NaN or an overflow
+        normals: list[np.ndarray] = []
+        signed: list[np.ndarray] = []  # whether each multiplier must be >= 0
+        violations = [0.0]
+        if G is not None and h is not None:
+            norms = np.linalg.norm(G, axis=1)
+            norms[norms == 0.0] = 1.0  # a zero row: its "distance" is -h, the violation of 0 <= h
+            distance = (G @ x - h) / norms
+            violations.append(float(np.max(distance)))
+            near = distance >= -active
+            normals.append((G[near] / norms[near, None]).T)
+            signed.append(np.ones(int(np.count_nonzero(near)), dtype=bool))
+        if self.lower is not None and self.upper is not None:
+            above_lower = x - self.lower
+            below_upper = self.upper - x
+            violations.append(-float(np.min(above_lower, initial=np.inf)))
+            violations.append(-float(np.min(below_upper, initial=np.inf)))
+            at_lower = above_lower <= active
+            at_upper = below_upper <= active
+            fixed = at_lower & at_upper
+            identity = np.eye(n)
+            for columns, sign in (
+                (identity[:, at_upper & ~fixed], True),
+                (-identity[:, at_lower & ~fixed], True),
+                (identity[:, fixed], False),
+            ):
+                normals.append(columns)
+                signed.append(np.full(columns.shape[1], sign))
+        N = np.hstack(normals) if normals else np.zeros((n, 0))
+        if N.shape[1]:
+            y = np.linalg.lstsq(N, -gradient, rcond=None)[0]
+            restricted = np.concatenate(signed)
+            y[restricted] = np.maximum(y[restricted], 0.0)
+            balance = N @ y
+        else:
+            balance = np.zeros(n)
+        scale = max(
+            float(np.max(np.abs(gradient - self.c), initial=0.0)),  # ||H x||
+            float(np.max(np.abs(self.c), initial=0.0)),
+            float(np.max(np.abs(balance), initial=0.0)),
+        )
+        unbalanced = float(np.max(np.abs(gradient + balance), initial=0.0))
+        violations.append(unbalanced / scale if scale > 0.0 else 0.0)
+        residual = float(np.max(violations))  # np.max, unlike max, keeps a NaN (a NaN bound)
+        return residual if math.isfinite(residual) else math.inf
 
     def active_limits(self, x: np.ndarray, tolerance: float) -> tuple[ActiveLimit, ...]:
         """Return the bounds ``x`` touches, named after their limits (see :class:`BoxBounds`)."""

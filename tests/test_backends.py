@@ -162,20 +162,25 @@ def test_infeasible_problems_are_reported_not_returned(name, rng):
     assert result.status
 
 
-def test_daqp_reports_a_singular_hessian_instead_of_crashing(rng):
+def test_daqp_refuses_a_singular_hessian_and_proxqp_answers_for_it(rng):
     problem = random_problem(rng)
     problem.H = np.zeros((7, 7))
-    problem.H[0, 0] = 1.0
+    problem.H[0, 0] = 1.0  # semidefinite: x_1..x_6 go to the bound their c pushes them to
     result = make_backend("daqp").solve(problem)
-    assert not result.found
-    assert result.status.startswith("setup")
+    assert result.found and result.x is not None
+    assert result.status.startswith("setup: nonconvex -> proxqp: PROXQP_SOLVED"), result.status
+    assert result.solver == "daqp->proxqp"
+    expected = np.where(problem.c > 0, problem.lower, problem.upper)
+    expected[0] = -problem.c[0]
+    np.testing.assert_allclose(result.x, expected, atol=1e-7)
 
 
 def test_solver_options_reach_the_solver(rng):
     backend = make_backend("osqp", max_iter=1, eps_abs=1e-12, eps_rel=1e-12)
     result = backend.solve(random_problem(rng, rows=4))
-    assert not result.found
-    assert "max" in result.status.lower()
+    # One iteration cannot reach 1e-12: OSQP stops at its cap and DAQP answers for it.
+    assert result.status.startswith("maximum iterations reached -> daqp: solved"), result.status
+    assert result.found and result.solver == "osqp->daqp"
 
 
 def test_problem_copy_owns_its_arrays(rng):

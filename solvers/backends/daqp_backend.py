@@ -63,7 +63,10 @@ class DaqpBackend(Backend):
     def solve_box(
         self, H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ) -> tuple[np.ndarray | None, str, int | None]:
-        """Update the bounds-only workspace of this size and solve (:meth:`Backend.solve_box`)."""
+        """Update the bounds-only workspace of this size and solve (:meth:`Backend.solve_box`).
+
+        A failure goes through :meth:`Backend._recover`, as in the base class.
+        """
         key = c.shape[0]
         model = self._models.get(key)
         if model is None:
@@ -71,14 +74,18 @@ class DaqpBackend(Backend):
         flag = model.update(H, c, None, upper, lower)
         if flag < 0:
             del self._models[key]
-            return None, f"setup: {EXIT_FLAGS.get(int(flag), str(flag))}", 0
-        x, _, exitflag, info = model.solve()
-        if exitflag == 1:
-            return x, "solved", info["iterations"]
-        if exitflag > 0:
-            return x, EXIT_FLAGS[exitflag], info["iterations"]
-        del self._models[key]  # start the next problem of this size afresh
-        return None, EXIT_FLAGS.get(int(exitflag), str(exitflag)), info["iterations"]
+            status, iterations, x = f"setup: {EXIT_FLAGS.get(int(flag), str(flag))}", 0, None
+        else:
+            x, _, exitflag, info = model.solve()
+            if exitflag == 1:
+                return x, "solved", info["iterations"]
+            if exitflag > 0:
+                return x, EXIT_FLAGS[exitflag], info["iterations"]
+            del self._models[key]  # start the next problem of this size afresh
+            status, iterations = EXIT_FLAGS.get(int(exitflag), str(exitflag)), info["iterations"]
+        problem = Problem(H, c, lower=lower, upper=upper)
+        x, status, iterations, _ = self._recover(problem, x, False, status, iterations)
+        return x, status, iterations
 
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         G = problem.G
