@@ -49,6 +49,10 @@ class QpsolversBackend(Backend):
 
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         key = (problem.n, problem.n_inequalities, problem.has_bounds)
+        if problem.has_bounds and np.any(problem.lower > problem.upper):  # type: ignore[operator]
+            # OSQP, for one, raises its own exception on an empty box; a compare is
+            # nothing next to qpsolvers' conversion of the problem.
+            return None, False, "infeasible (lower > upper)", 0
         qp = qpsolvers.Problem(
             problem.H, problem.c, problem.G, problem.h, None, None, problem.lower, problem.upper
         )
