@@ -212,7 +212,7 @@ class TaskCache:
 
 
 def _retargeted(task: FrameTask | RelativeFrameTask, target: np.ndarray) -> Task:
-    task.set_target(target, checked=True)  # pose_from_json checked it and made it anew
+    task.set_target(target)
     return task
 
 

@@ -49,7 +49,10 @@ class LimitViolation(NamedTuple):
 
 
 class _TaskAfter(Protocol):
-    error_after: float
+    @property
+    def error_after(self) -> float:
+        """The task's error predicted after the step."""
+        ...
 
 
 class QPAnswer(Protocol):
@@ -61,8 +64,16 @@ class QPAnswer(Protocol):
     velocity: np.ndarray
     q_next: np.ndarray
     evaluated: tuple[EvaluatedTask, ...]
-    tasks: Sequence[_TaskAfter]
-    active_limits: tuple[ActiveLimit, ...]
+
+    @property
+    def tasks(self) -> Sequence[_TaskAfter]:
+        """Per task (order given), its report."""
+        ...
+
+    @property
+    def active_limits(self) -> tuple[ActiveLimit, ...]:
+        """The bounds the answer touches."""
+        ...
 
 
 class PseudoInverseAnswer:
@@ -122,7 +133,7 @@ class PseudoInverseAnswer:
         evaluated = self._evaluated
         members = self._members
         levels = [range(len(evaluated))] if members is None else members
-        return tuple([residual_norm(tuple([evaluated[k] for k in level]), dq) for level in levels])
+        return tuple([residual_norm(evaluated, level, dq) for level in levels])
 
 
 class Comparison:

@@ -33,7 +33,7 @@ from .closed_form import NullSpaceChain
 from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
 from .kinematics import Kinematics
-from .levels import EvaluatedTask, Level
+from .levels import EvaluatedTask
 from .limits import (
     Bounds,
     BoxLimit,
@@ -196,12 +196,11 @@ class DiffIK:
         )
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
-        levels = _levels(layout, evaluated)
+        levels = layout.levels
         # The levels' SVDs, made when first needed and shared by the cascade and the comparison.
-        chain = NullSpaceChain([level.A for level in levels])
+        chain = NullSpaceChain(layout.matrices)
         if chosen_mode == "weighted" or len(levels) == 1:
-            everything = Level(levels[0].priority, evaluated, layout.A, layout.b)
-            outcome = solve_weighted(workspace, everything, damping, self.backend)
+            outcome = solve_weighted(workspace, layout.weighted, damping, self.backend)
         else:
             outcome = solve_strict(levels, damping, workspace, self.backend, chain)
         box = workspace.problem.box
@@ -242,7 +241,7 @@ class DiffIK:
                 chain,
                 [level.b for level in levels],
                 self.robot,
-                [members for _, _, _, members in layout.levels],
+                [level.members for level in levels],
             )
         if chain.has_svd(0):
             result.primary_singular_values = chain.svd(0).s
@@ -320,8 +319,8 @@ class DiffIK:
             problem.G = problem.h = None
         damping = self._constant_damping
         if damping is None:
-            _, A_0, b_0, _ = layout.levels[0]
-            damping = self._damping.compute(A_0, b_0)
+            top = layout.levels[0]
+            damping = self._damping.compute(top.A, top.b)
         return (
             q,
             dt,
@@ -507,14 +506,6 @@ class DiffIK:
         return q, tuple(self.robot.joint_names[i] for i in outside)
 
 
-def _levels(layout: Layout, evaluated: tuple[EvaluatedTask, ...]) -> list[Level]:
-    """Return the priority levels of a stacked layout, highest first (views, not copies)."""
-    return [
-        Level(p, tuple([evaluated[k] for k in members]), A_p, b_p)
-        for p, A_p, b_p, members in layout.levels
-    ]
-
-
 def _check_mode(mode: Any) -> Mode:
     if mode not in _MODES:
         raise InvalidInput("mode", f"one of {list(_MODES)}", repr(mode))
@@ -541,8 +532,8 @@ def _evaluate_all(
 ) -> tuple[tuple[EvaluatedTask, ...], tuple[int, ...]]:
     """Return every task's error and Jacobian, checked, and each task's number of rows.
 
-    The output of a task that checks its own (``Task.checks_own_output``: the
-    built-in tasks) is not checked again. Input errors are renamed ``tasks[i].field``.
+    Every task's output is checked: an error (k,), a Jacobian (k, n) and a cost
+    that fits k (a few comparisons a task). Input errors are renamed ``tasks[i].field``.
     """
     evaluated = []
     rows = []
@@ -556,8 +547,6 @@ def _evaluate_all(
         k = error.shape[0]
         evaluated.append(EvaluatedTask(task, error, jacobian))
         rows.append(k)
-        if task.checks_own_output:
-            continue
         if error.ndim != 1 or jacobian.shape != (k, dof):
             raise InvalidInput(
                 f"tasks[{index}]",

@@ -2,7 +2,8 @@ r"""A step's tasks as evaluated at its configuration, and the priority levels th
 
 A step evaluates every task once (:class:`EvaluatedTask`: its error and
 Jacobian), stacks their residuals by priority into levels (:class:`Level`:
-``(A_p, b_p)``), and solves one QP per level (:class:`LevelSolve`). The QP,
+``(A_p, b_p)``, views of the step workspace's buffers), and solves one QP per
+level (:class:`LevelSolve`). The QP,
 the pseudo-inverse comparison and every report of the
 :class:`~qpik.solvers.StepResult` read these same arrays.
 """
@@ -10,6 +11,7 @@ the pseudo-inverse comparison and every report of the
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -43,20 +45,27 @@ class EvaluatedTask(NamedTuple):
 
 
 class Level(NamedTuple):
-    """The tasks of one priority level and their stacked residual ``1/2 ||A dq - b||^2``."""
+    """One priority level: its stacked residual ``1/2 ||A dq - b||^2`` and its tasks.
+
+    Attributes:
+        priority: The level's priority (0 the highest).
+        A: The level's stacked weighted Jacobians (m, n).
+        b: Their stacked weighted errors (m,).
+        members: The indices of its tasks among the step's (order given).
+    """
 
     priority: int
-    tasks: tuple[EvaluatedTask, ...]
     A: np.ndarray
     b: np.ndarray
+    members: tuple[int, ...]
 
 
 class LevelSolve(NamedTuple):
-    """A solved level before its report: the level's tasks and the solver's word.
+    """A solved level before its report: which tasks it held and the solver's word.
 
     Attributes:
         priority: The level's priority.
-        tasks: Its tasks.
+        members: The indices of its tasks among the step's (order given).
         freedom: Number of variables it could still move (``n`` at the top).
         status: The solver's status, or ``"no freedom left"``.
         iterations: Solver iterations (None when not reported).
@@ -64,16 +73,19 @@ class LevelSolve(NamedTuple):
     """
 
     priority: int
-    tasks: tuple[EvaluatedTask, ...]
+    members: tuple[int, ...]
     freedom: int
     status: str
     iterations: int | None
     solve_time_us: float
 
 
-def residual_norm(tasks: tuple[EvaluatedTask, ...], dq: np.ndarray) -> float:
-    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over ``tasks``."""
+def residual_norm(
+    evaluated: Sequence[EvaluatedTask], members: Iterable[int], dq: np.ndarray
+) -> float:
+    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over the tasks ``members``."""
     squared = 0.0
-    for item in tasks:
+    for k in members:
+        item = evaluated[k]
         squared += item.task.qp_residual_squared(item.error, item.jacobian, dq)
     return math.sqrt(squared)

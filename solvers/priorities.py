@@ -88,7 +88,7 @@ def solve_weighted(
     Args:
         workspace: The caller's workspace: ``H`` and ``c`` are overwritten
             (:meth:`StepWorkspace.fill`), the bounds used as they are.
-        level: The tasks and their stacked residual (every task in weighted mode,
+        level: The stacked residual and its tasks (every task in weighted mode,
             the priority-0 ones at the top of a strict cascade); its priority is
             the one reported.
         damping: ``lambda >= 0``.
@@ -117,7 +117,7 @@ def solve_weighted(
         )
     solved_level = LevelSolve(
         priority=level.priority,
-        tasks=level.tasks,
+        members=level.members,
         freedom=workspace.n,
         status=status,
         iterations=iterations,
@@ -158,7 +158,7 @@ def solve_strict(
             solves.append(
                 LevelSolve(
                     priority=level.priority,
-                    tasks=level.tasks,
+                    members=level.members,
                     freedom=0,
                     status="no freedom left",
                     iterations=0,
@@ -184,7 +184,7 @@ def solve_strict(
         solves.append(
             LevelSolve(
                 priority=level.priority,
-                tasks=level.tasks,
+                members=level.members,
                 freedom=r,
                 status=result.status,
                 iterations=result.iterations,

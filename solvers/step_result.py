@@ -147,7 +147,7 @@ class StepResult:
         inequalities: The step's general rows ``G dq <= h`` and their limits
             (None when no row limit gave rows).
         evaluated: Each task's error and Jacobian at ``q`` (order given).
-        level_solves: Each QP solved, with its level's tasks.
+        level_solves: Each QP solved, with the indices of its level's tasks.
         primary_singular_values: The singular values of the priority-0 level's
             stacked weighted Jacobian ``A_0``, when the step computed its SVD
             (None otherwise); the singularity report reuses them.
@@ -224,7 +224,7 @@ class StepResult:
             reports.append(
                 LevelReport(
                     priority=level.priority,
-                    residual=residual_norm(level.tasks, self.dq),
+                    residual=residual_norm(self.evaluated, level.members, self.dq),
                     freedom=level.freedom,
                     status=level.status,
                     iterations=level.iterations,

@@ -9,10 +9,11 @@ is a contiguous block of rows:
 
 one matrix product for the whole weighted objective, and the levels
 ``(A_p, b_p)`` of the strict cascade and of the pseudo-inverse comparison are
-views of it, not copies. The workspace keeps those buffers, their views and the
-QP's ``H`` and ``c`` between steps, and rebuilds them only when the tasks' row
-counts or priorities change. Nothing a :class:`~qpik.solvers.StepResult` keeps
-points into it (the next step overwrites it).
+views of it, not copies (:class:`~qpik.solvers.levels.Level`). The workspace
+keeps those buffers, their views and the QP's ``H`` and ``c`` between steps,
+and rebuilds them only when the tasks' row counts or priorities change.
+Nothing a :class:`~qpik.solvers.StepResult` keeps points into it (the next
+step overwrites it).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .levels import EvaluatedTask
+from .levels import EvaluatedTask, Level
 from .problem import Problem
 
 
@@ -33,14 +34,18 @@ class Layout(NamedTuple):
         A: The stacked weighted Jacobians (rows, n), tasks in priority order.
         b: The stacked weighted errors (rows,).
         blocks: Per task, in the order given to the step, its views ``(A_k, b_k)``.
-        levels: Per priority level, highest first: ``(priority, A_p, b_p, members)``,
-            ``members`` the indices (order given) of the level's tasks.
+        levels: Per priority level, highest first, its :class:`Level` (views of ``A``, ``b``).
+        weighted: Every task as one level (all of ``A``, ``b``), at the highest
+            priority present: the weighted QP's.
+        matrices: Each level's ``A_p``, highest first.
     """
 
     A: np.ndarray
     b: np.ndarray
     blocks: tuple[tuple[np.ndarray, np.ndarray], ...]
-    levels: tuple[tuple[int, np.ndarray, np.ndarray, tuple[int, ...]], ...]
+    levels: tuple[Level, ...]
+    weighted: Level
+    matrices: tuple[np.ndarray, ...]
 
 
 def make_layout(rows: Sequence[int], priorities: Sequence[int], n: int) -> Layout:
@@ -62,9 +67,10 @@ def make_layout(rows: Sequence[int], priorities: Sequence[int], n: int) -> Layou
     for p in sorted(set(priorities)):
         members = tuple(k for k in order if priorities[k] == p)
         stop = start + sum(rows[k] for k in members)
-        levels.append((p, A[start:stop], b[start:stop], members))
+        levels.append(Level(p, A[start:stop], b[start:stop], members))
         start = stop
-    return Layout(A, b, blocks, tuple(levels))
+    weighted = Level(levels[0].priority, A, b, tuple(range(len(rows))))
+    return Layout(A, b, blocks, tuple(levels), weighted, tuple(level.A for level in levels))
 
 
 class StepWorkspace:

@@ -150,15 +150,13 @@ def test_the_singularity_report_is_the_analysis_of_the_primary_jacobian(robot, r
 
 
 class _ShortPosture(PostureTask):
-    """Overrides the computation, so its output is checked again (one row too few)."""
+    """A task whose error has one row too few for its Jacobian."""
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         return super().compute_error(kinematics)[:-1]
 
 
-def test_outputs_are_checked_unless_the_task_checks_its_own(panda):
-    assert PostureTask.checks_own_output and FrameTask.checks_own_output
-    assert not _ShortPosture.checks_own_output  # it overrides compute_error
+def test_every_task_s_output_is_checked(panda):
     ik = DiffIK(panda)
     q = panda.middle()
     with pytest.raises(InvalidInput) as info:

@@ -316,33 +316,47 @@ def test_frame_task_set_target_replaces_and_checks(panda):
 
 
 @pytest.mark.parametrize("kind", ["frame", "relative_frame"])
-def test_a_checked_target_is_kept_as_given_and_anything_else_is_checked(panda, rng, kind):
+def test_set_target_keeps_a_checked_copy_of_any_pose(panda, rng, kind):
     def build() -> FrameTask | RelativeFrameTask:
         if kind == "frame":
             return FrameTask(panda.tip_frame, np.eye(4))
         return RelativeFrameTask(panda.tip_frame, panda.base_frame, np.eye(4))
 
-    q = panda.random(rng)
+    task = build()
     target = panda.fk(panda.random(rng))
-    checked, copied = build(), build()
-    checked.set_target(target, checked=True)
-    copied.set_target(target)
-    assert checked.target is target  # handed over, not copied
-    assert copied.target is not target
-    kinematics = Kinematics(panda, q)
-    for got, expected in zip(
-        checked.compute_error_and_jacobian(kinematics),
-        copied.compute_error_and_jacobian(kinematics),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(got, expected)
-    # what is not a float64 4x4 array is checked whatever the caller says
+    task.set_target(target)
+    assert task.target is not target  # a copy the task owns
+    np.testing.assert_array_equal(task.target, target)
     for bad in (np.zeros((4, 4)).tolist(), np.eye(3), np.eye(4, dtype=np.float32) * 2):
         with pytest.raises(InvalidInput) as info:
-            checked.set_target(bad, checked=True)
+            task.set_target(bad)
         assert info.value.field == "target"
-    checked.set_target(np.eye(4).tolist(), checked=True)  # a good list: checked, converted
-    np.testing.assert_array_equal(checked.target, np.eye(4))
+    task.set_target(np.eye(4).tolist())  # a good list: checked, converted
+    np.testing.assert_array_equal(task.target, np.eye(4))
+
+
+def test_each_task_s_fused_evaluation_is_its_error_and_its_jacobian(robot, rng):
+    tasks = [
+        FrameTask(robot.tip_frame, random_target(robot, rng), position_cost=[1, 2, 3]),
+        RelativeFrameTask(robot.tip_frame, middle_frame(robot), random_target(robot, rng)),
+        PostureTask(robot.random(rng), cost=0.3),
+        JointLimitTask(cost=2.0, margin=0.5),
+        ManipulabilityTask(robot.tip_frame, target=1e3, cost=0.5),
+        ManipulabilityTask(robot.tip_frame, target=1e-9, part="position"),  # silent
+    ]
+    for _ in range(3):
+        q = robot.random(rng)
+        for task in tasks:
+            error, jacobian = task.compute_error_and_jacobian(Kinematics(robot, q))
+            kinematics = Kinematics(robot, q)
+            scale = max(1.0, float(np.max(np.abs(error))))
+            np.testing.assert_allclose(
+                task.compute_error(kinematics), error, rtol=0, atol=1e-12 * scale
+            )
+            scale = max(1.0, float(np.max(np.abs(jacobian))))
+            np.testing.assert_allclose(
+                task.compute_jacobian(kinematics), jacobian, rtol=0, atol=1e-12 * scale
+            )
 
 
 def test_the_fast_pose_check_accepts_and_rejects_what_as_transform_does(rng):

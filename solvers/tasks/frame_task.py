@@ -7,8 +7,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
+from ..checks import as_pose
 from ..kinematics import Kinematics
-from .pose_task import PoseOptions, PoseTask, target_pose
+from .pose_task import PoseOptions, PoseTask
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -55,40 +56,39 @@ class FrameTask(PoseTask):
     """
 
     kind = "frame"
-    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(self, frame: str, target: Any, **options: Unpack[PoseOptions]) -> None:
         super().__init__(frame, **options)
         self.set_target(target)
 
-    def set_target(self, target: Any, *, checked: bool = False) -> None:
-        """Replace the target pose (4x4, base frame) [m].
-
-        Args:
-            target: The pose, checked as a rigid transform and copied unless ``checked``.
-            checked: The caller has already checked ``target`` as ``as_pose`` does
-                (a request parser) and hands the array over: if it is a float64
-                4x4 array the task keeps it as it is, without testing its rotation
-                or copying it, so the caller must not change it afterwards. Anything
-                else is checked as usual.
+    def set_target(self, target: Any) -> None:
+        """Replace the target pose (4x4, base frame) [m]; the task keeps a checked copy.
 
         Raises:
             InvalidInput: ``target`` is not a rigid transform.
         """
-        self.target = target_pose(target, checked)  # a copy the task owns: views of it follow it
+        self.target = as_pose(target, "target")  # a copy the task owns: views of it follow it
         self._position_target = self.target[:3, 3]
         self._rotation_target = self.target[:3, :3]
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[p_t - p; log3(R_t R^T)]`` (6,) [m, rad]."""
-        return self.compute_error_and_jacobian(kinematics)[0]
+        pose, _ = kinematics.frame(self.frame)
+        error = np.empty(6)
+        np.subtract(self._position_target, pose[:3, 3], out=error[:3])
+        error[3:] = pin.log3(np.dot(self._rotation_target, pose[:3, :3].T))
+        return error
 
     def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[J_v; Jlog3(R_t R^T) J_w]`` (6, n)."""
-        return self.compute_error_and_jacobian(kinematics)[1]
+        pose, J = kinematics.frame(self.frame)
+        jacobian = J.copy()
+        E = np.dot(self._rotation_target, pose[:3, :3].T)
+        np.dot(pin.Jlog3(E), J[3:], out=jacobian[3:])
+        return jacobian
 
     def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """Return the error and the Jacobian from one frame lookup."""
+        """Return the error and the Jacobian with one ``E = R_t R^T`` for both."""
         pose, J = kinematics.frame(self.frame)
         error = np.empty(6)
         np.subtract(self._position_target, pose[:3, 3], out=error[:3])

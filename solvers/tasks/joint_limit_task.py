@@ -38,7 +38,6 @@ class JointLimitTask(Task):
     """
 
     kind = "joint_limit"
-    checks_own_output = True  # n rows: the cost's length checked here
 
     def __init__(
         self,

@@ -9,7 +9,7 @@ from qpik.robots.errors import InvalidInput
 
 from ..checks import as_cost, as_scalar
 from ..kinematics import Kinematics
-from ..secondary import jacobian_derivatives, manipulability_and_gradient
+from ..secondary import jacobian_derivatives, manipulability, manipulability_and_gradient
 from .pose_task import check_frame_name
 from .task import Task
 
@@ -43,7 +43,6 @@ class ManipulabilityTask(Task):
     """
 
     kind = "manipulability"
-    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
         self,
@@ -73,14 +72,19 @@ class ManipulabilityTask(Task):
 
     def compute_error(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``[w_t - w]`` (1,), or ``[0]`` above the target when one-sided."""
-        return self.compute_error_and_jacobian(kinematics)[0]
+        _, J = kinematics.frame(self.frame)
+        w = manipulability(J[_ROWS[self.part]])  # the singular values alone, no gradient
+        return np.zeros(1) if self.one_sided and w >= self.target else np.array([self.target - w])
 
     def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
         """Return ``dw/dq`` as a (1, n) row (zeros when silent)."""
-        return self.compute_error_and_jacobian(kinematics)[1]
+        w, gradient = self.manipulability(kinematics)
+        if self.one_sided and w >= self.target:
+            return np.zeros((1, gradient.shape[0]))
+        return gradient[None, :]
 
     def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """Return the error and the Jacobian from one SVD."""
+        """Return the error and the Jacobian from one SVD (the gradient needs ``w`` too)."""
         w, gradient = self.manipulability(kinematics)
         if self.one_sided and w >= self.target:
             return np.zeros(1), np.zeros((1, gradient.shape[0]))

@@ -7,7 +7,7 @@ from typing import Any, TypedDict
 import numpy as np
 from qpik.robots.errors import InvalidInput
 
-from ..checks import as_cost, as_pose
+from ..checks import as_cost
 from .task import Task
 
 
@@ -68,20 +68,3 @@ class PoseTask(Task):
             frame_costs(position_cost, orientation_cost), gain=gain, priority=priority, name=name
         )
         self.frame = check_frame_name(frame, "frame")
-
-
-def target_pose(target: Any, checked: bool) -> np.ndarray:
-    """Return a pose task's target: ``target`` itself if ``checked``, else checked and copied.
-
-    ``checked`` is honoured only for a float64 (4, 4) array (what a caller that
-    checked the pose holds); anything else goes through
-    :func:`~qpik.solvers.checks.as_pose` (field ``target``) as usual.
-    """
-    if (
-        checked
-        and type(target) is np.ndarray
-        and target.dtype == np.float64
-        and target.shape == (4, 4)
-    ):
-        return target
-    return as_pose(target, "target")

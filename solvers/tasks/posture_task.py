@@ -45,7 +45,6 @@ class PostureTask(Task):
 
     kind = "posture"
     _weight_matrix: np.ndarray | None  # diag(cost) of the last step's size, or None
-    checks_own_output = True  # n rows: the target's and the cost's length checked here
 
     def __init__(
         self,
@@ -92,7 +91,7 @@ class PostureTask(Task):
             W = np.diag(np.broadcast_to(self._cost, A_out.shape[:1]))
             self._weight_matrix = W
         A_out[...] = W
-        np.multiply(self._gained_cost, error, out=b_out)
+        np.multiply(self._error_scale, error, out=b_out)
 
     def _refresh(self) -> None:
         super()._refresh()

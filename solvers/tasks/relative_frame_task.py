@@ -5,12 +5,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pinocchio as pin
 from qpik.robots.spatial import skew
 
 from ..checks import as_pose
 from ..kinematics import Kinematics
 from .frame_task import rotation_error_and_jacobian
-from .pose_task import PoseOptions, PoseTask, check_frame_name, target_pose
+from .pose_task import PoseOptions, PoseTask, check_frame_name
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -41,7 +42,6 @@ class RelativeFrameTask(PoseTask):
     """
 
     kind = "relative_frame"
-    checks_own_output = True  # 6 (or 1) rows, the costs checked at construction
 
     def __init__(
         self, frame: str, root: str, target: Any, **options: Unpack[PoseOptions]
@@ -50,29 +50,43 @@ class RelativeFrameTask(PoseTask):
         self.root = check_frame_name(root, "root")
         self.target = as_pose(target, "target")
 
-    def set_target(self, target: Any, *, checked: bool = False) -> None:
-        """Replace the target pose of ``frame`` in ``root`` [m].
+    def set_target(self, target: Any) -> None:
+        """Replace the target pose of ``frame`` in ``root`` [m]; the task keeps a checked copy.
 
-        ``checked`` as :meth:`FrameTask.set_target <qpik.solvers.FrameTask.set_target>`
-        takes it: True hands over a target the caller has already checked.
+        Raises:
+            InvalidInput: ``target`` is not a rigid transform.
         """
-        self.target = target_pose(target, checked)
+        self.target = as_pose(target, "target")
 
-    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
-        """Return ``[p_t - p_rf; log3(R_t R_rf^T)]`` (6,) [m, rad], root axes."""
-        return self.compute_error_and_jacobian(kinematics)[0]
-
-    def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
-        """Return ``-de/dq`` (6, n)."""
-        return self.compute_error_and_jacobian(kinematics)[1]
-
-    def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """Return the error and the Jacobian from the two frames' poses and Jacobians."""
+    def _relative(
+        self, kinematics: Kinematics
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``R_r^T``, ``p_f - p_r``, ``R_rf`` and the two frames' Jacobians."""
         pose_f, J_f = kinematics.frame(self.frame, field="frame")
         pose_r, J_r = kinematics.frame(self.root, field="root")
         R_r_T = pose_r[:3, :3].T
-        offset = pose_f[:3, 3] - pose_r[:3, 3]
-        rotation_rf = R_r_T @ pose_f[:3, :3]
+        return R_r_T, pose_f[:3, 3] - pose_r[:3, 3], R_r_T @ pose_f[:3, :3], J_f, J_r
+
+    def compute_error(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``[p_t - p_rf; log3(R_t R_rf^T)]`` (6,) [m, rad], root axes."""
+        R_r_T, offset, rotation_rf, _, _ = self._relative(kinematics)
+        error = np.empty(6)
+        error[:3] = self.target[:3, 3] - R_r_T @ offset
+        error[3:] = pin.log3(self.target[:3, :3] @ rotation_rf.T)
+        return error
+
+    def compute_jacobian(self, kinematics: Kinematics) -> np.ndarray:
+        """Return ``-de/dq`` (6, n)."""
+        R_r_T, offset, rotation_rf, J_f, J_r = self._relative(kinematics)
+        jacobian = np.empty_like(J_f)
+        jacobian[:3] = R_r_T @ (J_f[:3] - J_r[:3] + skew(offset) @ J_r[3:])
+        E = self.target[:3, :3] @ rotation_rf.T
+        jacobian[3:] = pin.Jlog3(E) @ (R_r_T @ (J_f[3:] - J_r[3:]))
+        return jacobian
+
+    def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """Return the error and the Jacobian from one reading of the two frames."""
+        R_r_T, offset, rotation_rf, J_f, J_r = self._relative(kinematics)
         error = np.empty(6)
         jacobian = np.empty_like(J_f)
         error[:3] = self.target[:3, 3] - R_r_T @ offset

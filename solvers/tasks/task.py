@@ -53,22 +53,6 @@ class Task(abc.ABC):
 
     kind: str = "task"
 
-    #: Whether the task's :meth:`compute_error_and_jacobian` is known to return an
-    #: error (k,) and a Jacobian (k, n) that match its costs (the built-in tasks,
-    #: which check their own inputs): ``DiffIK`` then does not re-check the shapes
-    #: at every step. A subclass that overrides the computation is checked again,
-    #: unless its own class body sets this.
-    checks_own_output: bool = False
-
-    _COMPUTATIONS = ("compute_error", "compute_jacobian", "compute_error_and_jacobian")
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        if "checks_own_output" not in vars(cls) and any(
-            name in vars(cls) for name in Task._COMPUTATIONS
-        ):
-            cls.checks_own_output = False
-
     def __init__(self, cost: np.ndarray, *, gain: Any, priority: Any, name: Any) -> None:
         self._cost = cost
         self._gain = as_gain(gain)
@@ -100,10 +84,10 @@ class Task(abc.ABC):
         self._refresh()
 
     def _refresh(self) -> None:
-        """Derive, once per change of cost or gain, the factors the QP terms use."""
+        """Derive, at each change of cost or gain, the scales of ``A = W J``, ``b = alpha W e``."""
         cost = self._cost
-        self._row_weight: float | np.ndarray = float(cost) if cost.ndim == 0 else cost[:, None]
-        self._gained_cost: float | np.ndarray = self._gain * (
+        self._jacobian_scale: float | np.ndarray = float(cost) if cost.ndim == 0 else cost[:, None]
+        self._error_scale: float | np.ndarray = self._gain * (
             float(cost) if cost.ndim == 0 else cost
         )
         self._weighs_every_row = bool(np.all(cost > 0.0))
@@ -139,7 +123,12 @@ class Task(abc.ABC):
         """Return ``J = -de/dq`` (k, n) at the configuration of ``kinematics``."""
 
     def compute_error_and_jacobian(self, kinematics: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(e, J)``; the solvers call this once per task and step."""
+        """Return ``(compute_error(k), compute_jacobian(k))``; the step calls this once per task.
+
+        A subclass whose error and Jacobian share work (a frame's rotation error
+        ``E``) overrides it with the same numbers computed once; a test holds
+        every built-in task's override equal to its two methods.
+        """
         return self.compute_error(kinematics), self.compute_jacobian(kinematics)
 
     def check_cost_size(self, dimension: int) -> None:
@@ -160,7 +149,7 @@ class Task(abc.ABC):
 
     def compute_qp_residual(self, error: np.ndarray, jacobian: np.ndarray) -> Residual:
         """Return ``(A, b) = (W J, alpha W e)`` for an error and Jacobian of this task."""
-        return Residual(self._row_weight * jacobian, self._gained_cost * error)
+        return Residual(self._jacobian_scale * jacobian, self._error_scale * error)
 
     def qp_residual_squared(self, error: np.ndarray, jacobian: np.ndarray, dq: np.ndarray) -> float:
         """Return ``||A dq - b||^2 = ||W (J dq - alpha e)||^2`` without forming ``A``."""
@@ -183,5 +172,5 @@ class Task(abc.ABC):
             A_out[...] = jacobian
             b_out[...] = error
             return
-        np.multiply(self._row_weight, jacobian, out=A_out)
-        np.multiply(self._gained_cost, error, out=b_out)
+        np.multiply(self._jacobian_scale, jacobian, out=A_out)
+        np.multiply(self._error_scale, error, out=b_out)
