@@ -3,7 +3,7 @@
 Each handler takes the robot, the request body and its deadline
 (``time.perf_counter()`` [s]; only ``ik`` runs long enough to use it, the
 dispatcher checks it before any handler starts), parses its request with
-:mod:`qpik.service.protocol`, calls the library, and returns plain
+:mod:`qpik.service.requests`, calls the library, and returns plain
 JSON-ready values (lists of floats, ``None`` for an infinity). Errors are the
 library's own exceptions; the dispatcher turns them into error replies. The
 worker and the in-process tests call the very same functions.
@@ -27,10 +27,10 @@ from qpik.solvers import (
 )
 from qpik.solvers.backends import DEFAULT_SOLVER
 
-from . import protocol
 from .codec import finite_or_none, pose_to_json
 from .ik_request import IkRequest, parse_ik
 from .replies import ik_to_json, step_to_json
+from .requests import parse_empty, parse_fk, parse_jacobian, parse_statics
 from .served_robot import ServedRobot
 from .step_request import StepRequest, parse_step
 
@@ -65,20 +65,20 @@ def robot_info(robot: Robot) -> dict[str, Any]:
 
 def robots(served: list[ServedRobot], body: dict[str, Any]) -> dict[str, Any]:
     """``<prefix>/robots``: ``{"robots": [info, ...]}``, sorted by name."""
-    protocol.parse_empty(body)
+    parse_empty(body)
     return {"robots": [robot_info(s.robot) for s in sorted(served, key=lambda s: s.name)]}
 
 
 def info(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``<prefix>/<robot>/info``: names, joint limits and frames of the robot."""
-    protocol.parse_empty(body)
+    parse_empty(body)
     return robot_info(served.robot)
 
 
 def fk(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``fk``: ``{"poses": {frame: pose}}``, each pose in the base frame [m]."""
     robot = served.robot
-    request = protocol.parse_fk(robot, body)
+    request = parse_fk(robot, body)
     # q and the frames are checked: the robot's unchecked kinematics, read before the next call.
     return {
         "poses": {
@@ -94,7 +94,7 @@ def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict
     ``manipulability = prod(sigma_i)`` (Yoshikawa's ``sqrt(det(J J^T))``),
     ``condition_number = sigma_max / sigma_min`` (``null`` when infinite).
     """
-    request = protocol.parse_jacobian(served.robot, body)
+    request = parse_jacobian(served.robot, body)
     J = _jacobian(served.robot, request.q, request.frame, request.reference)
     analysis = analyze(J)
     return {
@@ -108,7 +108,7 @@ def jacobian(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict
 
 def statics(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``statics``: ``tau = J^T [f; n]`` [N m or N], ``J`` of ``frame`` in ``reference``."""
-    request = protocol.parse_statics(served.robot, body)
+    request = parse_statics(served.robot, body)
     J = _jacobian(served.robot, request.q, request.frame, request.reference)
     return {"tau": joint_torques(J, request.wrench).tolist()}
 

@@ -1,25 +1,29 @@
 """JSON Schemas (draft 2020-12) of every message of the protocol.
 
-``docs/protocol.md`` prints each of them; the tests check that the document
-and :data:`SCHEMAS` agree and validate real requests and replies against
-them. Shared definitions live in :data:`COMMON` (``$id`` ``urn:qpik:common``)
-and are referenced as ``urn:qpik:common#/$defs/<name>``.
+A request's schema is generated from its declaration in
+:mod:`qpik.service.requests` (the one its parser reads), and so are the shared
+definitions its fields name; the replies' are written here. ``docs/protocol.md``
+prints each of them: ``python -m qpik.service.schemas docs/protocol.md``
+rewrites its schema blocks, and the tests check that they are current and
+validate real requests and replies against the schemas. Shared definitions
+live in :data:`COMMON` (``$id`` ``urn:qpik:common``) and are referenced as
+``urn:qpik:common#/$defs/<name>``.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import json
+import re
+import sys
+from pathlib import Path
 
 from .ik_request import MAX_TARGETS
-from .protocol import ERROR_CLASSES, MAX_TASKS, MAX_TIMEOUT_MS
-
-Schema = dict[str, Any]
+from .protocol import ERROR_CLASSES, MAX_TASKS, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
+from .requests import REQUEST_FIELDS
+from .requests.fields import COMMON_ID, ID_SCHEMA, TIMEOUT_MS, Schema
+from .requests.fields import ref as _ref
 
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
-
-
-def _ref(name: str) -> Schema:
-    return {"$ref": f"urn:qpik:common#/$defs/{name}"}
 
 
 def _object(
@@ -92,19 +96,10 @@ _IK_RESULT_REQUIRED = tuple(_IK_RESULT_PROPERTIES)
 #: Definitions shared by the message schemas.
 COMMON: Schema = {
     "$schema": DRAFT,
-    "$id": "urn:qpik:common",
+    "$id": COMMON_ID,
     "$defs": {
-        "id": {
-            "description": "Optional request id, echoed in the reply and in the worker log.",
-            "type": ["string", "integer"],
-            "maxLength": 128,
-        },
-        "timeout_ms": {
-            "description": "Deadline of the request [ms], counted from its arrival at the worker.",
-            "type": "number",
-            "exclusiveMinimum": 0,
-            "maximum": MAX_TIMEOUT_MS,
-        },
+        "id": ID_SCHEMA,
+        "timeout_ms": TIMEOUT_MS.schema,
         "vector": {"type": "array", "items": _NUMBER},
         "vector3": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
         "nullable_number": {
@@ -163,7 +158,6 @@ COMMON: Schema = {
                 },
             ],
         },
-        "reference": {"enum": ["world_aligned", "local", "world"]},
         "cost": {
             "description": "A weight >= 0: one number, or one per error coordinate.",
             "oneOf": [{"type": "number", "minimum": 0}, {"$ref": "#/$defs/vector"}],
@@ -337,26 +331,12 @@ COMMON: Schema = {
     },
 }
 
-_EMPTY_REQUEST = _request({})
-
 #: One schema per message, named ``<endpoint>.request`` / ``<endpoint>.reply``, and ``error``.
 SCHEMAS: dict[str, Schema] = {
-    "robots.request": _EMPTY_REQUEST,
     "robots.reply": _object({"robots": {"type": "array", "items": _ref("info")}}, ("robots",)),
-    "info.request": _EMPTY_REQUEST,
     "info.reply": _object(_INFO_PROPERTIES, _INFO_REQUIRED),
-    "fk.request": _request(
-        {
-            "q": _ref("vector"),
-            "frames": {"type": "array", "items": _STRING, "minItems": 1, "uniqueItems": True},
-        },
-        ("q",),
-    ),
     "fk.reply": _object(
         {"poses": {"type": "object", "additionalProperties": _ref("pose")}}, ("poses",)
-    ),
-    "jacobian.request": _request(
-        {"q": _ref("vector"), "frame": _STRING, "reference": _ref("reference")}, ("q",)
     ),
     "jacobian.reply": _object(
         {
@@ -367,19 +347,6 @@ SCHEMAS: dict[str, Schema] = {
             "condition_number": _ref("nullable_number"),
         },
         ("jacobian", "singular_values", "rank", "manipulability", "condition_number"),
-    ),
-    "statics.request": _request(
-        {
-            "q": _ref("vector"),
-            "frame": _STRING,
-            "wrench": _object(
-                {"force": _ref("vector3"), "torque": _ref("vector3")},
-                ("force", "torque"),
-                id_field=False,
-            ),
-            "reference": _ref("reference"),
-        },
-        ("q", "wrench"),
     ),
     "statics.reply": _object({"tau": _ref("vector")}, ("tau",)),
     "step.request": _request(
@@ -521,3 +488,59 @@ SCHEMAS: dict[str, Schema] = {
         ("error",),
     ),
 }
+
+
+def _shared_definitions() -> dict[str, Schema]:
+    """The named kinds of every declared request (``reference``, ...), by name."""
+    found: dict[str, Schema] = {}
+    for fields in REQUEST_FIELDS.values():
+        for kind in fields.kinds():
+            if kind.name and kind.name not in found:
+                found[kind.name] = kind.schema
+    return found
+
+
+for _name, _schema in _shared_definitions().items():
+    COMMON["$defs"].setdefault(_name, _schema)
+for _endpoint, _fields in REQUEST_FIELDS.items():
+    SCHEMAS[f"{_endpoint}.request"] = _fields.object_schema(request=True)
+#: The document's order: each endpoint's request, then its reply; the error last.
+_ORDER = [
+    f"{endpoint}.{message}"
+    for endpoint in (ROBOTS_ENDPOINT, *ROBOT_ENDPOINTS)
+    for message in ("request", "reply")
+] + ["error"]
+SCHEMAS = dict(sorted(SCHEMAS.items(), key=lambda item: _ORDER.index(item[0])))
+
+
+_BLOCK = re.compile(r"(<!-- schema: ([\w.]+) -->\s*```json\n)(.*?)(```)", flags=re.S)
+
+
+def render(text: str) -> str:
+    """Return the document ``text`` with each schema block rewritten from :data:`SCHEMAS`.
+
+    A block is ``<!-- schema: <name> -->`` then a fenced JSON block; ``common`` is
+    :data:`COMMON`.
+
+    Raises:
+        KeyError: A block names no schema.
+    """
+
+    def block(match: re.Match[str]) -> str:
+        name = match.group(2)
+        schema = COMMON if name == "common" else SCHEMAS[name]
+        return f"{match.group(1)}{json.dumps(schema, indent=2)}\n{match.group(4)}"
+
+    return _BLOCK.sub(block, text)
+
+
+def main(argv: list[str]) -> int:
+    """``python -m qpik.service.schemas DOC...``: rewrite the schema blocks of each document."""
+    for name in argv:
+        path = Path(name)
+        path.write_text(render(path.read_text()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -22,7 +22,7 @@ from qpik.service import protocol
 from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
 from qpik.service.config import DEFAULT_CONFIG, build_config, client_config
 from qpik.service.dispatcher import Dispatcher
-from qpik.service.schemas import COMMON, SCHEMAS
+from qpik.service.schemas import COMMON, SCHEMAS, render
 from qpik.solvers import DeadlineExceeded, NoSolution, UnknownSolver
 from referencing import Registry, Resource
 
@@ -387,6 +387,8 @@ def test_every_schema_is_documented_verbatim():
     documented = documented_schemas()
     assert documented.pop("common") == COMMON
     assert documented == SCHEMAS
+    # Byte for byte as the generator writes them: `python -m qpik.service.schemas docs/protocol.md`.
+    assert render(DOC.read_text()) == DOC.read_text()
     for schema in [COMMON, *SCHEMAS.values()]:
         Draft202012Validator.check_schema(schema)
 
