@@ -62,7 +62,7 @@ from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
-from .ik_request import MAX_TARGETS
+from .requests.ik import MAX_TARGETS
 
 logger = logging.getLogger(__name__)
 

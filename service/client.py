@@ -54,9 +54,9 @@ from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
 from .codec import check_numbers, decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config, connect_endpoints
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
-from .ik_request import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
-from .ik_request import MAX_TARGETS, default_timeout_ms
 from .replies import IkReply, JacobianReply, StepReply
+from .requests.ik import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
+from .requests.ik import MAX_TARGETS, default_timeout_ms
 from .session import close_at_exit, closed, open_session
 
 logger = logging.getLogger(__name__)

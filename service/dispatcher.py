@@ -38,7 +38,7 @@ from qpik.solvers.errors import DeadlineExceeded
 
 from . import handlers, protocol
 from .codec import decode, encode
-from .ik_request import default_timeout_ms
+from .requests.ik import default_timeout_ms
 from .served_robot import ServedRobot
 
 logger = logging.getLogger(__name__)

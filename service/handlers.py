@@ -28,9 +28,9 @@ from qpik.solvers import (
 from qpik.solvers.backends import DEFAULT_SOLVER
 
 from .codec import finite_or_none, pose_to_json
-from .ik_request import IkRequest, parse_ik
 from .replies import ik_to_json, step_to_json
 from .requests import parse_empty, parse_fk, parse_jacobian, parse_statics
+from .requests.ik import IkRequest, parse_ik
 from .served_robot import ServedRobot
 from .step_request import StepRequest, parse_step
 
@@ -180,7 +180,7 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
     The library judges ``success`` against the request's two tolerances (the
     position's alone for a position target).
     """
-    tolerance = (request.position_tolerance, request.orientation_tolerance)
+    tolerance = request.tolerance
     solution: IKSolution
     if request.method == "qp":
         solution = solve_ik(

@@ -12,12 +12,16 @@ live in :data:`COMMON` (``$id`` ``urn:qpik:common``) and are referenced as
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import sys
 from pathlib import Path
+from typing import get_args
 
-from .ik_request import MAX_TARGETS
+from qpik.solvers import IKSolution
+from qpik.solvers.ik_solution import Status
+
 from .protocol import ERROR_CLASSES, MAX_TASKS, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
 from .requests import REQUEST_FIELDS
 from .requests.fields import COMMON_ID, ID_SCHEMA, TIMEOUT_MS, Schema
@@ -81,15 +85,18 @@ _INFO_PROPERTIES: dict[str, Schema] = {
 }
 _INFO_REQUIRED = ("name", "dof", "joints", "frames", "tip_frame", "base_frame", "backend")
 
+#: The JSON Schema of each annotation :class:`~qpik.solvers.IKSolution`'s fields carry.
+_IK_FIELD_TYPES: dict[str, Schema] = {
+    "bool": _BOOLEAN,
+    "np.ndarray": _ref("vector"),
+    "int": _INTEGER,
+    "float": _NUMBER,
+    "Status": {"description": f"One of {list(get_args(Status))}.", **_STRING},
+}
+
+#: One ``ik`` result: the fields of the library's :class:`~qpik.solvers.IKSolution`.
 _IK_RESULT_PROPERTIES: dict[str, Schema] = {
-    "success": _BOOLEAN,
-    "q": _ref("vector"),
-    "iterations": _INTEGER,
-    "position_error": _NUMBER,
-    "orientation_error": _NUMBER,
-    "time_ms": _NUMBER,
-    "restarts": _INTEGER,
-    "status": _STRING,
+    f.name: _IK_FIELD_TYPES[str(f.type)] for f in dataclasses.fields(IKSolution)
 }
 _IK_RESULT_REQUIRED = tuple(_IK_RESULT_PROPERTIES)
 
@@ -142,18 +149,6 @@ COMMON: Schema = {
                         }
                     },
                     "required": ["matrix"],
-                    "additionalProperties": False,
-                },
-            ],
-        },
-        "ik_target": {
-            "description": "An ik target: a pose, or a position alone (position-only IK) [m].",
-            "oneOf": [
-                {"$ref": "#/$defs/pose"},
-                {
-                    "type": "object",
-                    "properties": {"position": {"$ref": "#/$defs/vector3"}},
-                    "required": ["position"],
                     "additionalProperties": False,
                 },
             ],
@@ -442,31 +437,6 @@ SCHEMAS: dict[str, Schema] = {
             "comparison",
         ),
     ),
-    "ik.request": {
-        **_request(
-            {
-                "target": _ref("ik_target"),
-                "targets": {
-                    "type": "array",
-                    "items": _ref("ik_target"),
-                    "minItems": 1,
-                    "maxItems": MAX_TARGETS,
-                },
-                "frame": _STRING,
-                "seed": _ref("vector"),
-                "tolerance": _object(
-                    {
-                        "position": {"type": "number", "exclusiveMinimum": 0},
-                        "orientation": {"type": "number", "exclusiveMinimum": 0},
-                    },
-                    id_field=False,
-                ),
-                "method": {"enum": ["qp", "pinv", "dls"]},
-                "solver": _STRING,
-            }
-        ),
-        "oneOf": [{"required": ["target"]}, {"required": ["targets"]}],
-    },
     "ik.reply": {
         "oneOf": [
             _object(_IK_RESULT_PROPERTIES, _IK_RESULT_REQUIRED),

@@ -7,6 +7,7 @@ its parser reads the declaration to check a request, and
 
 from .fields import Field, Fields, Kind
 from .fk import FK_FIELDS, FkRequest, parse_fk
+from .ik import IK_FIELDS, IkRequest, parse_ik
 from .info import EMPTY_FIELDS, parse_empty
 from .jacobian import JACOBIAN_FIELDS, JacobianRequest, parse_jacobian
 from .statics import STATICS_FIELDS, StaticsRequest, parse_statics
@@ -18,18 +19,21 @@ REQUEST_FIELDS: dict[str, Fields] = {
     "fk": FK_FIELDS,
     "jacobian": JACOBIAN_FIELDS,
     "statics": STATICS_FIELDS,
+    "ik": IK_FIELDS,
 }
 
 __all__ = [
     "Field",
     "Fields",
     "FkRequest",
+    "IkRequest",
     "JacobianRequest",
     "Kind",
     "REQUEST_FIELDS",
     "StaticsRequest",
     "parse_empty",
     "parse_fk",
+    "parse_ik",
     "parse_jacobian",
     "parse_statics",
 ]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -50,14 +50,15 @@ class Kind:
         schema: The value's JSON Schema.
         name: The shared definition it is published as (``$defs/<name>``), or empty:
             written out where it is used.
-        inner: The kinds inside it (an object's fields', a list's entries'), for the
-            schemas' generator to find the shared definitions at any depth.
+        fields: An object's fields, else None.
+        items: A list's entries' kind, else None.
     """
 
     check: Check
     schema: Schema
     name: str = ""
-    inner: tuple[Kind, ...] = ()
+    fields: Fields | None = None
+    items: Kind | None = None
 
     def schema_ref(self) -> Schema:
         """The schema where the kind is used: a reference to its definition, or itself."""
@@ -158,7 +159,10 @@ class Fields:
         while stack:
             kind = stack.pop(0)
             found.append(kind)
-            stack.extend(kind.inner)
+            if kind.fields is not None:
+                stack.extend(f.kind for f in kind.fields)
+            if kind.items is not None:
+                stack.append(kind.items)
         return found
 
 
@@ -266,13 +270,19 @@ def _boolean(robot: Robot, value: Any, at: str) -> bool:
 BOOLEAN = Kind(_boolean, {"type": "boolean"})
 
 
-def string(what: str, *, nullable: bool = False) -> Kind:
-    """A string, ``what`` in words (``"a solver name"``); with ``nullable``, ``null`` too."""
+def optional(kind: Kind) -> Kind:
+    """``kind``, or ``null`` (and absent, with no default), read as None."""
+    inner = kind.check
+    return replace(
+        kind, check=lambda robot, value, at: None if value is None else inner(robot, value, at)
+    )
+
+
+def string(what: str) -> Kind:
+    """A string, ``what`` in words (``"a solver name"``)."""
     expected = f"{what} (a string)"
 
-    def check(robot: Robot, value: Any, at: str) -> str | None:
-        if value is None and nullable:
-            return None
+    def check(robot: Robot, value: Any, at: str) -> str:
         if not isinstance(value, str):
             raise InvalidInput(at, expected, type(value).__name__)
         return value
@@ -292,27 +302,16 @@ def configuration(robot: Robot, value: Any, field: str = "q") -> np.ndarray:
     return robot.check_configuration(check_numbers(value, field), field)
 
 
-def _optional_configuration(robot: Robot, value: Any, at: str) -> np.ndarray | None:
-    return None if value is None else configuration(robot, value, at)
-
-
 #: A configuration of the robot, ``dof`` numbers [rad or m].
 CONFIGURATION = Kind(configuration, ref("vector"))
 
-#: A configuration, or ``null`` (absent: the endpoint's default).
-OPTIONAL_CONFIGURATION = Kind(_optional_configuration, ref("vector"))
 
-
-def _vector(robot: Robot, value: Any, at: str) -> np.ndarray:
+def _joint_vector(robot: Robot, value: Any, at: str) -> np.ndarray:
     return as_vector(check_numbers(value, at), robot.dof, at)
 
 
-def _optional_vector(robot: Robot, value: Any, at: str) -> np.ndarray | None:
-    return None if value is None else _vector(robot, value, at)
-
-
-#: ``dof`` numbers that are not a configuration (a velocity), or ``null``.
-OPTIONAL_JOINT_VECTOR = Kind(_optional_vector, ref("vector"))
+#: ``dof`` numbers that are not a configuration (a velocity).
+JOINT_VECTOR = Kind(_joint_vector, ref("vector"))
 
 
 def _vector3(robot: Robot, value: Any, at: str) -> np.ndarray:
@@ -362,7 +361,7 @@ def obj(
             raise InvalidInput(at, expected, type(value).__name__)
         return make(fields.read(robot, value, at))
 
-    return Kind(check, fields.object_schema(request=False), name, tuple(f.kind for f in fields))
+    return Kind(check, fields.object_schema(request=False), name, fields)
 
 
 def array(item: Kind, *, min_items: int, max_items: int, noun: str) -> Kind:
@@ -389,7 +388,7 @@ def array(item: Kind, *, min_items: int, max_items: int, noun: str) -> Kind:
         "minItems": min_items,
         "maxItems": max_items,
     }
-    return Kind(check, schema, inner=(item,))
+    return Kind(check, schema, items=item)
 
 
 # -- the fields every request may carry ------------------------------------------------------

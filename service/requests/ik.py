@@ -18,7 +18,7 @@ target starts, the request fails with ``timeout``.
 
 from __future__ import annotations
 
-import math
+import inspect
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,16 +26,33 @@ import numpy as np
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput
 from qpik.robots.validation import as_vector
+from qpik.solvers import solve_ik
 
-from .codec import check_numbers, finite_floats, pose_from_json
-from .protocol import check_fields, configuration, frame_name, request_timeout_ms
+from ..codec import check_numbers, finite_floats, pose_from_json
+from .fields import (
+    CONFIGURATION,
+    FRAME,
+    Field,
+    Fields,
+    Kind,
+    array,
+    choice,
+    number,
+    obj,
+    optional,
+    request_timeout_ms,
+    string,
+)
 
 #: IK methods of the protocol.
 METHODS = ("qp", "pinv", "dls")
 
-#: Defaults: the library's (solve_ik) tolerance and budget (per target of a batch).
-DEFAULT_TOLERANCE = 1e-5
-DEFAULT_TIMEOUT_MS = 5.0
+_SOLVE_IK = inspect.signature(solve_ik).parameters
+
+#: Defaults: the library's own (``solve_ik``'s) tolerance [m and rad] and budget [ms] (per
+#: target of a batch), read from its signature so that the two cannot drift apart.
+DEFAULT_TOLERANCE: float = _SOLVE_IK["tolerance"].default
+DEFAULT_TIMEOUT_MS: float = _SOLVE_IK["timeout_ms"].default
 
 #: Most targets one batch request may hold.
 MAX_TARGETS = 1000
@@ -51,8 +68,7 @@ class IkRequest:
         batch: Whether the request used ``"targets"`` (the reply is ``{"results"}``).
         frame: The frame to place.
         seed: First configuration tried, or None (the middle of the ranges).
-        position_tolerance: [m].
-        orientation_tolerance: [rad].
+        tolerance: Position [m] and orientation [rad] tolerances.
         timeout_ms: Budget of the whole request [ms], counted from its arrival.
         method: ``"qp"``, ``"pinv"`` or ``"dls"``.
         solver: QP backend (``"qp"`` only), or None for the default.
@@ -62,20 +78,10 @@ class IkRequest:
     batch: bool
     frame: str
     seed: np.ndarray | None
-    position_tolerance: float
-    orientation_tolerance: float
+    tolerance: tuple[float, float]
     timeout_ms: float
     method: str
     solver: str | None
-
-
-def _positive(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InvalidInput(field, "a number > 0", type(value).__name__)
-    number = float(value)
-    if not math.isfinite(number) or number <= 0.0:
-        raise InvalidInput(field, "a finite number > 0", repr(value))
-    return number
 
 
 _TARGET = (
@@ -102,6 +108,68 @@ def target_from_json(value: Any, field: str) -> np.ndarray:
     return np.array(finite_floats(position, 3) or as_vector(check_numbers(position, at), 3, at))
 
 
+#: An ``ik`` target.
+IK_TARGET = Kind(
+    lambda robot, value, at: target_from_json(value, at),
+    {
+        "description": "An ik target: a pose, or a position alone (position-only IK) [m].",
+        "oneOf": [
+            {"$ref": "#/$defs/pose"},
+            {
+                "type": "object",
+                "properties": {"position": {"$ref": "#/$defs/vector3"}},
+                "required": ["position"],
+                "additionalProperties": False,
+            },
+        ],
+    },
+    name="ik_target",
+)
+
+_TARGETS = array(IK_TARGET, min_items=1, max_items=MAX_TARGETS, noun="poses")
+
+#: A tolerance [m or rad]: what ``success`` is judged against.
+_TOLERANCE = number(exclusive_minimum=0)
+
+#: The position and orientation tolerances, from ``{"position"?, "orientation"?}``.
+TOLERANCE = obj(
+    Fields(
+        (
+            Field("position", _TOLERANCE, default=DEFAULT_TOLERANCE, description="[m]."),
+            Field("orientation", _TOLERANCE, default=DEFAULT_TOLERANCE, description="[rad]."),
+        )
+    ),
+    '{"position"?, "orientation"?}',
+    lambda values: (values["position"], values["orientation"]),
+)
+
+#: The fields of an ``ik`` request (and the optional ``timeout_ms``, its whole budget).
+IK_FIELDS = Fields(
+    (
+        Field("target", optional(IK_TARGET), description="One target: the reply is one result."),
+        Field(
+            "targets",
+            optional(_TARGETS),
+            description='A batch sharing one budget: the reply is {"results": [...]}.',
+        ),
+        Field("frame", FRAME, description="The frame to place (absent: the tip frame)."),
+        Field(
+            "seed",
+            optional(CONFIGURATION),
+            description="First configuration tried (absent: the middle of the ranges).",
+        ),
+        Field("tolerance", TOLERANCE, default={}),
+        Field("method", choice(METHODS), default="qp"),
+        Field(
+            "solver",
+            optional(string("a solver name")),
+            description='QP backend, with method "qp" only (absent: the default).',
+        ),
+    ),
+    one_of=("target", "targets"),
+)
+
+
 def default_timeout_ms(body: dict[str, Any]) -> float:
     """Return the budget [ms] of an ``ik`` request without ``timeout_ms``: 5 ms per target."""
     targets = body.get("targets")
@@ -110,48 +178,20 @@ def default_timeout_ms(body: dict[str, Any]) -> float:
 
 
 def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
-    """Check an ``ik`` request: exactly one of ``target`` and ``targets``, and options."""
-    allowed = ("target", "targets", "frame", "seed", "tolerance", "timeout_ms", "method", "solver")
-    check_fields(body, allowed, ())
-    if ("target" in body) == ("targets" in body):
+    """Check an ``ik`` request (:data:`IK_FIELDS`): exactly one of ``target`` and ``targets``."""
+    values = IK_FIELDS.read(robot, body)
+    target, targets = values["target"], values["targets"]
+    if (target is None) == (targets is None):
         raise InvalidInput("target", 'exactly one of "target" (a pose) and "targets" (a list)')
-    batch = "targets" in body
-    if batch:
-        values = body["targets"]
-        if not isinstance(values, list) or not 1 <= len(values) <= MAX_TARGETS:
-            raise InvalidInput(
-                "targets", f"a list of 1 to {MAX_TARGETS} poses", type(values).__name__
-            )
-        targets = tuple(target_from_json(v, f"targets[{i}]") for i, v in enumerate(values))
-    else:
-        targets = (target_from_json(body["target"], "target"),)
-    tolerance = body.get("tolerance", {})
-    if not isinstance(tolerance, dict):
-        raise InvalidInput("tolerance", '{"position"?, "orientation"?}', type(tolerance).__name__)
-    check_fields(tolerance, ("position", "orientation"), (), "tolerance")
-    method = body.get("method", "qp")
-    if method not in METHODS:
-        raise InvalidInput("method", f"one of {list(METHODS)}", repr(method))
-    solver = body.get("solver")
-    if solver is not None:
-        if method != "qp":
-            raise InvalidInput(
-                "solver", f'no solver with method {method!r} (only "qp")', repr(solver)
-            )
-        if not isinstance(solver, str):
-            raise InvalidInput("solver", "a solver name (a string)", type(solver).__name__)
-    seed = body.get("seed")
+    method, solver = values["method"], values["solver"]
+    if solver is not None and method != "qp":
+        raise InvalidInput("solver", f'no solver with method {method!r} (only "qp")', repr(solver))
     return IkRequest(
-        targets=targets,
-        batch=batch,
-        frame=frame_name(robot, body.get("frame")),
-        seed=None if seed is None else configuration(robot, seed, "seed"),
-        position_tolerance=_positive(
-            tolerance.get("position", DEFAULT_TOLERANCE), "tolerance.position"
-        ),
-        orientation_tolerance=_positive(
-            tolerance.get("orientation", DEFAULT_TOLERANCE), "tolerance.orientation"
-        ),
+        targets=(target,) if targets is None else targets,
+        batch=targets is not None,
+        frame=values["frame"],
+        seed=values["seed"],
+        tolerance=values["tolerance"],
         timeout_ms=request_timeout_ms(body, default_timeout_ms(body)),
         method=method,
         solver=solver,

@@ -1,0 +1,152 @@
+"""The request declarations: one statement of each field, which the parser and the schema share.
+
+For every declared number with a bound, a value just past it is refused by the
+parser (naming the field) and by the generated schema alike, and the bound's
+own side is accepted by both; every declared field is a schema property; the
+``ik`` reply's schema has the library's ``IKSolution`` fields, and ``ik``'s
+defaults are the library's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+from jsonschema import Draft202012Validator
+from qpik.robots import load
+from qpik.service.codec import pose_to_json
+from qpik.service.dispatcher import Dispatcher
+from qpik.service.replies import ik_to_json
+from qpik.service.requests import REQUEST_FIELDS
+from qpik.service.requests.ik import DEFAULT_TIMEOUT_MS, DEFAULT_TOLERANCE
+from qpik.service.schemas import COMMON, SCHEMAS
+from qpik.solvers import IKSolution, solve_ik
+from referencing import Registry, Resource
+
+REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
+PANDA = load("panda")
+Q = PANDA.middle().tolist()
+POSE = pose_to_json(PANDA.fk(PANDA.middle()))
+
+#: A valid request of each declared endpoint, the seeds of the changes below.
+VALID: dict[str, dict[str, Any]] = {
+    "robots": {},
+    "info": {},
+    "fk": {"q": Q},
+    "jacobian": {"q": Q},
+    "statics": {"q": Q, "wrench": {"force": [0.0, 0.0, 1.0], "torque": [0.0, 0.0, 0.0]}},
+    "ik": {"target": POSE, "timeout_ms": 50.0},
+}
+
+
+@pytest.fixture(scope="module")
+def dispatcher() -> Dispatcher:
+    return Dispatcher([load("panda")])
+
+
+def answer(dispatcher: Dispatcher, endpoint: str, body: dict[str, Any]) -> tuple[bool, dict]:
+    robot = None if endpoint == "robots" else "panda"
+    reply = dispatcher.handle(robot, endpoint, json.dumps(body).encode())
+    return reply.ok, json.loads(reply.payload)
+
+
+def schema_accepts(endpoint: str, body: dict[str, Any]) -> bool:
+    validator = Draft202012Validator(SCHEMAS[f"{endpoint}.request"], registry=REGISTRY)
+    return validator.is_valid(body)
+
+
+def bounded_numbers() -> list[tuple[str, tuple[str, ...], str, float, bool]]:
+    """(endpoint, path, bound keyword, bound, exclusive) of each declared number with a bound."""
+    found = []
+
+    def walk(endpoint: str, fields: Any, path: tuple[str, ...]) -> None:
+        for field in fields:
+            schema = field.kind.schema
+            if field.kind.fields is not None:
+                walk(endpoint, field.kind.fields, (*path, field.name))
+            elif schema.get("type") == "number":
+                for keyword in ("minimum", "exclusiveMinimum", "maximum"):
+                    if keyword in schema:
+                        exclusive = keyword.startswith("exclusive")
+                        found.append(
+                            (endpoint, (*path, field.name), keyword, schema[keyword], exclusive)
+                        )
+
+    for endpoint, fields in REQUEST_FIELDS.items():
+        walk(endpoint, fields, ())
+    return found
+
+
+def with_value(body: dict[str, Any], path: tuple[str, ...], value: Any) -> dict[str, Any]:
+    copy = json.loads(json.dumps(body))
+    node = copy
+    for name in path[:-1]:
+        node = node.setdefault(name, {})
+    node[path[-1]] = value
+    return copy
+
+
+CASES = bounded_numbers()
+
+
+def test_the_declarations_have_bounded_numbers():
+    paths = {(endpoint, ".".join(path)) for endpoint, path, *_ in CASES}
+    assert {("ik", "tolerance.position"), ("ik", "tolerance.orientation")} <= paths
+
+
+@pytest.mark.parametrize(("endpoint", "path", "keyword", "bound", "exclusive"), CASES)
+def test_parser_and_schema_draw_a_bound_at_the_same_place(
+    dispatcher, endpoint, path, keyword, bound, exclusive
+):
+    step = max(abs(bound), 1.0) * 1e-9
+    outside = bound - step if "inimum" in keyword else bound + step
+    inside = bound + step if "inimum" in keyword else bound - step
+    at_bound = [bound] if not exclusive else []
+    for value in [inside, *at_bound]:
+        body = with_value(VALID[endpoint], path, value)
+        assert schema_accepts(endpoint, body), body
+        ok, reply = answer(dispatcher, endpoint, body)
+        assert ok, reply
+    body = with_value(VALID[endpoint], path, outside)
+    assert not schema_accepts(endpoint, body)
+    ok, reply = answer(dispatcher, endpoint, body)
+    assert not ok
+    assert reply["error"]["field"] == ".".join(path)
+    assert reply["error"]["code"] == "invalid_request"
+
+
+@pytest.mark.parametrize("endpoint", sorted(VALID))
+def test_every_declared_field_is_a_schema_property_and_no_other(dispatcher, endpoint):
+    schema = SCHEMAS[f"{endpoint}.request"]
+    declared = [f.name for f in REQUEST_FIELDS[endpoint]]
+    assert list(schema["properties"]) == [*declared, "timeout_ms", "id"]
+    assert schema["required"] == [f.name for f in REQUEST_FIELDS[endpoint] if f.required]
+    assert schema_accepts(endpoint, VALID[endpoint])
+    ok, reply = answer(dispatcher, endpoint, VALID[endpoint])
+    assert ok, reply
+    unknown = {**VALID[endpoint], "colour": "red"}
+    assert not schema_accepts(endpoint, unknown)
+    ok, reply = answer(dispatcher, endpoint, unknown)
+    assert not ok and reply["error"]["field"] == "colour"
+
+
+def test_the_ik_result_is_the_librarys_solution():
+    names = [f.name for f in dataclasses.fields(IKSolution)]
+    result = COMMON["$defs"]["ik_result"]
+    assert list(result["properties"]) == names
+    assert result["required"] == names
+    solution = solve_ik(PANDA, PANDA.fk(PANDA.middle()), timeout_ms=50.0)
+    assert sorted(ik_to_json(solution)) == sorted(names)
+
+
+def test_ik_defaults_are_the_librarys():
+    parameters = inspect.signature(solve_ik).parameters
+    assert DEFAULT_TOLERANCE == parameters["tolerance"].default
+    assert DEFAULT_TIMEOUT_MS == parameters["timeout_ms"].default
+    tolerance = SCHEMAS["ik.request"]["properties"]["tolerance"]["properties"]
+    assert tolerance["position"]["default"] == tolerance["orientation"]["default"] == 1e-5
+    assert np.isfinite(DEFAULT_TIMEOUT_MS)
