@@ -15,9 +15,15 @@ from ..problem import Problem
 logger = logging.getLogger(__name__)
 
 #: Backends that answer a problem another backend failed on, tried in this order
-#: (skipping the failed one itself): DAQP is an exact active-set method, ProxQP the
-#: other solver qpik always installs.
-FALLBACKS = ("daqp", "proxqp")
+#: (skipping the failed one itself), with their settings: DAQP is an exact
+#: active-set method, ProxQP the other solver qpik always installs. ProxQP's caps
+#: are 4x the ~12 iterations (one inner each) it takes on the failed step problems
+#: measured; at its defaults it spent 1.5 million inner iterations (16 s) refusing
+#: a cost of 1e150, at these 550 (~7 ms).
+FALLBACKS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("daqp", {}),
+    ("proxqp", {"max_iter": 50, "max_iter_in": 10}),
+)
 
 
 class BackendResult(NamedTuple):
@@ -164,10 +170,10 @@ class Backend(abc.ABC):
         # The registry imports every backend, this module included.
         from .registry import make_backend
 
-        for name in FALLBACKS:
+        for name, options in FALLBACKS:
             if name == self.name:
                 continue
-            fallback = make_backend(name)
+            fallback = make_backend(name, **options)
             y, solved, fallback_status, more = fallback._solve(problem)
             finite = y is not None and bool(np.all(np.isfinite(y)))
             if solved and not finite:

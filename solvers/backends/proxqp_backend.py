@@ -31,6 +31,10 @@ class ProxqpBackend(Backend):
             it is reached the problem is solved again cold (ProxQP at
             ``eps_abs = 1e-12`` converges cold in ~15 iterations on the step
             problem, but a warm start from a dissimilar problem can take 1000+).
+        max_iter_in: Cap on the inner (semi-smooth Newton) iterations of each
+            outer one (default ProxQP's, 1500). The step problems take one or
+            two; data that overflows (a cost of 1e150) takes every one, so
+            ``max_iter * max_iter_in`` bounds the time such a solve can take.
     """
 
     name = "proxqp"
@@ -41,6 +45,7 @@ class ProxqpBackend(Backend):
         self.eps_rel = float(options.get("eps_rel", 0.0))
         self.max_iter = int(options.get("max_iter", 1000))
         self.max_warm_iter = int(options.get("max_warm_iter", 100))
+        self.max_iter_in = int(options["max_iter_in"]) if "max_iter_in" in options else None
         self.tolerance = max(1e4 * self.eps_abs, 1e-9)
         self._workspaces: dict[_Key, Any] = {}
 
@@ -56,6 +61,8 @@ class ProxqpBackend(Backend):
         settings.eps_abs = self.eps_abs
         settings.eps_rel = self.eps_rel
         settings.max_iter = self.max_iter
+        if self.max_iter_in is not None:
+            settings.max_iter_in = self.max_iter_in
         settings.verbose = False
         qp.init(
             problem.H,
