@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import osqp
 import qpsolvers
 
 from ..problem import Problem
@@ -61,9 +62,10 @@ class QpsolversBackend(Backend):
             solution = qpsolvers.solve_problem(
                 qp, solver=self.solver, initvals=initvals, **self.options
             )
-        except (qpsolvers.ProblemError, qpsolvers.SolverError) as exc:
+        except (qpsolvers.ProblemError, qpsolvers.SolverError, osqp.OSQPException) as exc:
             # E.g. quadprog refusing an H that overflowed to a non-positive-definite
-            # matrix (costs of 1e150): no solution, like any other solver failure.
+            # matrix (costs of 1e150), or OSQP's own exception (qpsolvers does not
+            # wrap it) on such an H or a NaN: no solution, like any other failure.
             self._previous.pop(key, None)
             return None, False, f"{type(exc).__name__}: {exc}", None
         x = solution.x
