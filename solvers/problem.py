@@ -223,10 +223,10 @@ class Problem:
         G, h = self.G, self.h
         if G is None or h is None or not G.shape[0]:
             G = h = None
-        if not np.all(np.isfinite(gradient)) or (
-            G is not None and not (np.all(np.isfinite(G)) and np.all(np.isfinite(h)))
-        ):
+        elif not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
             return math.inf  # no multipliers balance a NaN or an overflow
+        if not np.all(np.isfinite(gradient)):
+            return math.inf
         normals: list[np.ndarray] = []
         signed: list[np.ndarray] = []  # whether each multiplier must be >= 0
         violations = [0.0]

@@ -71,6 +71,7 @@ class DaqpBackend(Backend):
         model = self._models.get(key)
         if model is None:
             return super().solve_box(H, c, lower, upper)  # sets the workspace up
+        iterations: int | None
         flag = model.update(H, c, None, upper, lower)
         if flag < 0:
             del self._models[key]
