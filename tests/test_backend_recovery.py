@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -68,18 +69,15 @@ def singular(request: pytest.FixtureRequest) -> tuple[Robot, np.ndarray]:
     return robot, singular_configuration(robot)
 
 
-@pytest.mark.parametrize("solver", BACKENDS)
-def test_steps_at_and_near_singularities_stay_within_the_limits(singular, solver):
-    robot, q_singular = singular
+def near_singular_targets(
+    robot: Robot, q_singular: np.ndarray, distances: tuple[float, ...]
+) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+    """Yield ``(distance, q, target)``: ``q`` that far from ``q_singular`` (seeded, clipped
+    to the limits), the target 0.3 m away along the lost direction, then a random one.
+    """
     rng = np.random.default_rng(11)
     lost = np.linalg.svd(robot.jacobian(q_singular))[0][:, min(6, robot.dof) - 1]
-    iks = [DiffIK(robot, solver, compare=False), DiffIK(robot, solver, damping=0.0, compare=False)]
-    # Every backend's answer is within 10x its own tolerance of the bounds (a fallback's
-    # tolerance, 1e-9 for DAQP and 1e-8 for ProxQP, is at most that of any backend).
-    slack = 10 * max(iks[0].backend.tolerance, 1e-8)  # [rad or m]
-    dq_max = robot.velocity_limit * DT
-    steps = 0
-    for distance in DISTANCES:
+    for distance in distances:
         q = np.clip(
             q_singular + distance * rng.standard_normal(robot.dof), robot.lower, robot.upper
         )
@@ -87,23 +85,36 @@ def test_steps_at_and_near_singularities_stay_within_the_limits(singular, solver
         for direction in (lost, rng.standard_normal(6)):
             target = pose.copy()
             target[:3, 3] += 0.3 * direction[:3] / max(np.linalg.norm(direction[:3]), 1e-12)
-            tasks = [
-                FrameTask(robot.tip_frame, target),
-                PostureTask(robot.middle(), cost=1e-2, priority=1),
-            ]
-            for ik in iks:
-                for mode in ("weighted", "strict"):
-                    result = ik.step(q, tasks, DT, mode=mode)
-                    where = (robot.name, distance, solver, mode, ik.damping)
-                    assert np.all(np.isfinite(result.velocity)), where
-                    assert np.all(np.abs(result.dq) <= dq_max + slack), (where, result.dq)
-                    assert np.all(q + result.dq >= robot.lower - slack), where
-                    assert np.all(q + result.dq <= robot.upper + slack), where
-                    np.testing.assert_allclose(result.velocity, result.dq / DT, rtol=1e-15)
-                    for level in result.levels:
-                        if " -> " in level.status:  # the solver failed: a fallback answered
-                            assert FELL_BACK.search(level.status), (where, level.status)
-                    steps += 1
+            yield distance, q, target
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_steps_at_and_near_singularities_stay_within_the_limits(singular, solver):
+    robot, q_singular = singular
+    iks = [DiffIK(robot, solver, compare=False), DiffIK(robot, solver, damping=0.0, compare=False)]
+    # Every backend's answer is within 10x its own tolerance of the bounds (a fallback's
+    # tolerance, 1e-9 for DAQP and 1e-8 for ProxQP, is at most that of any backend).
+    slack = 10 * max(iks[0].backend.tolerance, 1e-8)  # [rad or m]
+    dq_max = robot.velocity_limit * DT
+    steps = 0
+    for distance, q, target in near_singular_targets(robot, q_singular, DISTANCES):
+        tasks = [
+            FrameTask(robot.tip_frame, target),
+            PostureTask(robot.middle(), cost=1e-2, priority=1),
+        ]
+        for ik in iks:
+            for mode in ("weighted", "strict"):
+                result = ik.step(q, tasks, DT, mode=mode)
+                where = (robot.name, distance, solver, mode, ik.damping)
+                assert np.all(np.isfinite(result.velocity)), where
+                assert np.all(np.abs(result.dq) <= dq_max + slack), (where, result.dq)
+                assert np.all(q + result.dq >= robot.lower - slack), where
+                assert np.all(q + result.dq <= robot.upper + slack), where
+                np.testing.assert_allclose(result.velocity, result.dq / DT, rtol=1e-15)
+                for level in result.levels:
+                    if " -> " in level.status:  # the solver failed: a fallback answered
+                        assert FELL_BACK.search(level.status), (where, level.status)
+                steps += 1
     assert steps == len(DISTANCES) * 2 * len(iks) * 2
 
 
