@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -26,7 +25,7 @@ from qpik.solvers.backends import make_backend
 from qpik.solvers.backends.backend import FALLBACKS
 from qpik.solvers.problem import Problem
 from scipy.optimize import lsq_linear
-from test_reliability_deadlines import singular_configuration
+from singular_configurations import near_singular_targets, singular_configuration
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::qpsolvers.warnings.SparseConversionWarning"),
@@ -67,25 +66,6 @@ def singular(request: pytest.FixtureRequest) -> tuple[Robot, np.ndarray]:
     """Each bundled robot and a configuration where its Jacobian loses rank."""
     robot = load(request.param)
     return robot, singular_configuration(robot)
-
-
-def near_singular_targets(
-    robot: Robot, q_singular: np.ndarray, distances: tuple[float, ...]
-) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
-    """Yield ``(distance, q, target)``: ``q`` that far from ``q_singular`` (seeded, clipped
-    to the limits), the target 0.3 m away along the lost direction, then a random one.
-    """
-    rng = np.random.default_rng(11)
-    lost = np.linalg.svd(robot.jacobian(q_singular))[0][:, min(6, robot.dof) - 1]
-    for distance in distances:
-        q = np.clip(
-            q_singular + distance * rng.standard_normal(robot.dof), robot.lower, robot.upper
-        )
-        pose = robot.fk(q)
-        for direction in (lost, rng.standard_normal(6)):
-            target = pose.copy()
-            target[:3, 3] += 0.3 * direction[:3] / max(np.linalg.norm(direction[:3]), 1e-12)
-            yield distance, q, target
 
 
 @pytest.mark.parametrize("solver", BACKENDS)

@@ -34,8 +34,8 @@ from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
 from qpik.service.executor import Executor, Job
 from qpik.solvers import DeadlineExceeded
-from scipy.optimize import minimize
 from service_helpers import WorkerProcess, free_port, session_config, start_worker, stop_worker
+from singular_configurations import near_singular_targets, singular_configuration
 
 #: Documented deadline margin [ms]: how late after its deadline an ``ik`` reply may leave.
 DEADLINE_MARGIN_MS = 5.0
@@ -276,31 +276,6 @@ def test_an_executor_is_idle_only_with_nothing_waiting_or_running():
 # -- numerical safety ----------------------------------------------------------------------------
 
 
-def singular_configuration(robot) -> np.ndarray:
-    """A configuration within the limits where the Jacobian loses rank (sigma_min < 1e-9)."""
-    rank = min(6, robot.dof)
-
-    def sigma_min(q: np.ndarray) -> float:
-        values = np.linalg.svd(
-            robot.jacobian(np.clip(q, robot.lower, robot.upper)), compute_uv=False
-        )
-        return float(values[rank - 1])
-
-    best = None
-    for seed in (robot.neutral(), robot.middle()):
-        found = minimize(
-            sigma_min,
-            seed,
-            method="Nelder-Mead",
-            options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000},
-        )
-        q = np.clip(found.x, robot.lower, robot.upper)
-        if best is None or sigma_min(q) < sigma_min(best):
-            best = q
-    assert best is not None and sigma_min(best) < 1e-9, f"{robot.name}: {sigma_min(best)}"
-    return best
-
-
 @pytest.fixture(scope="module")
 def every_robot() -> Dispatcher:
     return Dispatcher([load(name) for name in available()])
@@ -310,44 +285,34 @@ def every_robot() -> Dispatcher:
 def test_steps_at_and_near_singularities_stay_within_the_velocity_limits(every_robot, name):
     robot = load(name)
     q_singular = singular_configuration(robot)
-    rng = np.random.default_rng(11)
-    J = robot.jacobian(q_singular)
-    lost = np.linalg.svd(J)[0][:, min(6, robot.dof) - 1]  # the direction the arm cannot move in
     dt = 0.01
     vmax = np.where(np.isfinite(robot.velocity_limit), robot.velocity_limit, np.inf)
     checked = 0
-    for distance in (0.0, 1e-6, 1e-3):
-        q = np.clip(
-            q_singular + distance * rng.standard_normal(robot.dof), robot.lower, robot.upper
-        )
-        pose = robot.fk(q)
-        for direction in (lost, rng.standard_normal(6)):
-            target = pose.copy()
-            target[:3, 3] += 0.3 * direction[:3] / max(np.linalg.norm(direction[:3]), 1e-12)
-            for solver, damping in (
-                ("daqp", 0.0),
-                ("daqp", None),
-                ("osqp", None),
-                ("proxqp", None),
-            ):
-                body = {
-                    "q": q.tolist(),
-                    "dt": dt,
-                    "tasks": [{"type": "frame", "target": pose_to_json(target)}],
-                    "solver": solver,
-                }
-                if damping is not None:
-                    body["damping"] = damping
-                ok, reply, _ = timed(every_robot, name, "step", body)
-                assert ok, (distance, solver, reply)
-                velocity = np.array(reply["velocity"])
-                assert np.all(np.isfinite(velocity))
-                assert np.all(np.abs(velocity) <= vmax * (1 + 1e-6) + 1e-9), (solver, velocity)
-                np.testing.assert_allclose(reply["q_next"], q + velocity * dt, atol=1e-12)
-                pinv = np.array(reply["comparison"]["pinv"]["velocity"])
-                assert np.all(np.isfinite(pinv))
-                assert reply["singularity"]["sigma_min"] < (1e-8 if distance == 0.0 else 1e-1)
-                checked += 1
+    for distance, q, target in near_singular_targets(robot, q_singular, (0.0, 1e-6, 1e-3)):
+        for solver, damping in (
+            ("daqp", 0.0),
+            ("daqp", None),
+            ("osqp", None),
+            ("proxqp", None),
+        ):
+            body = {
+                "q": q.tolist(),
+                "dt": dt,
+                "tasks": [{"type": "frame", "target": pose_to_json(target)}],
+                "solver": solver,
+            }
+            if damping is not None:
+                body["damping"] = damping
+            ok, reply, _ = timed(every_robot, name, "step", body)
+            assert ok, (distance, solver, reply)
+            velocity = np.array(reply["velocity"])
+            assert np.all(np.isfinite(velocity))
+            assert np.all(np.abs(velocity) <= vmax * (1 + 1e-6) + 1e-9), (solver, velocity)
+            np.testing.assert_allclose(reply["q_next"], q + velocity * dt, atol=1e-12)
+            pinv = np.array(reply["comparison"]["pinv"]["velocity"])
+            assert np.all(np.isfinite(pinv))
+            assert reply["singularity"]["sigma_min"] < (1e-8 if distance == 0.0 else 1e-1)
+            checked += 1
     assert checked == 24
 
 

@@ -43,7 +43,9 @@ def test_two_setups_started_together_both_succeed(tmp_path: Path) -> None:
     outputs = [run.communicate(timeout=600)[0].decode() for run in runs]
     assert [run.returncode for run in runs] == [0, 0], outputs
     venv_python = tmp_path / ".venv" / "bin" / "python"
-    pip = subprocess.run([venv_python, "-m", "pip", "show", "setup-lock-probe"], capture_output=True)
+    pip = subprocess.run(
+        [venv_python, "-m", "pip", "show", "setup-lock-probe"], capture_output=True
+    )
     assert pip.returncode == 0, pip.stderr.decode()
     stamp = tmp_path / ".venv" / ".installed"
     assert stamp.is_file()
