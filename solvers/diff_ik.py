@@ -197,12 +197,15 @@ class DiffIK:
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
         levels = layout.levels
-        # The levels' SVDs, made when first needed and shared by the cascade and the comparison.
-        chain = NullSpaceChain(layout.matrices)
-        if chosen_mode == "weighted" or len(levels) == 1:
-            outcome = solve_weighted(workspace, layout.weighted, damping, self.backend)
-        else:
+        comparing = self.compare if compare is None else compare
+        strict = chosen_mode == "strict" and len(levels) > 1
+        # The levels' SVDs, made when first needed and shared by the cascade and the
+        # comparison (none when neither runs: the plain weighted step needs no SVD).
+        chain = NullSpaceChain(layout.matrices) if strict or comparing else None
+        if chain is not None and strict:
             outcome = solve_strict(levels, damping, workspace, self.backend, chain)
+        else:
+            outcome = solve_weighted(workspace, layout.weighted, damping, self.backend)
         box = workspace.problem.box
         assert box is not None  # set by _bounds
         relaxed = box.relaxed
@@ -235,15 +238,15 @@ class DiffIK:
                 outside,
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
-        if self.compare if compare is None else compare:
-            result.comparison = compare_with_pseudo_inverse(
+        if chain is not None and comparing:
+            result.comparison, result.predictions = compare_with_pseudo_inverse(
                 result,
                 chain,
                 [level.b for level in levels],
                 self.robot,
                 [level.members for level in levels],
             )
-        if chain.has_svd(0):
+        if chain is not None and chain.has_svd(0):
             result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from .lazy_property import lazy_property
+
 if TYPE_CHECKING:
     from .tasks import Task
     from .tasks.task import Residual
@@ -31,13 +33,6 @@ class EvaluatedTask(NamedTuple):
     def rows(self) -> np.ndarray:
         """Mask of the error coordinates with non-zero cost."""
         return self.task.weights(self.error.shape[0]) > 0.0
-
-    def predicted_error(self, dq: np.ndarray) -> float:
-        """Return ``||e - J dq||`` over the rows with non-zero cost."""
-        rest = self.error - self.jacobian @ dq
-        if not self.task.weighs_every_row:
-            rest = rest[self.rows()]
-        return math.sqrt(float(rest @ rest))
 
     def residual(self) -> Residual:
         """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
@@ -80,12 +75,70 @@ class LevelSolve(NamedTuple):
     solve_time_us: float
 
 
-def residual_norm(
-    evaluated: Sequence[EvaluatedTask], members: Iterable[int], dq: np.ndarray
-) -> float:
-    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over the tasks ``members``."""
-    squared = 0.0
-    for k in members:
-        item = evaluated[k]
-        squared += item.task.qp_residual_squared(item.error, item.jacobian, dq)
-    return math.sqrt(squared)
+class Predictions:
+    r"""Each task's error now and, for each of the step's answers ``dq``, what it predicts.
+
+    For task ``k`` and answer ``j`` (the QP's, then the pseudo-inverse's when
+    compared), over the rows with non-zero cost:
+
+    * ``error_before[k] = ||e_k||``,
+    * ``error_after[k][j] = ||e_k - J_k dq_j||``,
+    * ``residual_squared[k][j] = ||W_k (J_k dq_j - alpha_k e_k)||^2``.
+
+    Every report that needs them (the step's task and level reports, the
+    pseudo-inverse answer's task errors and level residuals) reads this one
+    object, computed at the first reading: with the answers side by side as the
+    columns of ``D`` (n, d), a task costs one product ``J_k D`` for all of them
+    instead of one per answer and report (a test holds it to the plain
+    computation, task by task and answer by answer).
+
+    Args:
+        evaluated: The step's tasks, evaluated (order given).
+        answers: The answers ``dq`` (n,), the QP's first.
+    """
+
+    def __init__(self, evaluated: Sequence[EvaluatedTask], answers: tuple[np.ndarray, ...]) -> None:
+        self._evaluated = evaluated
+        self._answers = answers
+
+    @lazy_property
+    def error_before(self) -> list[float]:
+        """Per task, ``||e_k||``."""
+        return self._compute()[0]
+
+    @lazy_property
+    def error_after(self) -> list[list[float]]:
+        """Per task, per answer, ``||e_k - J_k dq_j||``."""
+        return self._compute()[1]
+
+    @lazy_property
+    def residual_squared(self) -> list[list[float]]:
+        """Per task, per answer, ``||W_k (J_k dq_j - alpha_k e_k)||^2``."""
+        return self._compute()[2]
+
+    def _compute(self) -> tuple[list[float], list[list[float]], list[list[float]]]:
+        """Compute the three tables at once and keep them (the lazy properties' values)."""
+        answers = self._answers
+        D = answers[0][:, None] if len(answers) == 1 else np.column_stack(answers)
+        before: list[float] = []
+        after: list[list[float]] = []
+        squared: list[list[float]] = []
+        for task, error, jacobian in self._evaluated:
+            JD = jacobian @ D  # (k, d)
+            rest = error[:, None] - JD
+            weighted = JD - task.gain * error[:, None]
+            cost = task.cost
+            weighted *= cost if cost.ndim == 0 else cost[:, None]
+            if not task.weighs_every_row:
+                rows = task.weights(error.shape[0]) > 0.0
+                error, rest = error[rows], rest[rows]
+            before.append(math.sqrt(error @ error))
+            after.append(np.sqrt(np.einsum("ij,ij->j", rest, rest)).tolist())
+            squared.append(np.einsum("ij,ij->j", weighted, weighted).tolist())
+        self.__dict__.update(error_before=before, error_after=after, residual_squared=squared)
+        return before, after, squared
+
+    def level_residuals(self, members: Iterable[int], answer: int) -> float:
+        """Return ``sqrt(sum_k residual_squared[k][answer])`` over the tasks ``members``."""
+        squared = self.residual_squared
+        return math.sqrt(sum([squared[k][answer] for k in members]))
