@@ -47,8 +47,8 @@ from .config import (
     listen_endpoints,
 )
 from .protocol import MAX_PAYLOAD_BYTES
+from .requests.step import TASK_TYPES
 from .session import EndpointInUse, open_session
-from .step_request import TASK_TYPES
 from .worker import Worker
 
 logger = logging.getLogger(__name__)

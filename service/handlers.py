@@ -31,8 +31,8 @@ from .codec import finite_or_none, pose_to_json
 from .replies import ik_to_json, step_to_json
 from .requests import parse_empty, parse_fk, parse_jacobian, parse_statics
 from .requests.ik import IkRequest, parse_ik
+from .requests.step import StepRequest, parse_step
 from .served_robot import ServedRobot
-from .step_request import StepRequest, parse_step
 
 
 def robot_info(robot: Robot) -> dict[str, Any]:
@@ -134,7 +134,7 @@ def solve_step(served: ServedRobot, request: StepRequest) -> StepResult:
 
     The robot's ``DiffIK`` for the requested solver is kept between requests
     (its QP workspaces and warm starts), and so are the tasks built from the
-    same fields (:class:`~qpik.service.step_request.TaskCache`); the request's
+    same fields (:class:`~qpik.service.requests.step.TaskCache`); the request's
     damping rule and targets are set on them before each step, so no setting
     of one request outlives it.
     """

@@ -55,9 +55,6 @@ _KEY_FORBIDDEN = set("/*$?#@ ")
 #: Largest request payload a worker reads [bytes] (``qpik serve --max-payload``).
 MAX_PAYLOAD_BYTES = 1 << 20
 
-#: Most tasks one ``step`` request may hold.
-MAX_TASKS = 64
-
 
 # -- keys ------------------------------------------------------------------------------------
 

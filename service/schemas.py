@@ -22,7 +22,7 @@ from typing import get_args
 from qpik.solvers import IKSolution
 from qpik.solvers.ik_solution import Status
 
-from .protocol import ERROR_CLASSES, MAX_TASKS, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
+from .protocol import ERROR_CLASSES, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
 from .requests import REQUEST_FIELDS
 from .requests.fields import COMMON_ID, ID_SCHEMA, TIMEOUT_MS, Schema
 from .requests.fields import ref as _ref
@@ -45,28 +45,9 @@ def _object(
     }
 
 
-def _request(properties: dict[str, Schema], required: tuple[str, ...] = ()) -> Schema:
-    """A request: its endpoint's properties plus the optional ``id`` and ``timeout_ms``."""
-    return _object({**properties, "timeout_ms": _ref("timeout_ms")}, required)
-
-
 def _plain_object(properties: dict[str, Schema], required: tuple[str, ...] = ()) -> Schema:
     """An object with exactly these properties."""
     return _object(properties, required, id_field=False)
-
-
-def _task(kind: str, properties: dict[str, Schema], required: tuple[str, ...]) -> Schema:
-    """One task type: its own fields, plus ``type``, ``gain``, ``priority`` and ``name``."""
-    return _plain_object(
-        {
-            "type": {"const": kind},
-            **properties,
-            "gain": {"type": "number", "minimum": 0, "maximum": 1},
-            "priority": {"type": "integer", "minimum": 0},
-            "name": _STRING,
-        },
-        ("type", *required),
-    )
 
 
 _NUMBER = {"type": "number"}
@@ -153,127 +134,6 @@ COMMON: Schema = {
                 },
             ],
         },
-        "cost": {
-            "description": "A weight >= 0: one number, or one per error coordinate.",
-            "oneOf": [{"type": "number", "minimum": 0}, {"$ref": "#/$defs/vector"}],
-        },
-        "task": {
-            "oneOf": [
-                _task(
-                    "frame",
-                    {
-                        "frame": _STRING,
-                        "target": {"$ref": "#/$defs/pose"},
-                        "position_cost": {"$ref": "#/$defs/cost"},
-                        "orientation_cost": {"$ref": "#/$defs/cost"},
-                    },
-                    ("target",),
-                ),
-                _task(
-                    "posture",
-                    {"target": {"$ref": "#/$defs/vector"}, "cost": {"$ref": "#/$defs/cost"}},
-                    ("target",),
-                ),
-                _task(
-                    "relative_frame",
-                    {
-                        "frame": _STRING,
-                        "root": _STRING,
-                        "target": {"$ref": "#/$defs/pose"},
-                        "position_cost": {"$ref": "#/$defs/cost"},
-                        "orientation_cost": {"$ref": "#/$defs/cost"},
-                    },
-                    ("frame", "root", "target"),
-                ),
-                _task(
-                    "joint_limit",
-                    {
-                        "cost": {"$ref": "#/$defs/cost"},
-                        "margin": {"type": "number", "exclusiveMinimum": 0, "maximum": 0.5},
-                    },
-                    (),
-                ),
-                _task(
-                    "manipulability",
-                    {
-                        "frame": _STRING,
-                        "target": {"type": "number", "exclusiveMinimum": 0},
-                        "part": {"enum": ["full", "position", "orientation"]},
-                        "cost": {"type": "number", "minimum": 0},
-                        "one_sided": _BOOLEAN,
-                    },
-                    ("target",),
-                ),
-            ]
-        },
-        "limits": {
-            "type": "object",
-            "properties": {
-                "position": {
-                    "oneOf": [
-                        _BOOLEAN,
-                        _plain_object(
-                            {
-                                "gain": {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
-                                "margin": {"type": "number", "minimum": 0},
-                            }
-                        ),
-                    ]
-                },
-                "velocity": {
-                    "oneOf": [
-                        _BOOLEAN,
-                        _plain_object(
-                            {
-                                "max_velocity": {
-                                    "oneOf": [
-                                        {"type": "number", "exclusiveMinimum": 0},
-                                        {"$ref": "#/$defs/vector"},
-                                    ]
-                                }
-                            }
-                        ),
-                    ]
-                },
-                "acceleration": _plain_object(
-                    {
-                        "max_acceleration": {
-                            "oneOf": [
-                                {"type": "number", "exclusiveMinimum": 0},
-                                {"$ref": "#/$defs/vector"},
-                            ]
-                        }
-                    },
-                    ("max_acceleration",),
-                ),
-            },
-            "additionalProperties": False,
-        },
-        "damping": {
-            "oneOf": [
-                {"type": "number", "minimum": 0},
-                _plain_object(
-                    {"type": {"const": "constant"}, "value": {"type": "number", "minimum": 0}},
-                    ("type", "value"),
-                ),
-                _plain_object(
-                    {
-                        "type": {"const": "error_adaptive"},
-                        "scale": {"type": "number", "minimum": 0},
-                        "base": {"type": "number", "minimum": 0},
-                    },
-                    ("type",),
-                ),
-                _plain_object(
-                    {
-                        "type": {"const": "singular_value"},
-                        "epsilon": {"type": "number", "exclusiveMinimum": 0},
-                        "lambda_max": {"type": "number", "minimum": 0},
-                    },
-                    ("type",),
-                ),
-            ]
-        },
         "named_bound": _plain_object(
             {
                 "joint": _STRING,
@@ -344,25 +204,6 @@ SCHEMAS: dict[str, Schema] = {
         ("jacobian", "singular_values", "rank", "manipulability", "condition_number"),
     ),
     "statics.reply": _object({"tau": _ref("vector")}, ("tau",)),
-    "step.request": _request(
-        {
-            "q": _ref("vector"),
-            "dt": {"type": "number", "exclusiveMinimum": 0},
-            "tasks": {
-                "type": "array",
-                "items": _ref("task"),
-                "minItems": 1,
-                "maxItems": MAX_TASKS,
-            },
-            "limits": _ref("limits"),
-            "velocity_previous": _ref("vector"),
-            "damping": _ref("damping"),
-            "priorities": {"enum": ["weighted", "strict"]},
-            "solver": _STRING,
-            "compare": _BOOLEAN,
-        },
-        ("q", "dt", "tasks"),
-    ),
     "step.reply": _object(
         {
             "velocity": _ref("vector"),

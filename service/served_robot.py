@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from qpik.robots import Robot
 from qpik.solvers import DiffIK
 
-from .step_request import TaskCache
+from .requests.step import TaskCache
 
 
 @dataclass
@@ -27,7 +27,7 @@ class ServedRobot:
         lock: Held while a handler uses ``robot`` or ``solvers``.
         solvers: Differential-IK objects by QP solver name, made on first use.
         tasks: The tasks built for earlier ``step`` requests, reused when a request's
-            match (see :class:`~qpik.service.step_request.TaskCache`).
+            match (see :class:`~qpik.service.requests.step.TaskCache`).
     """
 
     robot: Robot

@@ -39,6 +39,7 @@ VALID: dict[str, dict[str, Any]] = {
     "fk": {"q": Q},
     "jacobian": {"q": Q},
     "statics": {"q": Q, "wrench": {"force": [0.0, 0.0, 1.0], "torque": [0.0, 0.0, 0.0]}},
+    "step": {"q": Q, "dt": 0.01, "tasks": [{"type": "posture", "target": Q}], "compare": False},
     "ik": {"target": POSE, "timeout_ms": 50.0},
 }
 
@@ -66,8 +67,8 @@ def bounded_numbers() -> list[tuple[str, tuple[str, ...], str, float, bool]]:
     def walk(endpoint: str, fields: Any, path: tuple[str, ...]) -> None:
         for field in fields:
             schema = field.kind.schema
-            if field.kind.fields is not None:
-                walk(endpoint, field.kind.fields, (*path, field.name))
+            if len(field.kind.fields) == 1:  # an object (not one of several)
+                walk(endpoint, field.kind.fields[0], (*path, field.name))
             elif schema.get("type") == "number":
                 for keyword in ("minimum", "exclusiveMinimum", "maximum"):
                     if keyword in schema:
@@ -150,3 +151,84 @@ def test_ik_defaults_are_the_librarys():
     tolerance = SCHEMAS["ik.request"]["properties"]["tolerance"]["properties"]
     assert tolerance["position"]["default"] == tolerance["orientation"]["default"] == 1e-5
     assert np.isfinite(DEFAULT_TIMEOUT_MS)
+
+
+# -- step: the bounds the schema states are the solver classes' own ----------------------------
+
+TIP = PANDA.tip_frame
+#: The fewest fields of each task type.
+TASKS: dict[str, dict[str, Any]] = {
+    "frame": {"type": "frame", "target": POSE},
+    "posture": {"type": "posture", "target": Q},
+    "relative_frame": {
+        "type": "relative_frame",
+        "frame": TIP,
+        "root": "panda_link0",
+        "target": POSE,
+    },
+    "joint_limit": {"type": "joint_limit"},
+    "manipulability": {"type": "manipulability", "target": 0.05},
+}
+
+
+def step_bounds() -> list[tuple[str, dict[str, Any], str, str, float, bool]]:
+    """(place, object, name, keyword, bound, integer) of each bounded number of tasks, damping."""
+    from qpik.service.requests.step import DAMPING_TYPES, TASK_FIELDS
+
+    objects = [("tasks[0]", kind, TASKS[kind], fields) for kind, fields in TASK_FIELDS.items()]
+    objects += [
+        ("damping", kind, {"type": kind}, fields) for kind, (_, fields) in DAMPING_TYPES.items()
+    ]
+    found = []
+    for place, _, base, fields in objects:
+        for field in fields:
+            schema = field.kind.schema
+            if schema.get("type") not in ("number", "integer"):
+                continue
+            for keyword in ("minimum", "exclusiveMinimum", "maximum"):
+                if keyword in schema:
+                    found.append(
+                        (
+                            place,
+                            base,
+                            field.name,
+                            keyword,
+                            schema[keyword],
+                            schema["type"] == "integer",
+                        )
+                    )
+    return found
+
+
+STEP_CASES = step_bounds()
+
+
+def test_step_declares_the_solvers_bounds():
+    names = {(place, name) for place, _, name, *_ in STEP_CASES}
+    assert {("tasks[0]", "gain"), ("tasks[0]", "margin"), ("damping", "epsilon")} <= names
+
+
+@pytest.mark.parametrize(("place", "base", "name", "keyword", "bound", "integer"), STEP_CASES)
+def test_the_schema_and_the_solver_draw_a_step_bound_at_the_same_place(
+    dispatcher, place, base, name, keyword, bound, integer
+):
+    delta = 1 if integer else max(abs(bound), 1.0) * 1e-9
+    low = "inimum" in keyword
+    outside, inside = (bound - delta, bound + delta) if low else (bound + delta, bound - delta)
+
+    def request(value: float) -> dict[str, Any]:
+        entry = {**base, name: value}
+        if name == "value" or (base.get("type") == "constant"):
+            entry = {"type": "constant", "value": value}
+        if place == "damping":
+            return {**VALID["step"], "damping": entry}
+        return {**VALID["step"], "tasks": [entry]}
+
+    for value, accepted in ((inside, True), (outside, False)):
+        body = request(value)
+        assert schema_accepts("step", body) is accepted, body
+        ok, reply = answer(dispatcher, "step", body)
+        if accepted:
+            assert ok or reply["error"]["field"] != f"{place}.{name}", reply
+        else:
+            assert not ok and reply["error"]["field"] == f"{place}.{name}", reply

@@ -459,7 +459,7 @@ def test_cached_tasks_answer_as_fresh_ones_and_refuse_what_they_refused(panda, r
 
 
 def test_task_cache_keeps_at_most_its_capacity(panda):
-    from qpik.service.step_request import TaskCache
+    from qpik.service.requests.step import TaskCache
 
     cache = TaskCache(capacity=2)
     built = [

@@ -11,6 +11,7 @@ from .ik import IK_FIELDS, IkRequest, parse_ik
 from .info import EMPTY_FIELDS, parse_empty
 from .jacobian import JACOBIAN_FIELDS, JacobianRequest, parse_jacobian
 from .statics import STATICS_FIELDS, StaticsRequest, parse_statics
+from .step import STEP_FIELDS, StepRequest, parse_step
 
 #: The fields of each endpoint's request, in the order of the protocol document.
 REQUEST_FIELDS: dict[str, Fields] = {
@@ -19,6 +20,7 @@ REQUEST_FIELDS: dict[str, Fields] = {
     "fk": FK_FIELDS,
     "jacobian": JACOBIAN_FIELDS,
     "statics": STATICS_FIELDS,
+    "step": STEP_FIELDS,
     "ik": IK_FIELDS,
 }
 
@@ -31,9 +33,11 @@ __all__ = [
     "Kind",
     "REQUEST_FIELDS",
     "StaticsRequest",
+    "StepRequest",
     "parse_empty",
     "parse_fk",
     "parse_ik",
     "parse_jacobian",
     "parse_statics",
+    "parse_step",
 ]

@@ -50,15 +50,18 @@ class Kind:
         schema: The value's JSON Schema.
         name: The shared definition it is published as (``$defs/<name>``), or empty:
             written out where it is used.
-        fields: An object's fields, else None.
+        fields: An object's fields (one), or those of each object it may be (several).
         items: A list's entries' kind, else None.
+        robot_default: Whether what an absent value reads as depends on the robot (a
+            frame's: the robot's tip frame).
     """
 
     check: Check
     schema: Schema
     name: str = ""
-    fields: Fields | None = None
+    fields: tuple[Fields, ...] = ()
     items: Kind | None = None
+    robot_default: bool = False
 
     def schema_ref(self) -> Schema:
         """The schema where the kind is used: a reference to its definition, or itself."""
@@ -75,6 +78,8 @@ class Field:
         required: Whether a request without it is refused.
         default: The JSON value an absent field stands for (checked like a given one).
         description: One line for the schema.
+        absent: What an absent optional field reads as, checked once here (a default
+            that fails its own check fails at import), unless it depends on the robot.
     """
 
     name: str
@@ -82,6 +87,12 @@ class Field:
     required: bool = False
     default: Any = None
     description: str = ""
+    absent: Any = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (self.required or self.kind.robot_default):
+            absent = self.kind.check(None, self.default, self.name)  # type: ignore[arg-type]
+            object.__setattr__(self, "absent", absent)
 
     def schema(self) -> Schema:
         """The field's property schema: its kind's, with its description and default."""
@@ -117,22 +128,35 @@ class Fields:
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
         object.__setattr__(self, "required", tuple(f.name for f in self.fields if f.required))
 
-    def read(self, robot: Robot, body: dict[str, Any], at: str = "") -> dict[str, Any]:
+    def read(
+        self, robot: Robot, body: dict[str, Any], at: str = "", skip: str = ""
+    ) -> dict[str, Any]:
         """Check ``body`` field by field; return each field's typed value by name.
 
         Args:
             robot: The robot the request is for.
             body: The request (``at`` empty) or an object inside one.
             at: Where ``body`` is in the request (``"wrench"``); empty for the request.
+            skip: A field the caller reads itself, with what the kind's check cannot
+                take (``step``'s tasks, with the robot's task cache); not in the result.
 
         Raises:
             InvalidInput: A missing required field, an unknown one, or a bad value,
                 named by its path (``wrench.force``).
         """
         check_fields(body, self.names, self.required, at)
-        prefix = f"{at}." if at else ""
-        get = body.get
-        return {f.name: f.kind.check(robot, get(f.name, f.default), prefix + f.name) for f in self}
+        values = {}
+        for f in self.fields:
+            name = f.name
+            if name == skip:
+                continue
+            if name in body:
+                values[name] = f.kind.check(robot, body[name], f"{at}.{name}" if at else name)
+            elif not f.kind.robot_default:
+                values[name] = f.absent  # the common case of an option left out: no check
+            else:
+                values[name] = f.kind.check(robot, f.default, f"{at}.{name}" if at else name)
+        return values
 
     def __iter__(self) -> Any:
         return iter(self.fields)
@@ -159,8 +183,8 @@ class Fields:
         while stack:
             kind = stack.pop(0)
             found.append(kind)
-            if kind.fields is not None:
-                stack.extend(f.kind for f in kind.fields)
+            for fields in kind.fields:
+                stack.extend(f.kind for f in fields)
             if kind.items is not None:
                 stack.append(kind.items)
         return found
@@ -224,6 +248,8 @@ def number(
 ) -> Kind:
     """A JSON number in a range, checked and published with the same bounds; read as a float."""
     expected = _range_text(minimum, exclusive_minimum, maximum, unit)
+    schema: Schema = {"description": description} if description else {}
+    schema.update(number_schema(minimum, exclusive_minimum, maximum))
     low = -np.inf if minimum is None else minimum
     above = -np.inf if exclusive_minimum is None else exclusive_minimum
     high = np.inf if maximum is None else maximum
@@ -236,15 +262,48 @@ def number(
             raise InvalidInput(at, expected, repr(value))
         return number
 
-    schema: Schema = {"description": description} if description else {}
-    schema["type"] = "number"
+    return Kind(check, schema, name)
+
+
+def number_schema(
+    minimum: float | None = None,
+    exclusive_minimum: float | None = None,
+    maximum: float | None = None,
+    kind: str = "number",
+) -> Schema:
+    """The JSON Schema of a ``kind`` (``number`` or ``integer``) in a range."""
+    schema: Schema = {"type": kind}
     if minimum is not None:
         schema["minimum"] = minimum
     if exclusive_minimum is not None:
         schema["exclusiveMinimum"] = exclusive_minimum
     if maximum is not None:
         schema["maximum"] = maximum
-    return Kind(check, schema, name)
+    return schema
+
+
+def _json_numbers(robot: Robot, value: Any, at: str) -> Any:
+    return check_numbers(value, at)
+
+
+def _as_given(robot: Robot, value: Any, at: str) -> Any:
+    return value
+
+
+def passed_on(schema: Schema, *, numbers: bool = False, name: str = "") -> Kind:
+    """A value the library's own constructor checks (a task's gain, a limit's margin, ``dt``).
+
+    The schema states the rule; the parser passes the value on for the library to
+    check, so that a network client and a library user get its one error message. With
+    ``numbers``, the parser first refuses a boolean or a string where JSON numbers
+    belong (:func:`~qpik.service.codec.check_numbers`), which numpy would read as numbers.
+    """
+    return Kind(_json_numbers if numbers else _as_given, schema, name)
+
+
+def checks_numbers(kind: Kind) -> bool:
+    """Whether ``kind`` is a :func:`passed_on` of JSON numbers."""
+    return kind.check is _json_numbers
 
 
 def choice(values: Sequence[str], name: str = "") -> Kind:
@@ -338,7 +397,7 @@ def frame_name(robot: Robot, value: Any, field: str = "frame") -> str:
 
 
 #: A frame of the robot (``null`` or absent: its tip frame).
-FRAME = Kind(frame_name, {"type": "string"})
+FRAME = Kind(frame_name, {"type": "string"}, robot_default=True)
 
 
 def obj(
@@ -361,7 +420,7 @@ def obj(
             raise InvalidInput(at, expected, type(value).__name__)
         return make(fields.read(robot, value, at))
 
-    return Kind(check, fields.object_schema(request=False), name, fields)
+    return Kind(check, fields.object_schema(request=False), name, (fields,))
 
 
 def array(item: Kind, *, min_items: int, max_items: int, noun: str) -> Kind:

@@ -27,7 +27,9 @@ def _frames(robot: Robot, value: Any, at: str) -> tuple[str, ...]:
 
 #: Frame names, none twice.
 FRAMES = Kind(
-    _frames, {"type": "array", "items": {"type": "string"}, "minItems": 1, "uniqueItems": True}
+    _frames,
+    {"type": "array", "items": {"type": "string"}, "minItems": 1, "uniqueItems": True},
+    robot_default=True,
 )
 
 #: The fields of an ``fk`` request.

@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput, UnknownFrame
-from qpik.robots.validation import as_vector
 from qpik.solvers import (
     AccelerationLimit,
     ConfigurationLimit,
@@ -38,20 +37,159 @@ from qpik.solvers import (
 from qpik.solvers.backends import DEFAULT_SOLVER
 from qpik.solvers.diff_ik import DEFAULT_DAMPING
 
-from .codec import check_numbers, pose_from_json
-from .protocol import MAX_TASKS, check_fields, configuration, frame_name
+from ..codec import check_numbers, pose_from_json
+from .fields import (
+    BOOLEAN,
+    CONFIGURATION,
+    JOINT_VECTOR,
+    Field,
+    Fields,
+    Kind,
+    Schema,
+    check_fields,
+    checks_numbers,
+    choice,
+    frame_name,
+    number_schema,
+    optional,
+    passed_on,
+    ref,
+    string,
+)
 
 #: Priority modes, the protocol's ``priorities``.
 PRIORITIES = ("weighted", "strict")
 
-#: Fields every task may carry beside its own.
-_COMMON_TASK_FIELDS = ("type", "gain", "priority", "name")
+#: Most tasks one ``step`` request may hold.
+MAX_TASKS = 64
 
-#: Task fields that take JSON numbers only (beside the number ``target`` of some types).
-_NUMERIC_TASK_FIELDS = ("gain", "priority", "cost", "position_cost", "orientation_cost", "margin")
+# -- the declarations: tasks, limits, damping ----------------------------------------------
+# Their ranges are the solver classes' own checks (whose messages the replies carry); stated
+# here for the schema, and held to the solvers' by tests/test_request_declarations.py.
 
-#: Task types whose ``target`` is numbers (the others' is a pose).
-_NUMERIC_TARGETS = ("posture", "manipulability")
+_VECTOR: Schema = ref("vector")
+
+#: A weight >= 0: one number, or one per error coordinate.
+COST = passed_on(
+    {
+        "description": "A weight >= 0: one number, or one per error coordinate.",
+        "oneOf": [number_schema(minimum=0), _VECTOR],
+    },
+    numbers=True,
+    name="cost",
+)
+
+_POSE = passed_on(ref("pose"))  # the builder reads it (pose_from_json)
+_FRAME = passed_on({"type": "string"})
+
+
+def _task_fields(kind: str, *own: Field) -> Fields:
+    """A task type's fields: ``type``, its own, and the ``gain``, ``priority``, ``name`` of all."""
+    return Fields(
+        (
+            Field("type", passed_on({"const": kind}), required=True),
+            *own,
+            Field("gain", passed_on(number_schema(minimum=0, maximum=1), numbers=True)),
+            Field("priority", passed_on(number_schema(minimum=0, kind="integer"), numbers=True)),
+            Field("name", passed_on({"type": "string"})),
+        )
+    )
+
+
+#: The fields of each task type, by the protocol's ``type``.
+TASK_FIELDS: dict[str, Fields] = {
+    "frame": _task_fields(
+        "frame",
+        Field("frame", _FRAME),
+        Field("target", _POSE, required=True),
+        Field("position_cost", COST),
+        Field("orientation_cost", COST),
+    ),
+    "posture": _task_fields(
+        "posture",
+        Field("target", passed_on(_VECTOR, numbers=True), required=True),
+        Field("cost", COST),
+    ),
+    "relative_frame": _task_fields(
+        "relative_frame",
+        Field("frame", _FRAME, required=True),
+        Field("root", _FRAME, required=True),
+        Field("target", _POSE, required=True),
+        Field("position_cost", COST),
+        Field("orientation_cost", COST),
+    ),
+    "joint_limit": _task_fields(
+        "joint_limit",
+        Field("cost", COST),
+        Field("margin", passed_on(number_schema(exclusive_minimum=0, maximum=0.5), numbers=True)),
+    ),
+    "manipulability": _task_fields(
+        "manipulability",
+        Field("frame", _FRAME),
+        Field("target", passed_on(number_schema(exclusive_minimum=0), numbers=True), required=True),
+        Field("part", passed_on({"enum": ["full", "position", "orientation"]})),
+        Field("cost", passed_on(number_schema(minimum=0), numbers=True)),
+        Field("one_sided", BOOLEAN, default=True),
+    ),
+}
+
+#: Per task type, the fields whose JSON numbers the parser checks before the constructor.
+_NUMERIC_FIELDS: dict[str, tuple[str, ...]] = {
+    kind: tuple(f.name for f in fields if checks_numbers(f.kind))
+    for kind, fields in TASK_FIELDS.items()
+}
+
+#: A position limit's options.
+POSITION_LIMIT_FIELDS = Fields(
+    (
+        Field("gain", passed_on(number_schema(exclusive_minimum=0, maximum=1), numbers=True)),
+        Field("margin", passed_on(number_schema(minimum=0), numbers=True)),
+    )
+)
+
+_RATE = passed_on(
+    {"oneOf": [number_schema(exclusive_minimum=0), _VECTOR]},
+    numbers=True,
+)
+
+#: A velocity limit's options.
+VELOCITY_LIMIT_FIELDS = Fields((Field("max_velocity", _RATE),))
+
+#: An acceleration limit's options.
+ACCELERATION_LIMIT_FIELDS = Fields((Field("max_acceleration", _RATE, required=True),))
+
+#: Damping rules by the protocol's ``damping.type``: the class and its fields.
+DAMPING_TYPES: dict[str, tuple[type[Damping], Fields]] = {
+    "constant": (
+        ConstantDamping,
+        Fields(
+            (
+                Field("type", passed_on({"const": "constant"}), required=True),
+                Field("value", passed_on(number_schema(minimum=0), numbers=True), required=True),
+            )
+        ),
+    ),
+    "error_adaptive": (
+        ErrorAdaptiveDamping,
+        Fields(
+            (
+                Field("type", passed_on({"const": "error_adaptive"}), required=True),
+                Field("scale", passed_on(number_schema(minimum=0), numbers=True)),
+                Field("base", passed_on(number_schema(minimum=0), numbers=True)),
+            )
+        ),
+    ),
+    "singular_value": (
+        SingularValueDamping,
+        Fields(
+            (
+                Field("type", passed_on({"const": "singular_value"}), required=True),
+                Field("epsilon", passed_on(number_schema(exclusive_minimum=0), numbers=True)),
+                Field("lambda_max", passed_on(number_schema(minimum=0), numbers=True)),
+            )
+        ),
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -99,13 +237,13 @@ def _common(task: dict[str, Any]) -> dict[str, Any]:
     return {k: task[k] for k in ("gain", "priority", "name") if k in task}
 
 
+def _check_task_fields(task: dict[str, Any], at: str) -> None:
+    fields = TASK_FIELDS[task["type"]]
+    check_fields(task, fields.names, fields.required, at)
+
+
 def _frame_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
-    check_fields(
-        task,
-        (*_COMMON_TASK_FIELDS, "frame", "target", "position_cost", "orientation_cost"),
-        ("target",),
-        at,
-    )
+    _check_task_fields(task, at)
     frame = frame_name(robot, task.get("frame"), f"{at}.frame")
     costs = {k: task[k] for k in ("position_cost", "orientation_cost") if k in task}
     target = pose_from_json(task["target"], f"{at}.target")
@@ -113,8 +251,7 @@ def _frame_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
 
 
 def _relative_frame_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
-    allowed = (*_COMMON_TASK_FIELDS, "frame", "root", "target", "position_cost", "orientation_cost")
-    check_fields(task, allowed, ("frame", "root", "target"), at)
+    _check_task_fields(task, at)
     frame = frame_name(robot, task["frame"], f"{at}.frame")
     root = frame_name(robot, task["root"], f"{at}.root")
     costs = {k: task[k] for k in ("position_cost", "orientation_cost") if k in task}
@@ -123,20 +260,19 @@ def _relative_frame_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
 
 
 def _posture_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
-    check_fields(task, (*_COMMON_TASK_FIELDS, "target", "cost"), ("target",), at)
+    _check_task_fields(task, at)
     # PostureTask checks the values, and the step their number (as tasks[i].target).
     options = {k: task[k] for k in ("cost",) if k in task}
     return PostureTask(task["target"], **options, **_common(task))
 
 
 def _joint_limit_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
-    check_fields(task, (*_COMMON_TASK_FIELDS, "cost", "margin"), (), at)
+    _check_task_fields(task, at)
     return JointLimitTask(**{k: task[k] for k in ("cost", "margin") if k in task}, **_common(task))
 
 
 def _manipulability_task(robot: Robot, task: dict[str, Any], at: str) -> Task:
-    allowed = (*_COMMON_TASK_FIELDS, "frame", "target", "part", "cost", "one_sided")
-    check_fields(task, allowed, ("target",), at)
+    _check_task_fields(task, at)
     frame = frame_name(robot, task.get("frame"), f"{at}.frame")
     one_sided = task.get("one_sided", True)
     if not isinstance(one_sided, bool):
@@ -258,21 +394,8 @@ def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tup
     names: dict[str, int] = {}
     for index, task in enumerate(value):
         at = f"tasks[{index}]"
-        if not isinstance(task, dict):
-            raise InvalidInput(at, 'a task object {"type", ...}', type(task).__name__)
-        kind = task.get("type")
-        build = TASK_TYPES.get(kind) if isinstance(kind, str) else None
-        if build is None:
-            raise InvalidInput(f"{at}.type", f"one of {list(TASK_TYPES)}", repr(kind))
-        for key in _NUMERIC_TASK_FIELDS:
-            if key in task:
-                check_numbers(task[key], f"{at}.{key}")
-        if kind in _NUMERIC_TARGETS and "target" in task:
-            check_numbers(task["target"], f"{at}.target")
-        if cache is None:
-            tasks.append(_renamed(at, partial(build, robot, task, at)))
-        else:
-            tasks.append(cache.build(robot, task, at))
+        tasks.append(parse_task(robot, task, at, cache))
+        kind = task["type"]
         signature = _signature(robot, task)
         if signature in seen:
             raise InvalidInput(
@@ -290,6 +413,27 @@ def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tup
                 )
             names[name] = index
     return tuple(tasks)
+
+
+def parse_task(robot: Robot, task: Any, at: str = "task", cache: TaskCache | None = None) -> Task:
+    """Return the task of one entry of ``tasks`` (at ``at``), from ``cache`` if it has it.
+
+    Raises:
+        InvalidInput: Not a task object, an unknown ``type``, or a bad field, named
+            ``<at>.<field>``.
+    """
+    if not isinstance(task, dict):
+        raise InvalidInput(at, 'a task object {"type", ...}', type(task).__name__)
+    kind = task.get("type")
+    build = TASK_TYPES.get(kind) if isinstance(kind, str) else None
+    if build is None:
+        raise InvalidInput(f"{at}.type", f"one of {list(TASK_TYPES)}", repr(kind))
+    for key in _NUMERIC_FIELDS[task["type"]]:
+        if key in task:
+            check_numbers(task[key], f"{at}.{key}")
+    if cache is None:
+        return _renamed(at, partial(build, robot, task, at))
+    return cache.build(robot, task, at)
 
 
 def _signature(robot: Robot, task: dict[str, Any]) -> tuple[Any, ...]:
@@ -325,17 +469,18 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
         raise InvalidInput(
             "limits", '{"position"?, "velocity"?, "acceleration"?}', type(value).__name__
         )
-    check_fields(value, ("position", "velocity", "acceleration"), (), "limits")
+    check_fields(value, LIMITS_FIELDS.names, LIMITS_FIELDS.required, "limits")
     limits: list[Limit] = []
-    position = _switch(value.get("position", True), "limits.position")
+    defaults = {f.name: f.default for f in LIMITS_FIELDS}
+    position = _switch(value.get("position", defaults["position"]), "limits.position")
     if position is not None:
-        check_fields(position, ("gain", "margin"), (), "limits.position")
+        check_fields(position, *_names(POSITION_LIMIT_FIELDS), "limits.position")
         for key, number in position.items():
             check_numbers(number, f"limits.position.{key}")
         limits.append(_limit(lambda: ConfigurationLimit(robot, **position), "limits.position"))
-    velocity = _switch(value.get("velocity", True), "limits.velocity")
+    velocity = _switch(value.get("velocity", defaults["velocity"]), "limits.velocity")
     if velocity is not None:
-        check_fields(velocity, ("max_velocity",), (), "limits.velocity")
+        check_fields(velocity, *_names(VELOCITY_LIMIT_FIELDS), "limits.velocity")
         if "max_velocity" in velocity:
             check_numbers(velocity["max_velocity"], "limits.velocity.max_velocity")
         limits.append(
@@ -347,9 +492,7 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
             raise InvalidInput(
                 "limits.acceleration", '{"max_acceleration"}', type(acceleration).__name__
             )
-        check_fields(
-            acceleration, ("max_acceleration",), ("max_acceleration",), "limits.acceleration"
-        )
+        check_fields(acceleration, *_names(ACCELERATION_LIMIT_FIELDS), "limits.acceleration")
         check_numbers(acceleration["max_acceleration"], "limits.acceleration.max_acceleration")
         limits.append(
             _limit(
@@ -360,6 +503,10 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
     return tuple(limits)
 
 
+def _names(fields: Fields) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    return fields.names, fields.required
+
+
 def _limit(build: Callable[[], Limit], at: str) -> Limit:
     try:
         return build()
@@ -367,14 +514,6 @@ def _limit(build: Callable[[], Limit], at: str) -> Limit:
         field = exc.field or ""
         renamed = {"velocity_limit": "max_velocity", "acceleration_limit": "max_acceleration"}
         raise InvalidInput(f"{at}.{renamed.get(field, field)}", exc.expected, exc.got) from exc
-
-
-#: Damping rules by the protocol's ``damping.type``, with their option names.
-DAMPING_TYPES: dict[str, tuple[type[Damping], tuple[str, ...]]] = {
-    "constant": (ConstantDamping, ("value",)),
-    "error_adaptive": (ErrorAdaptiveDamping, ("scale", "base")),
-    "singular_value": (SingularValueDamping, ("epsilon", "lambda_max")),
-}
 
 
 #: The rule of a request without ``"damping"`` (a damping rule holds only its options).
@@ -392,59 +531,137 @@ def parse_damping(value: Any) -> Damping:
     kind = value.get("type")
     if not isinstance(kind, str) or kind not in DAMPING_TYPES:
         raise InvalidInput("damping.type", f"one of {list(DAMPING_TYPES)}", repr(kind))
-    cls, options = DAMPING_TYPES[kind]
-    check_fields(value, ("type", *options), ("value",) if kind == "constant" else (), "damping")
+    cls, fields = DAMPING_TYPES[kind]
+    check_fields(value, fields.names, fields.required, "damping")
+    options = fields.names[1:]  # after "type"
     for option in options:
         if option in value:
             check_numbers(value[option], f"damping.{option}")
     try:
         return cls(**{k: value[k] for k in options if k in value})
     except InvalidInput as exc:
-        field = exc.field or ""
-        field = field if field.startswith("damping") else f"damping.{field}"
-        raise InvalidInput(field, exc.expected, exc.got) from exc
+        # The classes name an option their own way ("damping", "adaptive.epsilon"): the
+        # reply names the request's field.
+        name = (exc.field or "").rpartition(".")[2]
+        if name not in options and len(options) == 1:
+            name = options[0]
+        raise InvalidInput(f"damping.{name}", exc.expected, exc.got) from exc
+
+
+def _tasks(robot: Robot, value: Any, at: str) -> tuple[Task, ...]:
+    return parse_tasks(robot, value)
+
+
+def _limits(robot: Robot, value: Any, at: str) -> tuple[Limit, ...] | None:
+    return parse_limits(robot, value)
+
+
+def _damping(robot: Robot, value: Any, at: str) -> Damping:
+    return parse_damping(value)
+
+
+#: One task, of any type.
+TASK = Kind(
+    parse_task,
+    {"oneOf": [fields.object_schema(request=False) for fields in TASK_FIELDS.values()]},
+    name="task",
+    fields=tuple(TASK_FIELDS.values()),
+)
+
+#: The fields of ``limits``: each limit on (``true``, its defaults), off, or its options.
+LIMITS_FIELDS = Fields(
+    (
+        Field(
+            "position",
+            passed_on(
+                {"oneOf": [{"type": "boolean"}, POSITION_LIMIT_FIELDS.object_schema(request=False)]}
+            ),
+            default=True,
+        ),
+        Field(
+            "velocity",
+            passed_on(
+                {"oneOf": [{"type": "boolean"}, VELOCITY_LIMIT_FIELDS.object_schema(request=False)]}
+            ),
+            default=True,
+        ),
+        Field("acceleration", passed_on(ACCELERATION_LIMIT_FIELDS.object_schema(request=False))),
+    )
+)
+
+#: The fields of a ``step`` request (see the module docstring for the defaults).
+STEP_FIELDS = Fields(
+    (
+        Field("q", CONFIGURATION, required=True, description="Configuration [rad or m]."),
+        Field(
+            "dt",
+            passed_on(number_schema(exclusive_minimum=0), numbers=True),
+            required=True,
+            description="Step duration [s].",
+        ),
+        Field(
+            "tasks",
+            Kind(
+                _tasks,
+                {"type": "array", "items": ref("task"), "minItems": 1, "maxItems": MAX_TASKS},
+                items=TASK,
+            ),
+            required=True,
+        ),
+        Field(
+            "limits",
+            Kind(
+                _limits,
+                LIMITS_FIELDS.object_schema(request=False),
+                name="limits",
+                fields=(LIMITS_FIELDS,),
+            ),
+            description="Absent: the robot's position and velocity limits.",
+        ),
+        Field(
+            "velocity_previous",
+            optional(JOINT_VECTOR),
+            description="Previous joint velocity, for the acceleration limit [rad/s].",
+        ),
+        Field(
+            "damping",
+            Kind(
+                _damping,
+                {
+                    "oneOf": [
+                        number_schema(minimum=0),
+                        *(
+                            fields.object_schema(request=False)
+                            for _, fields in DAMPING_TYPES.values()
+                        ),
+                    ]
+                },
+                name="damping",
+                fields=tuple(fields for _, fields in DAMPING_TYPES.values()),
+            ),
+            description=f"A number: constant damping (absent: {DEFAULT_DAMPING:g}).",
+        ),
+        Field("priorities", choice(PRIORITIES), default="weighted"),
+        Field("solver", string("a solver name"), default=DEFAULT_SOLVER),
+        Field("compare", BOOLEAN, default=True, description="Compare with the pseudo-inverse."),
+    )
+)
 
 
 def parse_step(robot: Robot, body: dict[str, Any], cache: TaskCache | None = None) -> StepRequest:
-    """Check a ``step`` request (see the module docstring for the defaults).
+    """Check a ``step`` request (:data:`STEP_FIELDS`; the module docstring lists the defaults).
 
     ``cache`` holds tasks built for earlier requests of ``robot`` (see :class:`TaskCache`).
     """
-    allowed = (
-        "q",
-        "dt",
-        "tasks",
-        "limits",
-        "velocity_previous",
-        "damping",
-        "priorities",
-        "solver",
-        "compare",
-    )
-    check_fields(body, allowed, ("q", "dt", "tasks"))
-    q = configuration(robot, body["q"])
-    previous = body.get("velocity_previous")
-    mode = body.get("priorities", "weighted")
-    if mode not in PRIORITIES:
-        raise InvalidInput("priorities", f"one of {list(PRIORITIES)}", repr(mode))
-    solver = body.get("solver", DEFAULT_SOLVER)
-    if not isinstance(solver, str):
-        raise InvalidInput("solver", "a solver name (a string)", type(solver).__name__)
-    compare = body.get("compare", True)
-    if not isinstance(compare, bool):
-        raise InvalidInput("compare", "true or false", repr(compare))
+    values = STEP_FIELDS.read(robot, body, skip="tasks")
     return StepRequest(
-        q=q,
-        dt=check_numbers(body["dt"], "dt"),
+        q=values["q"],
+        dt=values["dt"],
         tasks=parse_tasks(robot, body["tasks"], cache),
-        limits=parse_limits(robot, body.get("limits")),
-        velocity_previous=None
-        if previous is None
-        else as_vector(
-            check_numbers(previous, "velocity_previous"), robot.dof, "velocity_previous"
-        ),
-        damping=parse_damping(body.get("damping")),
-        mode=mode,
-        solver=solver,
-        compare=compare,
+        limits=values["limits"],
+        velocity_previous=values["velocity_previous"],
+        damping=values["damping"],
+        mode=values["priorities"],
+        solver=values["solver"],
+        compare=values["compare"],
     )
