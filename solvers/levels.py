@@ -87,10 +87,11 @@ class Predictions:
 
     Every report that needs them (the step's task and level reports, the
     pseudo-inverse answer's task errors and level residuals) reads this one
-    object, computed at the first reading: with the answers side by side as the
-    columns of ``D`` (n, d), a task costs one product ``J_k D`` for all of them
-    instead of one per answer and report (a test holds it to the plain
-    computation, task by task and answer by answer).
+    object, each table computed at its first reading: with the answers side by
+    side as the columns of ``D`` (n, d), a task costs one product ``J_k D`` for
+    all of them instead of one per answer and report, and each table one more
+    small product per task (a test holds it to the plain computation, task by
+    task and answer by answer).
 
     Args:
         evaluated: The step's tasks, evaluated (order given).
@@ -102,43 +103,54 @@ class Predictions:
         self._answers = answers
 
     @lazy_property
+    def _products(self) -> list[np.ndarray]:
+        """Per task, ``J_k D`` (k, d): every answer's predicted change of the error."""
+        answers = self._answers
+        D = answers[0][:, None] if len(answers) == 1 else np.column_stack(answers)
+        return [jacobian @ D for _, _, jacobian in self._evaluated]
+
+    @lazy_property
     def error_before(self) -> list[float]:
         """Per task, ``||e_k||``."""
-        return self._compute()[0]
+        before = []
+        for task, error, _ in self._evaluated:
+            if not task.weighs_every_row:
+                error = error[task.weights(error.shape[0]) > 0.0]
+            before.append(math.sqrt(error @ error))
+        return before
 
     @lazy_property
     def error_after(self) -> list[list[float]]:
         """Per task, per answer, ``||e_k - J_k dq_j||``."""
-        return self._compute()[1]
+        after = []
+        for (task, error, _), JD in zip(self._evaluated, self._products, strict=True):
+            rest = error[:, None] - JD
+            if not task.weighs_every_row:
+                rest = rest[task.weights(error.shape[0]) > 0.0]
+            after.append([math.sqrt(x) for x in _column_norms_squared(rest)])
+        return after
 
     @lazy_property
     def residual_squared(self) -> list[list[float]]:
         """Per task, per answer, ``||W_k (J_k dq_j - alpha_k e_k)||^2``."""
-        return self._compute()[2]
-
-    def _compute(self) -> tuple[list[float], list[list[float]], list[list[float]]]:
-        """Compute the three tables at once and keep them (the lazy properties' values)."""
-        answers = self._answers
-        D = answers[0][:, None] if len(answers) == 1 else np.column_stack(answers)
-        before: list[float] = []
-        after: list[list[float]] = []
-        squared: list[list[float]] = []
-        for task, error, jacobian in self._evaluated:
-            JD = jacobian @ D  # (k, d)
-            rest = error[:, None] - JD
+        squared = []
+        for (task, error, _), JD in zip(self._evaluated, self._products, strict=True):
             weighted = JD - task.gain * error[:, None]
             cost = task.cost
             weighted *= cost if cost.ndim == 0 else cost[:, None]
-            if not task.weighs_every_row:
-                rows = task.weights(error.shape[0]) > 0.0
-                error, rest = error[rows], rest[rows]
-            before.append(math.sqrt(error @ error))
-            after.append(np.sqrt(np.einsum("ij,ij->j", rest, rest)).tolist())
-            squared.append(np.einsum("ij,ij->j", weighted, weighted).tolist())
-        self.__dict__.update(error_before=before, error_after=after, residual_squared=squared)
-        return before, after, squared
+            squared.append(_column_norms_squared(weighted))
+        return squared
 
     def level_residuals(self, members: Iterable[int], answer: int) -> float:
         """Return ``sqrt(sum_k residual_squared[k][answer])`` over the tasks ``members``."""
         squared = self.residual_squared
         return math.sqrt(sum([squared[k][answer] for k in members]))
+
+
+def _column_norms_squared(X: np.ndarray) -> list[float]:
+    """Return ``||x_j||^2`` for each column ``x_j`` of ``X`` (k, d).
+
+    The diagonal of ``X^T X``, one small product for every column at once.
+    """
+    gram = (X.T @ X).tolist()
+    return [gram[j][j] for j in range(len(gram))]
