@@ -62,6 +62,7 @@ from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
+from .requests.fields import MAX_TIMEOUT_MS
 from .requests.ik import MAX_TARGETS
 
 logger = logging.getLogger(__name__)
@@ -263,7 +264,7 @@ class SpreadBatch:
             request = {
                 **self.body,
                 "targets": self.poses[chunk.first : chunk.first + chunk.count],
-                "timeout_ms": min((deadline - now) * 1e3, protocol.MAX_TIMEOUT_MS),
+                "timeout_ms": min((deadline - now) * 1e3, MAX_TIMEOUT_MS),
             }
             wait_s = min(deadline - now + self.client.attempt_margin, self.call_deadline - now)
             # Sent here, in order: a worker answers its chunks in the order their deadlines

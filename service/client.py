@@ -55,8 +55,10 @@ from .codec import check_numbers, decode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config, connect_endpoints
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .replies import IkReply, JacobianReply, StepReply
+from .requests import default_deadline_ms
+from .requests.fields import MAX_TIMEOUT_MS, request_timeout_ms
 from .requests.ik import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
-from .requests.ik import MAX_TARGETS, default_timeout_ms
+from .requests.ik import MAX_TARGETS
 from .session import close_at_exit, closed, open_session
 
 logger = logging.getLogger(__name__)
@@ -120,7 +122,7 @@ class Client:
         self.timeout = _seconds(timeout, "timeout")
         self.attempt_margin = _seconds(attempt_margin, "attempt_margin")
         if deadline_ms is not None:
-            protocol.request_timeout_ms({"timeout_ms": deadline_ms}, 0.0)  # checks it
+            request_timeout_ms({"timeout_ms": deadline_ms}, 0.0)  # checks it
         self.deadline_ms = deadline_ms
         self.prefix = prefix
         zenoh_config = client_config(connect=connect, config=config)
@@ -561,9 +563,9 @@ class Client:
         if not spread or directory is None:
             body["targets"] = poses
             return [IkReply.from_json(r) for r in self.request(f"{robot}/ik", body)["results"]]
-        budget_ms = protocol.request_timeout_ms(
+        budget_ms = request_timeout_ms(
             body if "timeout_ms" in body else {"timeout_ms": self.deadline_ms},
-            min(IK_TIMEOUT_MS_PER_TARGET * len(poses), protocol.MAX_TIMEOUT_MS),
+            min(IK_TIMEOUT_MS_PER_TARGET * len(poses), MAX_TIMEOUT_MS),
         )
         body.pop("timeout_ms", None)
         spread_batch = SpreadBatch(self, directory, robot, body, poses, budget_ms, size, depth)
@@ -684,10 +686,8 @@ def _budget_ms(endpoint: str, body: dict[str, Any] | None) -> float:
     """The deadline [ms] the worker gives a request: its ``timeout_ms`` or the default."""
     given = None if body is None else body.get("timeout_ms")
     if isinstance(given, (int, float)) and not isinstance(given, bool) and given > 0:
-        return min(float(given), protocol.MAX_TIMEOUT_MS)
-    if endpoint == "ik" and body is not None:
-        return default_timeout_ms(body)
-    return protocol.DEFAULT_TIMEOUT_MS
+        return min(float(given), MAX_TIMEOUT_MS)
+    return default_deadline_ms(endpoint, {} if body is None else body)
 
 
 def _first_reply(replies: zenoh.Handler[zenoh.Reply]) -> zenoh.Reply | None:

@@ -13,7 +13,7 @@ that do not depend on zenoh:
 * every error reply is logged once, with the request id, never the payload
   (and, at DEBUG level, every other reply too);
 * every request has a deadline, ``timeout_ms`` after it was received (default
-  :data:`~qpik.service.protocol.DEFAULT_TIMEOUT_MS`; ``ik``: 5 ms per target):
+  :data:`~qpik.service.requests.fields.DEFAULT_TIMEOUT_MS`; ``ik``: 5 ms per target):
   a request still waiting for its robot when the deadline passes is answered
   ``timeout`` without being computed, and ``ik`` spends only what is left of it;
 * a payload over the byte cap is refused before it is parsed.
@@ -38,16 +38,14 @@ from qpik.solvers.errors import DeadlineExceeded
 
 from . import handlers, protocol
 from .codec import decode, encode
-from .requests.ik import default_timeout_ms
+from .requests import deadline_ms
+from .requests.fields import request_id
 from .served_robot import ServedRobot
 
 logger = logging.getLogger(__name__)
 
 #: A handler: the robot, the request body, and its deadline (``time.perf_counter()`` [s]).
 Handler = Callable[[ServedRobot, dict[str, Any], float], dict[str, Any]]
-
-#: Default ``timeout_ms`` of a request by endpoint, from its body (others: the protocol's).
-DEFAULT_TIMEOUTS: dict[str, Callable[[dict[str, Any]], float]] = {"ik": default_timeout_ms}
 
 #: Handlers of the endpoints under ``<prefix>/<robot>/``.
 HANDLERS: dict[str, Handler] = {
@@ -170,12 +168,13 @@ class Dispatcher:
         """
         arrived = time.perf_counter() if received is None else received
         key = endpoint if robot is None else f"{robot}/{endpoint}"
-        default = DEFAULT_TIMEOUTS.get(endpoint)
-
-        def compute(body: dict[str, Any]) -> dict[str, Any]:
-            budget = protocol.request_timeout_ms(
-                body, protocol.DEFAULT_TIMEOUT_MS if default is None else default(body)
-            )
+        request = self._new_id()
+        try:
+            body = decode(payload, max_bytes=self.max_payload)
+            given = request_id(body)
+            if given is not None:
+                request = given
+            budget = deadline_ms(endpoint, body)
             deadline = arrived + budget * 1e-3
             now = time.perf_counter()
             if now >= deadline:
@@ -184,9 +183,15 @@ class Dispatcher:
                     f"started ({(now - arrived) * 1e3:.3g} ms after it was received)",
                     field="timeout_ms",
                 )
-            return self._route(robot, endpoint, body, deadline)
-
-        return self._answer(key, payload, compute)
+            reply = self._route(robot, endpoint, body, deadline)
+            if given is not None:
+                reply["id"] = given
+            encoded = Reply(True, encode(reply))  # may raise: a NaN in a reply is internal
+        except Exception as exc:
+            return self._failure(key, request, exc)
+        if logger.isEnabledFor(logging.DEBUG):
+            logger.debug("request %s on %s: ok", request, key)
+        return encoded
 
     def handle_other(self, key: str, payload: bytes | None) -> Reply:
         """Answer a request on a key under the prefix that has no handler here.
@@ -195,7 +200,15 @@ class Dispatcher:
         ``unknown_robot`` for a robot this worker does not serve, else
         ``invalid_request`` naming the known endpoints.
         """
-        return self._answer(key, payload, lambda body: self._refuse(key))
+        request = self._new_id()
+        error: Exception
+        try:
+            # The payload is read for its id (and refused if it is no JSON object) first.
+            request = request_id(decode(payload, max_bytes=self.max_payload)) or request
+            error = self._refusal(key)
+        except Exception as exc:
+            error = exc
+        return self._failure(key, request, error)
 
     def reject(self, key: str, error: QpikError) -> Reply:
         """Answer a request with ``error`` without reading it (e.g. the worker is overloaded).
@@ -225,43 +238,27 @@ class Dispatcher:
         with served.lock:
             return handler(served, body, deadline)
 
-    def _refuse(self, key: str) -> dict[str, Any]:
+    def _refusal(self, key: str) -> QpikError:
+        """Why a key without a handler here has none."""
         if any(c in key for c in "*$?#"):
-            raise InvalidInput("key", "a key without wildcards, like 'qpik/panda/fk'", repr(key))
+            return InvalidInput("key", "a key without wildcards, like 'qpik/panda/fk'", repr(key))
         robot, _, endpoint = key.partition("/")
         if robot not in self._served:
-            raise UnknownRobot(robot, self.robot_names)
-        raise InvalidInput("key", f"an endpoint in {list(self._handlers)}", repr(endpoint))
+            return UnknownRobot(robot, self.robot_names)
+        return InvalidInput("key", f"an endpoint in {list(self._handlers)}", repr(endpoint))
 
-    def _answer(
-        self,
-        key: str,
-        payload: bytes | None,
-        compute: Callable[[dict[str, Any]], dict[str, Any]],
-    ) -> Reply:
-        request = self._new_id()
-        try:
-            body = decode(payload, max_bytes=self.max_payload)
-            given = protocol.request_id(body)
-            if given is not None:
-                request = given
-            reply = compute(body)
-            if given is not None:
-                reply["id"] = given
-            encoded = Reply(True, encode(reply))
-            if logger.isEnabledFor(logging.DEBUG):
-                logger.debug("request %s on %s: ok", request, key)
-            return encoded
-        except QpikError as exc:
+    def _failure(self, key: str, request: str, exc: Exception) -> Reply:
+        """The error reply for ``exc``: its own code if a library error, else ``internal``."""
+        if isinstance(exc, QpikError):
             logger.warning("request %s on %s: %s: %s", request, key, exc.code, exc.message)
             return Reply(False, encode(protocol.error_body(exc, request)))
-        except Exception as exc:  # the last line of defence: never let a query go unanswered
-            logger.error(
-                "request %s on %s: internal error: %s: %s", request, key, type(exc).__name__, exc
-            )
-            logger.debug("request %s traceback", request, exc_info=True)
-            error = QpikError(
-                f"internal error ({type(exc).__name__}) on {key}; "
-                f"the worker log has it under request id {request}"
-            )
-            return Reply(False, encode(protocol.error_body(error, request)))
+        # The last line of defence: never let a query go unanswered.
+        logger.error(
+            "request %s on %s: internal error: %s: %s", request, key, type(exc).__name__, exc
+        )
+        logger.debug("request %s traceback", request, exc_info=(type(exc), exc, exc.__traceback__))
+        error = QpikError(
+            f"internal error ({type(exc).__name__}) on {key}; "
+            f"the worker log has it under request id {request}"
+        )
+        return Reply(False, encode(protocol.error_body(error, request)))

@@ -12,20 +12,6 @@ from typing import Any
 from qpik.robots.errors import InvalidInput, QpikError, UnknownFrame, UnknownRobot
 from qpik.solvers.errors import DeadlineExceeded, NoSolution, UnknownSolver
 
-# The fields every request may carry, and the step's parsing helpers, until step_request.py
-# reads them from qpik.service.requests itself.
-from .requests.fields import (  # noqa: F401
-    COMMON_FIELDS,
-    DEFAULT_TIMEOUT_MS,
-    MAX_ID_LENGTH,
-    MAX_TIMEOUT_MS,
-    check_fields,
-    configuration,
-    frame_name,
-    request_id,
-    request_timeout_ms,
-)
-
 #: Endpoints under ``<prefix>/<robot>/``, in the order of the protocol document.
 ROBOT_ENDPOINTS = ("info", "fk", "jacobian", "statics", "step", "ik")
 

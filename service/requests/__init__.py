@@ -5,9 +5,11 @@ its parser reads the declaration to check a request, and
 :mod:`qpik.service.schemas` reads it to write the request's JSON Schema.
 """
 
-from .fields import Field, Fields, Kind
+from typing import Any
+
+from .fields import DEFAULT_TIMEOUT_MS, Field, Fields, Kind, request_timeout_ms
 from .fk import FK_FIELDS, FkRequest, parse_fk
-from .ik import IK_FIELDS, IkRequest, parse_ik
+from .ik import IK_FIELDS, IkRequest, default_timeout_ms, parse_ik
 from .info import EMPTY_FIELDS, parse_empty
 from .jacobian import JACOBIAN_FIELDS, JacobianRequest, parse_jacobian
 from .statics import STATICS_FIELDS, StaticsRequest, parse_statics
@@ -24,6 +26,22 @@ REQUEST_FIELDS: dict[str, Fields] = {
     "ik": IK_FIELDS,
 }
 
+
+
+def default_deadline_ms(endpoint: str, body: dict[str, Any]) -> float:
+    """The deadline [ms] of a request without ``timeout_ms``: ``ik``'s per target, else 1 s."""
+    return default_timeout_ms(body) if endpoint == "ik" else DEFAULT_TIMEOUT_MS
+
+
+def deadline_ms(endpoint: str, body: dict[str, Any]) -> float:
+    """The request's deadline [ms] after its arrival: its ``timeout_ms``, or the default.
+
+    Raises:
+        InvalidInput: ``timeout_ms`` is not a number in (0, 60000].
+    """
+    return request_timeout_ms(body, default_deadline_ms(endpoint, body))
+
+
 __all__ = [
     "Field",
     "Fields",
@@ -34,6 +52,8 @@ __all__ = [
     "REQUEST_FIELDS",
     "StaticsRequest",
     "StepRequest",
+    "deadline_ms",
+    "default_deadline_ms",
     "parse_empty",
     "parse_fk",
     "parse_ik",
