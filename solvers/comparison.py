@@ -21,7 +21,7 @@ from qpik.robots import Robot
 
 from . import closed_form
 from .lazy_property import lazy_property
-from .levels import EvaluatedTask, Predictions
+from .levels import EvaluatedTask, residual_norm
 from .problem import ActiveLimit
 
 #: Violations smaller than this are not reported [rad, rad/s].
@@ -63,7 +63,6 @@ class QPAnswer(Protocol):
     damping: float
     velocity: np.ndarray
     q_next: np.ndarray
-    dq: np.ndarray
     evaluated: tuple[EvaluatedTask, ...]
 
     @property
@@ -98,16 +97,16 @@ class PseudoInverseAnswer:
     def __init__(
         self,
         robot: Robot,
-        predictions: Predictions,
+        evaluated: Sequence[EvaluatedTask],
         dq: np.ndarray,
         velocity: np.ndarray,
         q_next: np.ndarray,
-        members: Sequence[Sequence[int]],
+        members: Sequence[Sequence[int]] | None = None,
         top_singular_values: np.ndarray | None = None,
     ) -> None:
         self._robot = robot
-        self._predictions = predictions  # this answer is its second column
-        self._members = members  # per level, its tasks' indices (order given)
+        self._evaluated = evaluated
+        self._members = members  # per level, its tasks' indices in ``evaluated``; None: one
         self.dq = dq
         self.velocity = velocity
         self.q_next = q_next
@@ -119,7 +118,8 @@ class PseudoInverseAnswer:
     @lazy_property
     def task_errors(self) -> tuple[float, ...]:
         """Per task (order given), ``||e - J dq||`` over the rows with non-zero cost."""
-        return tuple([after[1] for after in self._predictions.error_after])
+        dq = self.dq
+        return tuple([item.predicted_error(dq) for item in self._evaluated])
 
     @lazy_property
     def limit_violations(self) -> tuple[LimitViolation, ...]:
@@ -129,8 +129,11 @@ class PseudoInverseAnswer:
     @lazy_property
     def residuals(self) -> tuple[float, ...]:
         """Per priority level, ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over its tasks."""
-        predictions = self._predictions
-        return tuple([predictions.level_residuals(level, 1) for level in self._members])
+        dq = self.dq
+        evaluated = self._evaluated
+        members = self._members
+        levels = [range(len(evaluated))] if members is None else members
+        return tuple([residual_norm(evaluated, level, dq) for level in levels])
 
 
 class Comparison:
@@ -223,8 +226,8 @@ def compare_with_pseudo_inverse(
     chain: closed_form.NullSpaceChain,
     targets: Sequence[np.ndarray],
     robot: Robot,
-    members: Sequence[Sequence[int]],
-) -> tuple[Comparison, Predictions]:
+    members: Sequence[Sequence[int]] | None = None,
+) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
     Only ``dq`` (and what costs one vector operation: the velocity, ``q_next``,
@@ -238,19 +241,14 @@ def compare_with_pseudo_inverse(
             workspace: they are read here, not later.
         targets: Per level, the stacked ``b_p``.
         robot: The robot (joint names, limits).
-        members: Per level, the indices (in ``result.evaluated``) of its tasks.
-
-    Returns:
-        The comparison, and the tasks' predictions for both answers (the QP's
-        first), which the step's own reports share.
+        members: Per level, the indices (in ``result.evaluated``) of its tasks;
+            None: every task is in the one level.
     """
     dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
     spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
-    predictions = Predictions(result.evaluated, (result.dq, dq))
     pinv = PseudoInverseAnswer(
-        robot, predictions, dq, velocity, result.q + dq, members, spectrum
+        robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum
     )
     difference = result.velocity - velocity
-    comparison = Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)
-    return comparison, predictions
+    return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)

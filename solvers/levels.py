@@ -16,8 +16,6 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from .lazy_property import lazy_property
-
 if TYPE_CHECKING:
     from .tasks import Task
     from .tasks.task import Residual
@@ -33,6 +31,13 @@ class EvaluatedTask(NamedTuple):
     def rows(self) -> np.ndarray:
         """Mask of the error coordinates with non-zero cost."""
         return self.task.weights(self.error.shape[0]) > 0.0
+
+    def predicted_error(self, dq: np.ndarray) -> float:
+        """Return ``||e - J dq||`` over the rows with non-zero cost."""
+        rest = self.error - self.jacobian @ dq
+        if not self.task.weighs_every_row:
+            rest = rest[self.rows()]
+        return math.sqrt(float(rest @ rest))
 
     def residual(self) -> Residual:
         """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
@@ -75,82 +80,12 @@ class LevelSolve(NamedTuple):
     solve_time_us: float
 
 
-class Predictions:
-    r"""Each task's error now and, for each of the step's answers ``dq``, what it predicts.
-
-    For task ``k`` and answer ``j`` (the QP's, then the pseudo-inverse's when
-    compared), over the rows with non-zero cost:
-
-    * ``error_before[k] = ||e_k||``,
-    * ``error_after[k][j] = ||e_k - J_k dq_j||``,
-    * ``residual_squared[k][j] = ||W_k (J_k dq_j - alpha_k e_k)||^2``.
-
-    Every report that needs them (the step's task and level reports, the
-    pseudo-inverse answer's task errors and level residuals) reads this one
-    object, each table computed at its first reading: with the answers side by
-    side as the columns of ``D`` (n, d), a task costs one product ``J_k D`` for
-    all of them instead of one per answer and report, and each table one more
-    small product per task (a test holds it to the plain computation, task by
-    task and answer by answer).
-
-    Args:
-        evaluated: The step's tasks, evaluated (order given).
-        answers: The answers ``dq`` (n,), the QP's first.
-    """
-
-    def __init__(self, evaluated: Sequence[EvaluatedTask], answers: tuple[np.ndarray, ...]) -> None:
-        self._evaluated = evaluated
-        self._answers = answers
-
-    @lazy_property
-    def _products(self) -> list[np.ndarray]:
-        """Per task, ``J_k D`` (k, d): every answer's predicted change of the error."""
-        answers = self._answers
-        D = answers[0][:, None] if len(answers) == 1 else np.column_stack(answers)
-        return [jacobian @ D for _, _, jacobian in self._evaluated]
-
-    @lazy_property
-    def error_before(self) -> list[float]:
-        """Per task, ``||e_k||``."""
-        before = []
-        for task, error, _ in self._evaluated:
-            if not task.weighs_every_row:
-                error = error[task.weights(error.shape[0]) > 0.0]
-            before.append(math.sqrt(error @ error))
-        return before
-
-    @lazy_property
-    def error_after(self) -> list[list[float]]:
-        """Per task, per answer, ``||e_k - J_k dq_j||``."""
-        after = []
-        for (task, error, _), JD in zip(self._evaluated, self._products, strict=True):
-            rest = error[:, None] - JD
-            if not task.weighs_every_row:
-                rest = rest[task.weights(error.shape[0]) > 0.0]
-            after.append([math.sqrt(x) for x in _column_norms_squared(rest)])
-        return after
-
-    @lazy_property
-    def residual_squared(self) -> list[list[float]]:
-        """Per task, per answer, ``||W_k (J_k dq_j - alpha_k e_k)||^2``."""
-        squared = []
-        for (task, error, _), JD in zip(self._evaluated, self._products, strict=True):
-            weighted = JD - task.gain * error[:, None]
-            cost = task.cost
-            weighted *= cost if cost.ndim == 0 else cost[:, None]
-            squared.append(_column_norms_squared(weighted))
-        return squared
-
-    def level_residuals(self, members: Iterable[int], answer: int) -> float:
-        """Return ``sqrt(sum_k residual_squared[k][answer])`` over the tasks ``members``."""
-        squared = self.residual_squared
-        return math.sqrt(sum([squared[k][answer] for k in members]))
-
-
-def _column_norms_squared(X: np.ndarray) -> list[float]:
-    """Return ``||x_j||^2`` for each column ``x_j`` of ``X`` (k, d).
-
-    The diagonal of ``X^T X``, one small product for every column at once.
-    """
-    gram = (X.T @ X).tolist()
-    return [gram[j][j] for j in range(len(gram))]
+def residual_norm(
+    evaluated: Sequence[EvaluatedTask], members: Iterable[int], dq: np.ndarray
+) -> float:
+    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over the tasks ``members``."""
+    squared = 0.0
+    for k in members:
+        item = evaluated[k]
+        squared += item.task.qp_residual_squared(item.error, item.jacobian, dq)
+    return math.sqrt(squared)

@@ -219,7 +219,8 @@ class Problem:
             active: Distance under which a constraint counts as active [units of x].
         """
         n = self.n
-        gradient = self.H @ x + self.c
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is an inf residual
+            gradient = self.H @ x + self.c
         G, h = self.G, self.h
         if G is None or h is None or not G.shape[0]:
             G = h = None

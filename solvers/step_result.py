@@ -11,7 +11,7 @@ import numpy as np
 from . import linalg
 from .comparison import Comparison
 from .lazy_property import lazy_property
-from .levels import EvaluatedTask, LevelSolve, Predictions
+from .levels import EvaluatedTask, LevelSolve, residual_norm
 from .problem import ActiveLimit, BoxBounds, RelaxedLimit
 
 Mode = Literal["weighted", "strict"]
@@ -178,7 +178,6 @@ class StepResult:
     level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
     inequalities: InequalityRows | None = field(default=None, repr=False)
     primary_singular_values: np.ndarray | None = field(default=None, repr=False)
-    predictions: Predictions | None = field(default=None, repr=False)
     comparison: Comparison | None = None
 
     @lazy_property
@@ -192,49 +191,47 @@ class StepResult:
         rows = self.inequalities
         return () if rows is None else rows.active(self.dq, self.tolerance)
 
-    def _predicted(self) -> Predictions:
-        """The tasks' predictions (made here, for this answer alone, without a comparison)."""
-        predictions = self.predictions
-        if predictions is None:
-            predictions = self.predictions = Predictions(self.evaluated, (self.dq,))
-        return predictions
-
     @lazy_property
     def tasks(self) -> tuple[TaskReport, ...]:
-        """Per task (in the order given): error before and predicted error after."""
-        predictions = self._predicted()
-        return tuple(
-            [
+        """Per task (in the order given): error before and predicted error after.
+
+        ``||e||`` and :meth:`EvaluatedTask.predicted_error` over the same rows,
+        inlined so that one mask per task serves both.
+        """
+        dq = self.dq
+        reports = []
+        for task, error, jacobian in self.evaluated:
+            rest = error - jacobian @ dq
+            if not task.weighs_every_row:
+                rows = task.weights(error.shape[0]) > 0.0
+                error, rest = error[rows], rest[rows]
+            reports.append(
                 TaskReport(
-                    name=item.task.name,
-                    kind=item.task.kind,
-                    priority=item.task.priority,
-                    error_before=before,
-                    error_after=after[0],
+                    name=task.name,
+                    kind=task.kind,
+                    priority=task.priority,
+                    error_before=math.sqrt(error @ error),
+                    error_after=math.sqrt(rest @ rest),
                 )
-                for item, before, after in zip(
-                    self.evaluated, predictions.error_before, predictions.error_after, strict=True
-                )
-            ]
-        )
+            )
+        return tuple(reports)
 
     @lazy_property
     def levels(self) -> tuple[LevelReport, ...]:
         """One report per QP solved (per priority level in strict mode)."""
-        predictions = self._predicted()
-        return tuple(
-            [
+        reports = []
+        for level in self.level_solves:
+            reports.append(
                 LevelReport(
                     priority=level.priority,
-                    residual=predictions.level_residuals(level.members, 0),
+                    residual=residual_norm(self.evaluated, level.members, self.dq),
                     freedom=level.freedom,
                     status=level.status,
                     iterations=level.iterations,
                     solve_time_us=level.solve_time_us,
                 )
-                for level in self.level_solves
-            ]
-        )
+            )
+        return tuple(reports)
 
     @lazy_property
     def singularity(self) -> SingularityReport:

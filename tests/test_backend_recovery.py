@@ -301,18 +301,40 @@ def test_contradictory_rows_are_still_not_found(solver, bounds, far):
 
 @pytest.mark.parametrize("solver", [name for name in BACKENDS if name != "proxqp"])
 def test_data_no_solver_can_use_is_refused_in_bounded_time(solver, panda):
-    # A cost of 1e150 squares to entries of 1e299 in H, which rounding leaves
-    # indefinite: every backend and fallback refuses it, the fallbacks within their caps
-    # (ProxQP as the chosen backend, at its own defaults, takes seconds: not tested here).
+    # A cost of 1e200 squares past the largest float: H is not finite and every backend
+    # and fallback refuses it, the fallbacks within their caps (ProxQP as the chosen
+    # backend, at its own defaults, takes seconds: not tested here).
     q = panda.middle()
     target = panda.fk(q)
     target[:3, 3] += [0.02, -0.01, 0.01]
-    task = FrameTask(panda.tip_frame, target, position_cost=1e150)
+    task = FrameTask(panda.tip_frame, target, position_cost=1e200)
     problem = DiffIK(panda).build(q, [task], DT)
-    assert np.isfinite(problem.H).all() and np.linalg.eigvalsh(problem.H)[0] < 0.0
+    assert not np.isfinite(problem.H).all()
     result = make_backend(solver).solve(problem)
     assert not result.found and result.x is None
     for name, _ in FALLBACKS:
         if name != solver:
             assert f" -> {name}: " in result.status, result.status
     assert result.solve_time_us < 1e6  # ~15 ms measured: 550 capped ProxQP iterations
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_an_objective_of_huge_scale_is_solved_at_unit_scale(solver, panda):
+    # Costs of 1e150 square to entries of 1e300 in H, past what the solvers' tolerances
+    # and factorisations take; divided by its largest diagonal entry it is the ordinary
+    # problem of the same tasks at costs 1 and 0.1 (the damping is then 1e-309 of it).
+    q = panda.middle()
+    target = panda.fk(q)
+    target[:3, 3] += [0.02, -0.01, 0.01]
+
+    def tasks(scale: float) -> list:
+        frame = FrameTask(panda.tip_frame, target, position_cost=scale, orientation_cost=scale)
+        return [frame, PostureTask(panda.neutral(), cost=0.1 * scale)]
+
+    huge = DiffIK(panda, solver).build(q, tasks(1e150), DT)
+    plain = DiffIK(panda, "daqp", damping=0.0).build(q, tasks(1.0), DT)
+    assert np.diag(huge.H).max() > 1e299
+    result = make_backend(solver).solve(huge)
+    assert result.found, result.status
+    expected = make_backend("daqp").solve(plain).x
+    np.testing.assert_allclose(result.x, expected, atol=1e-8)

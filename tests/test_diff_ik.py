@@ -255,15 +255,34 @@ def test_bad_damping_raises_invalid_input(panda, value):
 # -- failure is a typed error carrying the problem ----------------------------------------------
 
 
-def test_solver_failure_raises_no_solution_with_the_problem_and_status(panda, rng):
+def test_a_solver_stopped_early_is_answered_by_the_exact_fallback(panda, rng):
     ik = DiffIK(panda, "osqp", solver_options={"max_iter": 1, "eps_abs": 1e-14, "eps_rel": 1e-14})
     q = interior(panda, rng)
     task = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
+    result = ik.step(q, [task], DT)
+    assert result.solver_status == "maximum iterations reached -> daqp: solved"
+    exact = DiffIK(panda, "daqp").step(q, [task], DT)
+    np.testing.assert_allclose(result.velocity, exact.velocity, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "proxqp", "osqp"])
+def test_a_huge_damping_holds_the_arm_still(panda, rng, solver):
+    # lambda = 1e200 is a feasible, strictly convex QP whose answer is dq = 0 (to 1e-200).
+    task = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
+    result = DiffIK(panda, solver, damping=1e200).step(panda.middle(), [task], DT)
+    np.testing.assert_allclose(result.velocity, 0.0, atol=1e-12)
+
+
+def test_solver_failure_raises_no_solution_with_the_problem_and_status(panda, rng):
+    # A cost of 1e200 squares past the largest float: H is not finite, no backend takes it.
+    ik = DiffIK(panda, "osqp")
+    q = interior(panda, rng)
+    task = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)), position_cost=1e200)
     with pytest.raises(NoSolution) as info:
         ik.step(q, [task], DT)
     error = info.value
     assert error.code == "infeasible"
-    assert "max" in error.status.lower()
+    assert "-> daqp" in error.status and "-> proxqp" in error.status  # every fallback tried
     assert error.problem is not None and error.problem.H.shape == (7, 7)
     assert error.problem.lower is not None
     np.testing.assert_allclose(

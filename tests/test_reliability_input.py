@@ -424,14 +424,14 @@ BAD: list[tuple[str, bytes | None, str, str | None, str]] = [
     ("step", body("step", compare="yes"), "invalid_request", "compare", "compare: expected"),
     (
         "step",
-        body("step", damping=1e200, limits=..., velocity_previous=...),
+        with_task({**FRAME, "position_cost": 1e200}),
         "infeasible",
         None,
         "daqp found no solution to the weighted QP",
     ),
     (
         "step",
-        with_task({**FRAME, "position_cost": 1e150})[:-1] + b', "solver": "qpsolvers:quadprog"}',
+        with_task({**FRAME, "position_cost": 1e200})[:-1] + b', "solver": "qpsolvers:quadprog"}',
         "infeasible",
         None,
         "qpsolvers:quadprog found no solution to the weighted QP",

@@ -64,6 +64,15 @@ from service_helpers import (
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 POSTURE7 = {"type": "posture", "target": [0.0] * 7}
+#: A frame task whose cost squares past the largest float: H is not finite, no solver takes it.
+FRAME_UNSOLVABLE = {
+    "type": "frame",
+    "target": {
+        "position": [0.4, 0.0, 0.4],
+        "orientation": {"w": 0.0, "x": 1.0, "y": 0.0, "z": 0.0},
+    },
+    "position_cost": 1e200,
+}
 
 
 def validate(schema: str, body: dict) -> None:
@@ -392,7 +401,7 @@ def test_ik_equals_the_library(client, session, name, rng):
         ),
         (
             "qpik/panda/step",
-            {"q": [0.0] * 7, "dt": 0.01, "tasks": [POSTURE7], "damping": 1e200},
+            {"q": [0.0] * 7, "dt": 0.01, "tasks": [FRAME_UNSOLVABLE]},
             "infeasible",
             None,
             "daqp found no solution to the weighted QP",
@@ -427,10 +436,10 @@ def test_client_raises_the_library_classes(client):
     posture = [POSTURE7]
     with pytest.raises(UnknownSolver, match="^solver: unknown or unavailable solver 'gurobi'"):
         client.step("panda", np.zeros(7), posture, 0.01, solver="gurobi")
-    # DiffIK relaxes contradictory limits, so only a solver failure is infeasible: here DAQP
-    # breaks down on an absurd damping with panda's joint 4 outside its range at q = 0.
+    # DiffIK relaxes contradictory limits and a failed solve falls back to an exact solver,
+    # so only a problem no solver can represent is infeasible: a cost whose square overflows.
     with pytest.raises(NoSolution, match="^daqp found no solution"):
-        client.step("panda", np.zeros(7), posture, 0.01, damping=1e200)
+        client.step("panda", np.zeros(7), [FRAME_UNSOLVABLE], 0.01)
     with pytest.raises(DeadlineExceeded, match="^timeout_ms: the deadline of 0.001 ms passed"):
         client.ik_many("ur5", [np.eye(4)] * 10, timeout_ms=0.001)
 

@@ -593,11 +593,15 @@ def test_task_cache_keeps_at_most_its_capacity(panda):
             "velocity_previous",
             "velocity_previous: expected 7 finite floats",
         ),
-        ({"damping": 1e200}, "infeasible", None, "daqp found no solution to the weighted QP"),
+        ({"position_cost": 1e200}, "infeasible", None, "daqp found no solution to the weighted QP"),
     ],
 )
 def test_bad_step_requests(dispatcher, panda, change, code, field, message):
-    body = {**step_body(panda, panda.middle()), **change}
+    body = step_body(panda, panda.middle())
+    if "position_cost" in change:  # a cost whose square overflows: no solver can take H
+        body["tasks"][0].update(change)
+    else:
+        body.update(change)
     ok, reply = call(dispatcher, "panda", "step", body)
     assert not ok
     validate("error", reply)

@@ -14,7 +14,7 @@ from qpik.solvers import (
     RelativeFrameTask,
 )
 from qpik.solvers.kinematics import Kinematics
-from qpik.solvers.levels import EvaluatedTask, Predictions
+from qpik.solvers.levels import EvaluatedTask
 from qpik.solvers.step_workspace import StepWorkspace
 from qpik.solvers.tasks import Task
 
@@ -53,32 +53,9 @@ def test_every_task_writes_the_residual_it_computes_and_its_norm(robot, rng):
         task.write_qp_residual(error, jacobian, A_out, b_out)
         np.testing.assert_array_equal(A_out, A)
         np.testing.assert_array_equal(b_out, b)
-
-
-def test_the_predictions_are_each_task_s_errors_and_residuals_answer_by_answer(robot, rng):
-    kinematics = Kinematics(robot, interior(robot, rng))
-    tasks = every_kind(robot, rng)
-    tasks.append(FrameTask(robot.tip_frame, robot.fk(robot.random(rng)), orientation_cost=0.0))
-    evaluated = tuple(EvaluatedTask(t, *t.compute_error_and_jacobian(kinematics)) for t in tasks)
-    answers = (rng.normal(size=robot.dof), rng.normal(size=robot.dof))
-    for given in (answers[:1], answers):
-        predictions = Predictions(evaluated, given)
-        for k, (task, error, jacobian) in enumerate(evaluated):
-            rows = task.weights(error.shape[0]) > 0.0
-            assert predictions.error_before[k] == pytest.approx(
-                np.linalg.norm(error[rows]), rel=1e-12, abs=1e-15
-            )
-            A, b = task.compute_qp_residual(error, jacobian)
-            for j, dq in enumerate(given):
-                assert predictions.error_after[k][j] == pytest.approx(
-                    np.linalg.norm((error - jacobian @ dq)[rows]), rel=1e-12, abs=1e-15
-                )
-                assert predictions.residual_squared[k][j] == pytest.approx(
-                    float(np.sum((A @ dq - b) ** 2)), rel=1e-12, abs=1e-15
-                )
-        members = (0, 2, 3)
-        assert predictions.level_residuals(members, 0) == pytest.approx(
-            np.sqrt(sum(predictions.residual_squared[k][0] for k in members)), rel=1e-15
+        dq = rng.normal(size=robot.dof)
+        assert task.qp_residual_squared(error, jacobian, dq) == pytest.approx(
+            float(np.sum((A @ dq - b) ** 2)), rel=1e-12, abs=1e-15
         )
 
 

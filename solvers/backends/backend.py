@@ -6,6 +6,7 @@ import abc
 import logging
 import math
 import time
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -24,6 +25,11 @@ FALLBACKS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("daqp", {}),
     ("proxqp", {"max_iter": 50, "max_iter_in": 10}),
 )
+
+
+#: The largest diagonal entry of ``H`` beyond which a failed problem is rescaled before
+#: the fallbacks solve it.
+HUGE_OBJECTIVE = 1e8
 
 
 class BackendResult(NamedTuple):
@@ -170,6 +176,13 @@ class Backend(abc.ABC):
         # The registry imports every backend, this module included.
         from .registry import make_backend
 
+        # Dividing H and c by one positive number leaves the minimiser as it is: an
+        # objective of a huge scale (a damping of 1e200, a cost of 1e150) breaks DAQP's
+        # factorisation and stalls ProxQP, and is brought to unit scale. Objectives of
+        # ordinary scale are left as they are, with the tolerances the solvers were given.
+        scale = float(np.max(np.abs(np.diag(problem.H)))) if problem.n else 1.0
+        if HUGE_OBJECTIVE < scale < math.inf:
+            problem = replace(problem, H=problem.H / scale, c=problem.c / scale)
         for name, options in FALLBACKS:
             if name == self.name:
                 continue

@@ -151,6 +151,13 @@ class Task(abc.ABC):
         """Return ``(A, b) = (W J, alpha W e)`` for an error and Jacobian of this task."""
         return Residual(self._jacobian_scale * jacobian, self._error_scale * error)
 
+    def qp_residual_squared(self, error: np.ndarray, jacobian: np.ndarray, dq: np.ndarray) -> float:
+        """Return ``||A dq - b||^2 = ||W (J dq - alpha e)||^2`` without forming ``A``."""
+        rest = jacobian @ dq
+        rest -= self._gain * error
+        rest *= self._cost
+        return float(rest @ rest)
+
     def write_qp_residual(
         self, error: np.ndarray, jacobian: np.ndarray, A_out: np.ndarray, b_out: np.ndarray
     ) -> None:
