@@ -239,7 +239,7 @@ class DiffIK:
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if chain is not None and comparing:
-            result.comparison, result.predictions = compare_with_pseudo_inverse(
+            result.comparison = compare_with_pseudo_inverse(
                 result,
                 chain,
                 [level.b for level in levels],
