@@ -31,7 +31,6 @@ A client is safe to share between threads.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -43,7 +42,6 @@ from types import TracebackType
 from typing import Any, overload
 
 import numpy as np
-import orjson
 import zenoh
 from qpik.robots.errors import InvalidInput, QpikError
 from qpik.robots.validation import as_vector
@@ -51,7 +49,7 @@ from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
 from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
-from .codec import check_numbers, decode, none_to_inf, pose_from_json
+from .codec import check_numbers, decode, encode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config, connect_endpoints
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
 from .replies import IkReply, JacobianReply, StepReply
@@ -754,46 +752,20 @@ def _without_none(body: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in body.items() if v is not None}
 
 
-def _numpy_value(value: Any) -> Any:
-    """``json.dumps`` hook: numpy arrays and scalars as plain lists and numbers."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON")
-
-
-#: What orjson would write that ``json`` refused: a dataclass, a datetime go to the hook
-#: (which refuses them), so the slow path refuses them as before.
-_ORJSON_OPTIONS = orjson.OPT_PASSTHROUGH_DATACLASS | orjson.OPT_PASSTHROUGH_DATETIME
-
-
 def _payload(body: dict[str, Any] | None) -> bytes | None:
-    """A request body as compact JSON, numpy arrays as lists.
+    """A request body as compact JSON, numpy arrays as lists (:func:`~qpik.service.codec.encode`).
 
-    orjson first (a step request ~10x faster than ``json``); what it cannot write (an
-    integer past 64 bits, a key that is not a string, a cycle) and every body with a
-    ``null`` (where orjson writes a NaN or an infinity) go through ``json``, so the
-    bytes mean the same and the same bodies are refused, but for two: orjson writes an
-    ``enum.Enum`` as its value and a ``uuid.UUID`` as its string, which ``json``
-    refused (the worker then checks the value like any other).
+    Raises:
+        InvalidInput: ``body`` holds a NaN, an infinity, or a value that is not JSON.
     """
     if body is None:
         return None
     try:
-        fast = orjson.dumps(body, default=_numpy_value, option=_ORJSON_OPTIONS)
-    except TypeError:  # orjson.JSONEncodeError is a TypeError
-        pass
-    else:
-        if b"null" not in fast:
-            return fast
-    try:
-        text = json.dumps(body, allow_nan=False, separators=(",", ":"), default=_numpy_value)
+        return encode(body, arrays=True)
     except (TypeError, ValueError) as exc:
         raise InvalidInput(
             "request", "JSON-ready values (finite numbers, lists, dicts, strings)", str(exc)
         ) from exc
-    return text.encode()
 
 
 def _body(reply: zenoh.Reply, key: str) -> dict[str, Any]:
@@ -803,8 +775,10 @@ def _body(reply: zenoh.Reply, key: str) -> dict[str, Any]:
     error = reply.err
     payload = error.payload.to_bytes() if error is not None else b""
     try:
-        body = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError):
+        body = decode(payload, field=f"error reply of {key}") if payload else None
+    except InvalidInput:
+        body = None
+    if body is None:
         # zenoh itself reports e.g. a timeout as an error reply with a plain-text payload.
         text = payload.decode(errors="replace")
         if "timeout" in text.lower():

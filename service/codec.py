@@ -19,6 +19,10 @@ those beyond float64's exact ones into floats) and nests up to 1024 levels
 (:func:`decode` stops at :data:`MAX_JSON_DEPTH`); what orjson cannot write
 (a ``numpy.float64``, a key that is not a string) goes through ``json``.
 tests/test_codec.py holds the two to the same values.
+
+Both ends use it: the worker decodes requests and encodes replies, the client
+encodes requests (``encode(body, arrays=True)``: the caller's numpy arrays
+written as lists) and decodes replies, error replies included.
 """
 
 from __future__ import annotations
@@ -60,30 +64,59 @@ _LONG_INTEGER = b"," + b"0" * 16
 _UTF8_BOM = b"\xef\xbb\xbf"
 
 
-def encode(body: dict[str, Any]) -> bytes:
-    """Return ``body`` as compact UTF-8 JSON.
+def encode(body: dict[str, Any], *, arrays: bool = False) -> bytes:
+    """Return ``body`` as compact UTF-8 JSON: a worker's reply, a client's request.
+
+    Args:
+        body: Plain JSON values (a reply is built from them).
+        arrays: Also write numpy arrays and scalars, as lists and numbers (a client's
+            request holds the caller's arrays).
 
     Raises:
         ValueError: ``body`` holds a NaN or an infinity (never valid JSON), naming where.
-        TypeError: ``body`` holds a value that is not JSON (e.g. a numpy array).
+        TypeError: ``body`` holds a value that is not JSON (e.g. a numpy array, unless
+            ``arrays``).
     """
     try:
-        text = orjson.dumps(body)
+        if arrays:
+            text = orjson.dumps(body, default=_numpy_value, option=_ARRAY_OPTIONS)
+        else:
+            text = orjson.dumps(body)
     except orjson.JSONEncodeError:
         # What orjson refuses and json wrote (a numpy.float64, an integer past 64 bits, a
         # key that is not a string, a lone surrogate) goes through json, as it always did.
-        return _JSON_ENCODER.encode(body).encode()
-    # orjson writes a NaN or an infinity as null: only a reply with a null can hold one.
-    if b"null" in text and not _finite(body):
-        where, value = _non_finite(body)
-        raise ValueError(f"reply{where} is {value!r}, which is not JSON")
+        return (_JSON_ARRAY_ENCODER if arrays else _JSON_ENCODER).encode(body).encode()
+    # orjson writes a NaN or an infinity as null: only a body with a null can hold one.
+    if b"null" in text:
+        if arrays:  # the arrays' entries are not walked by _finite: json refuses a NaN there
+            return _JSON_ARRAY_ENCODER.encode(body).encode()
+        if not _finite(body):
+            where, value = _non_finite(body)
+            raise ValueError(f"reply{where} is {value!r}, which is not JSON")
     return text
+
+
+def _numpy_value(value: Any) -> Any:
+    """The JSON value of a numpy array (a list) or scalar (a number), for :func:`encode`."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON")
+
+
+#: orjson's options with ``arrays``: a dataclass or a datetime, which json refused, goes to
+#: :func:`_numpy_value` (which refuses it too) rather than being written.
+_ARRAY_OPTIONS = orjson.OPT_PASSTHROUGH_DATACLASS | orjson.OPT_PASSTHROUGH_DATETIME
 
 
 #: The encoder of the replies orjson cannot write (built once: ``json.dumps`` with
 #: options builds one per call). A body is built afresh from plain values, so it holds
 #: no cycle: the check for one is left out.
 _JSON_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"), check_circular=False)
+
+#: The same with ``arrays``. A request is the caller's values, which may hold a cycle: checked.
+_JSON_ARRAY_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_numpy_value)
 
 
 def _finite(value: Any) -> bool:

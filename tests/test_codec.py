@@ -278,3 +278,23 @@ def test_encode_writes_what_orjson_cannot_as_json_did():
         encode({"c": np.float32(0.25)})  # json refused it too
     with pytest.raises(TypeError, match="ndarray"):
         encode({"c": np.zeros(3)})
+
+
+def test_a_request_with_arrays_is_written_as_its_lists_and_refused_with_a_nan_anywhere():
+    # The client's requests go through the same encode, with the caller's numpy values.
+    body = {"q": np.array([0.5, -1.0]), "dt": np.float64(0.01), "n": np.int64(3), "v": None}
+    plain = {"q": [0.5, -1.0], "dt": 0.01, "n": 3, "v": None}
+    assert (
+        encode(body, arrays=True)
+        == encode(plain)
+        == json.dumps(plain, separators=(",", ":")).encode()
+    )
+    for bad in (
+        {"q": np.array([0.5, np.nan])},
+        {"q": [np.float64("inf")]},
+        {"m": np.full((2, 2), -np.inf), "x": None},
+    ):
+        with pytest.raises(ValueError, match="not JSON compliant"):
+            encode(bad, arrays=True)
+    with pytest.raises(TypeError, match="not JSON"):
+        encode({"when": object()}, arrays=True)
