@@ -27,7 +27,6 @@ REQUEST_FIELDS: dict[str, Fields] = {
 }
 
 
-
 def default_deadline_ms(endpoint: str, body: dict[str, Any]) -> float:
     """The deadline [ms] of a request without ``timeout_ms``: ``ik``'s per target, else 1 s."""
     return default_timeout_ms(body) if endpoint == "ik" else DEFAULT_TIMEOUT_MS

@@ -68,6 +68,11 @@ class Kind:
         return ref(self.name) if self.name else self.schema
 
 
+#: The ``absent`` of a field checked at each request when absent: its default is read with
+#: the robot (a frame's is the tip frame), or it is required (then never absent when read).
+_AT_READ = object()
+
+
 @dataclass(frozen=True)
 class Field:
     """One field of a request or of an object inside one.
@@ -79,7 +84,8 @@ class Field:
         default: The JSON value an absent field stands for (checked like a given one).
         description: One line for the schema.
         absent: What an absent optional field reads as, checked once here (a default
-            that fails its own check fails at import), unless it depends on the robot.
+            that fails its own check fails at import); ``_AT_READ`` where that depends on
+            the robot, or for a required field.
     """
 
     name: str
@@ -90,9 +96,10 @@ class Field:
     absent: Any = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        absent = _AT_READ
         if not (self.required or self.kind.robot_default):
             absent = self.kind.check(None, self.default, self.name)  # type: ignore[arg-type]
-            object.__setattr__(self, "absent", absent)
+        object.__setattr__(self, "absent", absent)
 
     def schema(self) -> Schema:
         """The field's property schema: its kind's, with its description and default."""
@@ -123,10 +130,15 @@ class Fields:
     one_of: tuple[str, ...] = ()
     names: tuple[str, ...] = field(init=False, repr=False)
     required: tuple[str, ...] = field(init=False, repr=False)
+    _plan: tuple[tuple[str, Check, Any, Any], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
         object.__setattr__(self, "required", tuple(f.name for f in self.fields if f.required))
+        # What read() needs of each field, unpacked once: on the step path, the attribute
+        # lookups through Field and Kind cost as much as the checks of the absent options.
+        plan = tuple((f.name, f.kind.check, f.default, f.absent) for f in self.fields)
+        object.__setattr__(self, "_plan", plan)
 
     def read(
         self, robot: Robot, body: dict[str, Any], at: str = "", skip: str = ""
@@ -146,16 +158,15 @@ class Fields:
         """
         check_fields(body, self.names, self.required, at)
         values = {}
-        for f in self.fields:
-            name = f.name
+        for name, check, default, absent in self._plan:
             if name == skip:
                 continue
             if name in body:
-                values[name] = f.kind.check(robot, body[name], f"{at}.{name}" if at else name)
-            elif not f.kind.robot_default:
-                values[name] = f.absent  # the common case of an option left out: no check
+                values[name] = check(robot, body[name], f"{at}.{name}" if at else name)
+            elif absent is not _AT_READ:
+                values[name] = absent  # the common case of an option left out: no check
             else:
-                values[name] = f.kind.check(robot, f.default, f"{at}.{name}" if at else name)
+                values[name] = check(robot, default, f"{at}.{name}" if at else name)
         return values
 
     def __iter__(self) -> Any:

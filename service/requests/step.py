@@ -69,6 +69,12 @@ MAX_TASKS = 64
 
 _VECTOR: Schema = ref("vector")
 
+
+def _number(**bounds: Any) -> Kind:
+    """A number in a range (:func:`number_schema`'s bounds) that a solver class checks."""
+    return passed_on(number_schema(**bounds), numbers=True)
+
+
 #: A weight >= 0: one number, or one per error coordinate.
 COST = passed_on(
     {
@@ -89,8 +95,8 @@ def _task_fields(kind: str, *own: Field) -> Fields:
         (
             Field("type", passed_on({"const": kind}), required=True),
             *own,
-            Field("gain", passed_on(number_schema(minimum=0, maximum=1), numbers=True)),
-            Field("priority", passed_on(number_schema(minimum=0, kind="integer"), numbers=True)),
+            Field("gain", _number(minimum=0, maximum=1)),
+            Field("priority", _number(minimum=0, kind="integer")),
             Field("name", passed_on({"type": "string"})),
         )
     )
@@ -121,14 +127,14 @@ TASK_FIELDS: dict[str, Fields] = {
     "joint_limit": _task_fields(
         "joint_limit",
         Field("cost", COST),
-        Field("margin", passed_on(number_schema(exclusive_minimum=0, maximum=0.5), numbers=True)),
+        Field("margin", _number(exclusive_minimum=0, maximum=0.5)),
     ),
     "manipulability": _task_fields(
         "manipulability",
         Field("frame", _FRAME),
-        Field("target", passed_on(number_schema(exclusive_minimum=0), numbers=True), required=True),
+        Field("target", _number(exclusive_minimum=0), required=True),
         Field("part", passed_on({"enum": ["full", "position", "orientation"]})),
-        Field("cost", passed_on(number_schema(minimum=0), numbers=True)),
+        Field("cost", _number(minimum=0)),
         Field("one_sided", BOOLEAN, default=True),
     ),
 }
@@ -142,8 +148,8 @@ _NUMERIC_FIELDS: dict[str, tuple[str, ...]] = {
 #: A position limit's options.
 POSITION_LIMIT_FIELDS = Fields(
     (
-        Field("gain", passed_on(number_schema(exclusive_minimum=0, maximum=1), numbers=True)),
-        Field("margin", passed_on(number_schema(minimum=0), numbers=True)),
+        Field("gain", _number(exclusive_minimum=0, maximum=1)),
+        Field("margin", _number(minimum=0)),
     )
 )
 
@@ -158,35 +164,32 @@ VELOCITY_LIMIT_FIELDS = Fields((Field("max_velocity", _RATE),))
 #: An acceleration limit's options.
 ACCELERATION_LIMIT_FIELDS = Fields((Field("max_acceleration", _RATE, required=True),))
 
+
+def _damping_fields(kind: str, *options: Field) -> Fields:
+    """A damping rule's fields: ``type`` and its options."""
+    return Fields((Field("type", passed_on({"const": kind}), required=True), *options))
+
+
 #: Damping rules by the protocol's ``damping.type``: the class and its fields.
 DAMPING_TYPES: dict[str, tuple[type[Damping], Fields]] = {
     "constant": (
         ConstantDamping,
-        Fields(
-            (
-                Field("type", passed_on({"const": "constant"}), required=True),
-                Field("value", passed_on(number_schema(minimum=0), numbers=True), required=True),
-            )
-        ),
+        _damping_fields("constant", Field("value", _number(minimum=0), required=True)),
     ),
     "error_adaptive": (
         ErrorAdaptiveDamping,
-        Fields(
-            (
-                Field("type", passed_on({"const": "error_adaptive"}), required=True),
-                Field("scale", passed_on(number_schema(minimum=0), numbers=True)),
-                Field("base", passed_on(number_schema(minimum=0), numbers=True)),
-            )
+        _damping_fields(
+            "error_adaptive",
+            Field("scale", _number(minimum=0)),
+            Field("base", _number(minimum=0)),
         ),
     ),
     "singular_value": (
         SingularValueDamping,
-        Fields(
-            (
-                Field("type", passed_on({"const": "singular_value"}), required=True),
-                Field("epsilon", passed_on(number_schema(exclusive_minimum=0), numbers=True)),
-                Field("lambda_max", passed_on(number_schema(minimum=0), numbers=True)),
-            )
+        _damping_fields(
+            "singular_value",
+            Field("epsilon", _number(exclusive_minimum=0)),
+            Field("lambda_max", _number(minimum=0)),
         ),
     ),
 }
@@ -595,7 +598,7 @@ STEP_FIELDS = Fields(
         Field("q", CONFIGURATION, required=True, description="Configuration [rad or m]."),
         Field(
             "dt",
-            passed_on(number_schema(exclusive_minimum=0), numbers=True),
+            _number(exclusive_minimum=0),
             required=True,
             description="Step duration [s].",
         ),
