@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
+import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -232,3 +234,24 @@ def test_the_schema_and_the_solver_draw_a_step_bound_at_the_same_place(
             assert ok or reply["error"]["field"] != f"{place}.{name}", reply
         else:
             assert not ok and reply["error"]["field"] == f"{place}.{name}", reply
+
+
+# -- the prose tables of docs/protocol.md name the declared fields -----------------------------
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+
+
+def documented_request_fields(endpoint: str) -> set[str]:
+    """The backticked names in the first column of the first table under ``### `endpoint```."""
+    section = DOC.read_text().split(f"### `{endpoint}`", 1)[1].split("\n### ", 1)[0]
+    table = section.split("| field | meaning | default |", 1)[1].split("\n\n", 1)[0]
+    names: set[str] = set()
+    for row in table.strip().splitlines()[1:]:
+        names.update(re.findall(r"`(\w+)`", row.split("|")[1]))
+    return names
+
+
+@pytest.mark.parametrize("endpoint", ["step", "ik"])
+def test_the_documents_field_table_names_the_declared_fields(endpoint):
+    declared = {f.name for f in REQUEST_FIELDS[endpoint]}
+    assert documented_request_fields(endpoint) - {"timeout_ms"} == declared

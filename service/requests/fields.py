@@ -16,7 +16,7 @@ given, and the kinds that take it say so).
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -123,7 +123,8 @@ class Fields:
     Attributes:
         fields: The fields.
         one_of: Names of which exactly one must be given (empty: no such rule); the
-            parser states the rule in its own words, the schema as ``oneOf``.
+            endpoint's parser checks it, in its own words, and the schema states it
+            as ``oneOf``.
     """
 
     fields: tuple[Field, ...]
@@ -169,7 +170,7 @@ class Fields:
                 values[name] = check(robot, default, f"{at}.{name}" if at else name)
         return values
 
-    def __iter__(self) -> Any:
+    def __iter__(self) -> Iterator[Field]:
         return iter(self.fields)
 
     def object_schema(self, *, request: bool) -> Schema:
