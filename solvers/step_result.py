@@ -254,7 +254,7 @@ class StepResult:
             J = (
                 blocks[0]
                 if len(blocks) == 1
-                else np.vstack(blocks)
+                else np.concatenate(blocks)  # vstack of 2-d blocks, without its Python layer
                 if blocks
                 else np.zeros((0, self.dq.shape[0]))
             )
