@@ -22,7 +22,7 @@ from jsonschema import Draft202012Validator
 from qpik.robots import load
 from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
-from qpik.service.replies import ik_to_json
+from qpik.service.replies import IkReply, ik_to_json
 from qpik.service.requests import REQUEST_FIELDS
 from qpik.service.requests.ik import DEFAULT_TIMEOUT_MS, DEFAULT_TOLERANCE
 from qpik.service.schemas import COMMON, SCHEMAS
@@ -144,6 +144,8 @@ def test_the_ik_result_is_the_librarys_solution():
     assert result["required"] == names
     solution = solve_ik(PANDA, PANDA.fk(PANDA.middle()), timeout_ms=50.0)
     assert sorted(ik_to_json(solution)) == sorted(names)
+    # The client reads back the same fields.
+    assert sorted(f.name for f in dataclasses.fields(IkReply)) == sorted(names)
 
 
 def test_ik_defaults_are_the_librarys():
