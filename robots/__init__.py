@@ -14,22 +14,31 @@ from .jacobian import JointAxes, geometric_jacobian
 from .loader import load_urdf, urdf_tip_candidates
 from .mujoco_model import mujoco_model
 from .mujoco_robot import MujocoRobot, load_mjcf, mjcf_tip_candidates
+from .obstacles import Box, Capsule, Cylinder, HalfSpace, Obstacle, Sphere
+from .pair_distance import PairDistance
 from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
 from .singularity import SingularityAnalysis, analyze
 
 __all__ = [
     "BACKENDS",
+    "Box",
+    "Capsule",
+    "Cylinder",
+    "HalfSpace",
     "InvalidInput",
     "JointAxes",
     "MissingTipFrame",
     "ModelError",
     "MujocoRobot",
+    "Obstacle",
+    "PairDistance",
     "PinocchioRobot",
     "QpikError",
     "RepresentationSingularity",
     "Robot",
     "SingularityAnalysis",
+    "Sphere",
     "UnknownFrame",
     "UnknownRobot",
     "analyze",
