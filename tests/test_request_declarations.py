@@ -257,3 +257,25 @@ def documented_request_fields(endpoint: str) -> set[str]:
 def test_the_documents_field_table_names_the_declared_fields(endpoint):
     declared = {f.name for f in REQUEST_FIELDS[endpoint]}
     assert documented_request_fields(endpoint) - {"timeout_ms"} == declared
+
+
+def test_an_absent_field_reads_as_its_default_checked_now():
+    # read() copies the absent options' values checked once at import: the same values.
+    from qpik.service.requests.step import DAMPING_TYPES, LIMITS_FIELDS, STEP_FIELDS, TASK_FIELDS
+    from qpik.solvers.diff_ik import DEFAULT_DAMPING
+
+    every = [*REQUEST_FIELDS.values(), STEP_FIELDS, LIMITS_FIELDS, *TASK_FIELDS.values()]
+    every += [fields for _, fields in DAMPING_TYPES.values()]
+    checked = 0
+    for fields in every:
+        for field in fields:
+            if field.required or field.kind.robot_default:
+                continue
+            now = field.kind.check(PANDA, field.default, field.name)
+            assert type(now) is type(field.absent)
+            assert repr(now) == repr(field.absent), field.name
+            checked += 1
+    assert checked > 10
+    values = REQUEST_FIELDS["step"].read(PANDA, {"q": Q, "dt": 0.01, "tasks": []}, skip="tasks")
+    assert values["priorities"] == "weighted" and values["compare"] is True
+    assert values["damping"].value == DEFAULT_DAMPING and values["limits"] is None

@@ -118,7 +118,7 @@ COMMON_FIELDS = ("id", "timeout_ms")
 
 @dataclass(frozen=True)
 class Fields:
-    """The fields of a request, or of an object inside one, in the order they are checked.
+    """The fields of a request, or of an object inside one (in the schema's order).
 
     Attributes:
         fields: The fields.
@@ -129,22 +129,32 @@ class Fields:
 
     fields: tuple[Field, ...]
     one_of: tuple[str, ...] = ()
-    names: tuple[str, ...] = field(init=False, repr=False)
-    required: tuple[str, ...] = field(init=False, repr=False)
-    _plan: tuple[tuple[str, Check, Any, Any], ...] = field(init=False, repr=False)
+    names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    required: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    _checks: dict[str, Check] = field(init=False, repr=False, compare=False)
+    _absent: dict[str, Any] = field(init=False, repr=False, compare=False)
+    _at_read: tuple[tuple[str, Check, Any], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
         object.__setattr__(self, "required", tuple(f.name for f in self.fields if f.required))
-        # What read() needs of each field, unpacked once: on the step path, the attribute
-        # lookups through Field and Kind cost as much as the checks of the absent options.
-        plan = tuple((f.name, f.kind.check, f.default, f.absent) for f in self.fields)
-        object.__setattr__(self, "_plan", plan)
+        # What read() needs, unpacked once: on the step path a walk over every declared
+        # field costs as much as the checks of the given ones, so read() copies the absent
+        # options' pre-checked values and checks only the fields the request gives.
+        object.__setattr__(self, "_checks", {f.name: f.kind.check for f in self.fields})
+        absent = {f.name: f.absent for f in self.fields if f.absent is not _AT_READ}
+        object.__setattr__(self, "_absent", absent)
+        at_read = tuple(
+            (f.name, f.kind.check, f.default)
+            for f in self.fields
+            if f.absent is _AT_READ and not f.required
+        )
+        object.__setattr__(self, "_at_read", at_read)
 
     def read(
         self, robot: Robot, body: dict[str, Any], at: str = "", skip: str = ""
     ) -> dict[str, Any]:
-        """Check ``body`` field by field; return each field's typed value by name.
+        """Check ``body`` field by field, in its own order; return each field's typed value.
 
         Args:
             robot: The robot the request is for.
@@ -158,15 +168,14 @@ class Fields:
                 named by its path (``wrench.force``).
         """
         check_fields(body, self.names, self.required, at)
-        values = {}
-        for name, check, default, absent in self._plan:
-            if name == skip:
-                continue
-            if name in body:
-                values[name] = check(robot, body[name], f"{at}.{name}" if at else name)
-            elif absent is not _AT_READ:
-                values[name] = absent  # the common case of an option left out: no check
-            else:
+        values = self._absent.copy()
+        checks = self._checks
+        for name, value in body.items():  # in the request's order
+            check = checks.get(name)
+            if check is not None and name != skip:  # None: a common field, the dispatcher's
+                values[name] = check(robot, value, f"{at}.{name}" if at else name)
+        for name, check, default in self._at_read:
+            if name not in body:
                 values[name] = check(robot, default, f"{at}.{name}" if at else name)
         return values
 

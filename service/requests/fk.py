@@ -51,4 +51,5 @@ class FkRequest:
 
 def parse_fk(robot: Robot, body: dict[str, Any]) -> FkRequest:
     """Check an ``fk`` request (:data:`FK_FIELDS`)."""
-    return FkRequest(**FK_FIELDS.read(robot, body))
+    values = FK_FIELDS.read(robot, body)
+    return FkRequest(values["q"], values["frames"])

@@ -52,4 +52,5 @@ class StaticsRequest:
 
 def parse_statics(robot: Robot, body: dict[str, Any]) -> StaticsRequest:
     """Check a ``statics`` request (:data:`STATICS_FIELDS`)."""
-    return StaticsRequest(**STATICS_FIELDS.read(robot, body))
+    values = STATICS_FIELDS.read(robot, body)
+    return StaticsRequest(values["q"], values["frame"], values["wrench"], values["reference"])
