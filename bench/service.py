@@ -60,8 +60,8 @@ from qpik.service.codec import decode, encode, pose_from_json, pose_to_json
 from qpik.service.dispatcher import Dispatcher
 from qpik.service.handlers import solve_step
 from qpik.service.replies import step_to_json
+from qpik.service.requests.step import parse_step
 from qpik.service.served_robot import ServedRobot
-from qpik.service.step_request import parse_step
 from qpik.solvers import DiffIK, FrameTask, PostureTask
 
 from . import common, processes, report
