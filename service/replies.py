@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-from qpik.solvers import IKResult, IKSolution, StepResult
+from qpik.solvers import IKSolution, StepResult
 
 from .codec import finite_or_none
 
@@ -88,7 +88,7 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
     return body
 
 
-def ik_to_json(solution: IKSolution | IKResult) -> dict[str, Any]:
+def ik_to_json(solution: IKSolution) -> dict[str, Any]:
     """Return one ``ik`` result."""
     return {
         "success": solution.success,

@@ -12,7 +12,6 @@ from .comparison import Comparison, LimitViolation, PseudoInverseAnswer
 from .damping import ConstantDamping, Damping, ErrorAdaptiveDamping, SingularValueDamping
 from .diff_ik import DiffIK
 from .errors import DeadlineExceeded, NoSolution, UnknownSolver
-from .ik_solution import IKResult as IKResult  # deprecated alias of IKSolution
 from .ik_solution import IKSolution
 from .iterative_ik import iterative_ik
 from .limits import (

@@ -41,8 +41,3 @@ class IKSolution:
     orientation_error: float
     time_ms: float
     status: Status
-
-
-#: The former name of :func:`~qpik.solvers.iterative_ik`'s result, kept importable
-#: for the service's reply code; new code names :class:`IKSolution`.
-IKResult = IKSolution
