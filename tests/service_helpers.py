@@ -13,9 +13,12 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import pytest
 import zenoh
 
 QPIK = Path(sys.executable).with_name("qpik")
@@ -219,3 +222,41 @@ def rss_bytes(pid: int) -> int:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) * 1024
     raise RuntimeError(f"no VmRSS for process {pid}")
+
+
+# -- module-scoped fixtures: one worker process per test module, and its client and session
+
+
+def worker_fixture(*args: str) -> Any:
+    """A module-scoped fixture ``worker``: ``qpik serve *args`` for the module's tests."""
+
+    @pytest.fixture(scope="module")
+    def worker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[WorkerProcess]:
+        process = start_worker(tmp_path_factory.mktemp("worker"), *args)
+        yield process
+        stop_worker(process)
+
+    return worker
+
+
+def client_fixture(timeout: float = 10.0) -> Any:
+    """A module-scoped fixture ``client``: a :class:`Client` of the module's ``worker``."""
+    from qpik.service import Client
+
+    @pytest.fixture(scope="module")
+    def client(worker: WorkerProcess) -> Iterator[Client]:
+        with Client(connect=worker.endpoint, timeout=timeout) as client:
+            yield client
+
+    return client
+
+
+def session_fixture() -> Any:
+    """A module-scoped fixture ``session``: a zenoh session connected to the module's ``worker``."""
+
+    @pytest.fixture(scope="module")
+    def session(worker: WorkerProcess) -> Iterator[zenoh.Session]:
+        with zenoh.open(session_config([worker.endpoint])) as session:
+            yield session
+
+    return session

@@ -13,14 +13,11 @@ import json
 import math
 import os
 import subprocess
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import zenoh
 from jsonschema import Draft202012Validator
 from qpik.robots import InvalidInput, Robot, load
-from qpik.service import Client
 from qpik.service.cli import main
 from qpik.service.codec import pose_to_json
 from qpik.service.schemas import COMMON, SCHEMAS
@@ -28,11 +25,10 @@ from qpik.solvers import iterative_ik, solve_ik
 from referencing import Registry, Resource
 from service_helpers import (
     QPIK,
-    WorkerProcess,
+    client_fixture,
     only_reply,
-    session_config,
-    start_worker,
-    stop_worker,
+    session_fixture,
+    worker_fixture,
 )
 
 TOLERANCE = 1e-5
@@ -182,25 +178,9 @@ def test_bad_tolerances_are_refused(panda: Robot, tolerance) -> None:
 # -- the protocol, the client and the CLI, over a real worker --------------------------------
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(
-        tmp_path_factory.mktemp("worker"), "--robot", "panda", "--robot", "so101"
-    )
-    yield process
-    stop_worker(process)
-
-
-@pytest.fixture(scope="module")
-def client(worker) -> Iterator[Client]:
-    with Client(connect=worker.endpoint, timeout=10.0) as client:
-        yield client
-
-
-@pytest.fixture(scope="module")
-def session(worker) -> Iterator[zenoh.Session]:
-    with zenoh.open(session_config([worker.endpoint])) as session:
-        yield session
+worker = worker_fixture("--robot", "panda", "--robot", "so101")
+client = client_fixture()
+session = session_fixture()
 
 
 def near(robot: Robot, position_seed: int) -> tuple[np.ndarray, np.ndarray]:

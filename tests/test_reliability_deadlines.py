@@ -23,7 +23,6 @@ import json
 import statistics
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -34,7 +33,11 @@ from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
 from qpik.service.executor import Executor, Job
 from qpik.solvers import DeadlineExceeded
-from service_helpers import WorkerProcess, free_port, session_config, start_worker, stop_worker
+from service_helpers import (
+    free_port,
+    session_config,
+    worker_fixture,
+)
 from singular_configurations import near_singular_targets, singular_configuration
 
 #: Documented deadline margin [ms]: how late after its deadline an ``ik`` reply may leave.
@@ -145,13 +148,7 @@ def test_a_request_past_its_deadline_is_not_computed(dispatcher):
 # -- over the wire: queueing ---------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(
-        tmp_path_factory.mktemp("deadlines"), "--robot", "ur5", "--robot", "panda"
-    )
-    yield process
-    stop_worker(process)
+worker = worker_fixture("--robot", "ur5", "--robot", "panda")
 
 
 def test_waiting_counts_against_the_deadline_and_robots_do_not_wait_for_each_other(worker):

@@ -36,7 +36,11 @@ from qpik.service.codec import pose_from_json, pose_to_json
 from qpik.service.protocol import ERROR_CLASSES, MAX_PAYLOAD_BYTES
 from qpik.service.schemas import COMMON, SCHEMAS
 from referencing import Registry, Resource
-from service_helpers import WorkerProcess, only_reply, session_config, start_worker, stop_worker
+from service_helpers import (
+    only_reply,
+    session_fixture,
+    worker_fixture,
+)
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 VALIDATORS = {
@@ -82,17 +86,8 @@ VALID: dict[str, dict[str, Any]] = {
 }
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(tmp_path_factory.mktemp("input"), "--robot", "panda")
-    yield process
-    stop_worker(process)
-
-
-@pytest.fixture(scope="module")
-def session(worker) -> Iterator[zenoh.Session]:
-    with zenoh.open(session_config([worker.endpoint])) as session:
-        yield session
+worker = worker_fixture("--robot", "panda")
+session = session_fixture()
 
 
 def schema_errors(schema: str, body: dict) -> list[str]:

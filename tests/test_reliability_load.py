@@ -14,15 +14,16 @@ import json
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
 
 import numpy as np
-import pytest
 from qpik.robots import load
 from qpik.service import Client
 from qpik.service.codec import pose_to_json
 from qpik.solvers import DiffIK, FrameTask
-from service_helpers import WorkerProcess, rss_bytes, start_worker, stop_worker
+from service_helpers import (
+    rss_bytes,
+    worker_fixture,
+)
 
 #: A client process: checks every answer itself, prints what it saw as JSON.
 CLIENT_SCRIPT = r"""
@@ -46,11 +47,7 @@ print(json.dumps({"answered": 2 * count, "wrong": wrong}))
 """
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(tmp_path_factory.mktemp("load"), "--robot", "panda", "--robot", "ur5")
-    yield process
-    stop_worker(process)
+worker = worker_fixture("--robot", "panda", "--robot", "ur5")
 
 
 def checked_requests(client: Client, seed: int, count: int) -> tuple[int, list[str]]:

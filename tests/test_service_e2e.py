@@ -54,12 +54,15 @@ from service_helpers import (
     QPIK,
     START_TIMEOUT,
     WorkerProcess,
+    client_fixture,
     free_port,
     only_reply,
     raw_get,
     session_config,
+    session_fixture,
     start_worker,
     stop_worker,
+    worker_fixture,
 )
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
@@ -81,25 +84,9 @@ def validate(schema: str, body: dict) -> None:
     assert not errors, f"{schema}: {errors}"
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(
-        tmp_path_factory.mktemp("worker"), "--robot", "panda", "--robot", "ur5", "--debug-fault"
-    )
-    yield process
-    stop_worker(process)
-
-
-@pytest.fixture(scope="module")
-def client(worker) -> Iterator[Client]:
-    with Client(connect=worker.endpoint, timeout=10.0) as client:
-        yield client
-
-
-@pytest.fixture(scope="module")
-def session(worker) -> Iterator[zenoh.Session]:
-    with zenoh.open(session_config([worker.endpoint])) as session:
-        yield session
+worker = worker_fixture("--robot", "panda", "--robot", "ur5", "--debug-fault")
+client = client_fixture()
+session = session_fixture()
 
 
 # -- every endpoint, against the library -----------------------------------------------------

@@ -15,7 +15,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +30,14 @@ from qpik.solvers import DeadlineExceeded
 from service_helpers import (
     QPIK,
     WorkerProcess,
+    client_fixture,
     client_session_config,
     free_port,
     only_reply,
     start_router,
     start_worker,
     stop_worker,
+    worker_fixture,
 )
 
 #: The worker's and router's default listen endpoint (``qpik.service.config``).
@@ -92,11 +93,7 @@ def held_port(port: int = 0) -> socket.socket | None:
     return sock
 
 
-@pytest.fixture(scope="module")
-def worker(tmp_path_factory) -> Iterator[WorkerProcess]:
-    process = start_worker(tmp_path_factory.mktemp("worker"), "--robot", "panda")
-    yield process
-    stop_worker(process)
+worker = worker_fixture("--robot", "panda")
 
 
 # -- 1. start-up on a host that already runs qpik --------------------------------------------
@@ -341,10 +338,7 @@ def test_step_help_shows_a_request_body_that_a_worker_accepts(worker, capsys):
 # -- 5. fk of several frames -----------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def client(worker) -> Iterator[Client]:
-    with Client(connect=worker.endpoint, timeout=20.0) as client:
-        yield client
+client = client_fixture(timeout=20.0)
 
 
 def test_fk_of_several_frames_is_a_dict_of_each_frames_pose(client, panda, rng):
