@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.metadata
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import NoReturn
 
 from .errors import InvalidInput, MissingTipFrame, ModelError, UnknownRobot
+from .example_robot_data import robots_folder
 from .loader import load_urdf, urdf_tip_candidates
 from .mujoco_model import mujoco_model
 from .mujoco_robot import MujocoRobot, mjcf_tip_candidates
@@ -21,12 +21,21 @@ BACKENDS = ("pinocchio", "mujoco")
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """Where a bundled robot's URDF is and which chain of it qpik uses."""
+    """Where a bundled robot's URDF is and which chain of it qpik uses.
+
+    Attributes:
+        collision_urdf: A URDF with the same joints whose ``<collision>``
+            elements are the robot's collision geometry (default: ``urdf``'s).
+        srdf: The package's SRDF, whose ``disable_collisions`` pairs are not
+            checked for self-collision, or None.
+    """
 
     urdf: str
     tip_frame: str
     base_frame: str
     locked_joints: dict[str, float] = field(default_factory=dict)
+    collision_urdf: str | None = None
+    srdf: str | None = None
 
 
 #: Bundled robots. URDF paths are relative to example-robot-data's ``robots`` folder.
@@ -36,9 +45,17 @@ CATALOG: dict[str, RobotSpec] = {
         "panda_hand_tcp",
         "panda_link0",
         {"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04},
+        # spheres and cylinders: fast primitives instead of the mesh hulls
+        collision_urdf="panda_description/urdf/panda_collision.urdf",
+        srdf="panda_description/srdf/panda.srdf",
     ),
     "ur3": RobotSpec("ur_description/urdf/ur3_robot.urdf", "tool0", "base_link"),
-    "ur5": RobotSpec("ur_description/urdf/ur5_robot.urdf", "tool0", "base_link"),
+    "ur5": RobotSpec(
+        "ur_description/urdf/ur5_robot.urdf",
+        "tool0",
+        "base_link",
+        srdf="ur_description/srdf/ur5.srdf",
+    ),
     "ur10": RobotSpec("ur_description/urdf/ur10_robot.urdf", "tool0", "base_link"),
     "kinova": RobotSpec(
         "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", "j2s6s200_link_base"
@@ -55,6 +72,7 @@ CATALOG: dict[str, RobotSpec] = {
         "wrist_left_ft_tool_link",
         "arm_left_1_link",
         {"gripper_left_joint": 0.0},
+        srdf="talos_data/srdf/talos.srdf",
     ),
 }
 
@@ -62,20 +80,6 @@ CATALOG: dict[str, RobotSpec] = {
 #: Model files by suffix (as ``qpik serve --robot PATH:TIP`` takes them): the
 #: kind, and the frames that :func:`load` offers as tips when one is named bare.
 MODEL_FILES = {".urdf": ("URDF", urdf_tip_candidates), ".xml": ("MJCF", mjcf_tip_candidates)}
-
-
-def robots_folder() -> Path:
-    """Return the ``robots`` folder that the installed example-robot-data ships."""
-    try:
-        distribution = importlib.metadata.distribution("example-robot-data")
-    except importlib.metadata.PackageNotFoundError as exc:
-        raise ModelError("example-robot-data is not installed") from exc
-    for file in distribution.files or ():
-        parts = Path(str(file)).parts
-        if "example-robot-data" in parts and "robots" in parts:
-            cut = parts.index("robots", parts.index("example-robot-data"))
-            return Path(str(distribution.locate_file(Path(*parts[: cut + 1]))))
-    raise ModelError("example-robot-data ships no robots folder")
 
 
 def available() -> list[str]:
@@ -86,12 +90,15 @@ def available() -> list[str]:
 @cache
 def _load_cached(name: str) -> PinocchioRobot:
     spec = CATALOG[name]
+    folder = robots_folder()
     return load_urdf(
-        robots_folder() / spec.urdf,
+        folder / spec.urdf,
         spec.tip_frame,
         base_frame=spec.base_frame,
         locked_joints=spec.locked_joints,
         name=name,
+        srdf=None if spec.srdf is None else folder / spec.srdf,
+        collision_urdf=None if spec.collision_urdf is None else folder / spec.collision_urdf,
     )
 
 

@@ -2,8 +2,10 @@
 
 How URDF details are handled (also in ``docs/robots.md``):
 
-* Meshes are never loaded: only the kinematic tree is parsed, so a URDF whose
-  mesh files are missing loads fine.
+* Meshes are not loaded with the robot: only the kinematic tree is parsed, so
+  a URDF whose mesh files are missing loads fine. The ``<collision>`` elements
+  are read on the first :meth:`~qpik.robots.robot.Robot.distances` call
+  (``qpik.robots.urdf_collision``), which names a missing mesh file.
 * A ``continuous`` joint becomes a ``revolute`` joint with range [-pi, pi]
   (every orientation of it stays reachable, and ``q`` keeps one number per joint).
   A ``revolute`` joint without ``lower``/``upper`` (read as 0, 0) is unlimited.
@@ -20,13 +22,15 @@ from __future__ import annotations
 import math
 import os
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
 
 from .errors import InvalidInput, ModelError, UnknownFrame
+from .example_robot_data import package_folder
 from .pinocchio_robot import PinocchioRobot
+from .urdf_collision import CollisionSource
 
 #: Range given to continuous joints [rad].
 CONTINUOUS_RANGE = (-math.pi, math.pi)
@@ -130,6 +134,9 @@ def load_urdf(
     base_frame: str | None = None,
     locked_joints: Mapping[str, float] | None = None,
     name: str | None = None,
+    package_dirs: Sequence[str | os.PathLike[str]] = (),
+    srdf: str | os.PathLike[str] | None = None,
+    collision_urdf: str | os.PathLike[str] | None = None,
 ) -> PinocchioRobot:
     """Load a serial chain from a URDF path or URDF XML text.
 
@@ -141,6 +148,13 @@ def load_urdf(
         locked_joints: Values [rad or m] for joints off the chain (default 0,
             clipped into range).
         name: Robot name (default: the URDF's robot name).
+        package_dirs: Folders in which ``package://NAME/...`` mesh paths of
+            ``<collision>`` elements resolve, searched before the installed
+            example-robot-data and the URDF file's own folder.
+        srdf: Path of an SRDF whose ``<disable_collisions>`` link pairs are
+            left out of self-collision.
+        collision_urdf: Path or text of a URDF with the same joints whose
+            ``<collision>`` elements give the geometry (default: ``source``'s).
 
     Raises:
         ModelError: The URDF cannot be read or built, or the chain is empty.
@@ -151,6 +165,9 @@ def load_urdf(
     model, base_name, chain_urdf, locked = _build_model(
         urdf, tip_frame, base_frame, locked_joints, robot_name
     )
+    collision_text = (
+        chain_urdf if collision_urdf is None else _normalise_joints(_read_source(collision_urdf))
+    )
     return PinocchioRobot(
         model,
         name=robot_name,
@@ -158,7 +175,26 @@ def load_urdf(
         base_frame=base_name,
         urdf=chain_urdf,
         locked_joints=locked,
+        collision=CollisionSource(
+            collision_text,
+            _mesh_folders(package_dirs, source),
+            None if srdf is None else os.fspath(srdf),
+        ),
     )
+
+
+def _mesh_folders(
+    package_dirs: Sequence[str | os.PathLike[str]], source: str | os.PathLike[str]
+) -> tuple[str, ...]:
+    """Return where meshes resolve: the user's folders, example-robot-data's, the URDF's own."""
+    folders = [os.fspath(folder) for folder in package_dirs]
+    installed = package_folder()
+    if installed is not None:
+        folders.append(str(installed))
+    text = str(source)
+    if not text.lstrip().startswith("<"):
+        folders.append(os.path.dirname(os.path.abspath(text)))
+    return tuple(folders)
 
 
 def urdf_tip_candidates(source: str | os.PathLike[str]) -> list[str]:

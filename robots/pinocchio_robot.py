@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .errors import ModelError
 from .jacobian import JointAxes
+from .obstacles import Obstacle
+from .pair_distance import PairDistance
 from .robot import Robot
 from .spatial import inverse_transform, rotation_6d, twist_transform
+from .urdf_collision import CollisionSource, LazyCollisionModel, PinocchioCollision
 
 #: Frame types, most preferred first, when several frames share a name.
 _FRAME_PREFERENCE = (pin.FrameType.BODY, pin.FrameType.FIXED_JOINT, pin.FrameType.OP_FRAME)
@@ -26,6 +30,8 @@ class PinocchioRobot(Robot):
         urdf: The URDF text the model was built from (continuous joints
             already bounded), or None.
         locked_joints: Values [rad or m] of the joints locked off the chain.
+        collision: The robot's collision geometry (built on first
+            :meth:`distances`, shared with its copies), or None.
     """
 
     backend = "pinocchio"
@@ -39,8 +45,13 @@ class PinocchioRobot(Robot):
         base_frame: str,
         urdf: str | None = None,
         locked_joints: dict[str, float] | None = None,
+        collision: CollisionSource | LazyCollisionModel | None = None,
     ) -> None:
         self.model = model
+        if isinstance(collision, CollisionSource):
+            collision = LazyCollisionModel(collision)
+        self.collision = collision
+        self._collision_workspace: PinocchioCollision | None = None
         self.data = model.createData()
         self.urdf = urdf
         self.locked_joints = dict(locked_joints or {})
@@ -73,6 +84,7 @@ class PinocchioRobot(Robot):
             base_frame=self.base_frame,
             urdf=self.urdf,
             locked_joints=self.locked_joints,
+            collision=self.collision,
         )
 
     def _to_base(self, transform_world_frame: np.ndarray) -> np.ndarray:
@@ -97,6 +109,26 @@ class PinocchioRobot(Robot):
             elif reference == pin.ReferenceFrame.LOCAL_WORLD_ALIGNED:
                 J = self._rotation_base_world_6d @ J
         return pose, J
+
+    def unchecked_distances(
+        self,
+        q: np.ndarray,
+        obstacles: tuple[Obstacle, ...],
+        self_collision: bool,
+        max_distance: float,
+    ) -> list[PairDistance]:
+        """Return the pair distances from coal on the URDF's collision geometry."""
+        if self._collision_workspace is None:
+            if self.collision is None:
+                raise ModelError(
+                    f"robot {self.name!r} has no collision geometry (load it from a URDF)",
+                    field="robot",
+                )
+            shared = self.collision.get(self.model, self.locked_joints, self.name)
+            self._collision_workspace = PinocchioCollision(shared, self.transform_world_base)
+        return self._collision_workspace.distances(
+            self.model, self.data, q, obstacles, self_collision, max_distance
+        )
 
     def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
         """Return the joint axes: each joint's motion-subspace axis rotated by its placement."""

@@ -9,13 +9,16 @@ mink). The solvers and the service see only this interface.
 from __future__ import annotations
 
 import abc
-from typing import Literal
+from collections.abc import Iterable
+from typing import Literal, cast
 
 import numpy as np
 import pinocchio as pin
 
-from .errors import InvalidInput, UnknownFrame
+from .errors import InvalidInput, ModelError, UnknownFrame
 from .jacobian import JointAxes, geometric_jacobian
+from .obstacles import OBSTACLE_TYPES, Obstacle
+from .pair_distance import PairDistance
 from .spatial import rotation_6d, shift_reference_point
 from .validation import as_vector
 
@@ -113,6 +116,23 @@ class Robot(abc.ABC):
     @abc.abstractmethod
     def carriers(self, frame_id: int) -> np.ndarray:
         """Return a ``(dof,)`` mask of the joints whose motion moves the frame."""
+
+    def unchecked_distances(
+        self,
+        q: np.ndarray,
+        obstacles: tuple[Obstacle, ...],
+        self_collision: bool,
+        max_distance: float,
+    ) -> list[PairDistance]:
+        """Return the pair distances for validated input (see :meth:`distances`).
+
+        Raises:
+            ModelError: The backend or the model has no collision geometry.
+        """
+        raise ModelError(
+            f"robot {self.name!r}: the {self.backend} backend computes no collision distances",
+            field="backend",
+        )
 
     # -- shared by every backend ---------------------------------------------------------------
 
@@ -240,3 +260,63 @@ class Robot(abc.ABC):
         if reference == "local":
             return rotation_6d(pose[:3, :3].T) @ J
         return J
+
+    def distances(
+        self,
+        q: object,
+        obstacles: object = (),
+        self_collision: bool = True,
+        max_distance: float = np.inf,
+    ) -> list[PairDistance]:
+        """Return the signed distances [m] between links, and links and obstacles.
+
+        One :class:`PairDistance` per pair within ``max_distance``: each
+        self-collision pair of links (all pairs that are not adjacent, less an
+        SRDF's ``disable_collisions``), then each link against each obstacle,
+        every pair at its closest geometries. Distances are negative where the
+        bodies overlap (the penetration depth); points and normals are in the
+        base frame.
+
+        Args:
+            q: Configuration [rad or m].
+            obstacles: Obstacles in the base frame (:mod:`qpik.robots.obstacles`).
+            self_collision: Whether to report link-link pairs.
+            max_distance: Pairs farther apart than this [m] are left out.
+
+        Raises:
+            InvalidInput: ``q``, an obstacle or ``max_distance`` is malformed.
+            ModelError: The collision geometry cannot be built (a missing mesh
+                file, named in the message), or the backend has none.
+        """
+        q = self.check_configuration(q)
+        checked = check_obstacles(obstacles)
+        if not isinstance(self_collision, (bool, np.bool_)):
+            raise InvalidInput("self_collision", "a bool", type(self_collision).__name__)
+        if isinstance(max_distance, bool) or not isinstance(
+            max_distance, (int, float, np.floating, np.integer)
+        ):
+            raise InvalidInput("max_distance", "a float [m]", type(max_distance).__name__)
+        if np.isnan(max_distance):
+            raise InvalidInput("max_distance", "a float [m]", "nan")
+        return self.unchecked_distances(q, checked, bool(self_collision), float(max_distance))
+
+
+def check_obstacles(obstacles: object, field: str = "obstacles") -> tuple[Obstacle, ...]:
+    """Return the obstacles as a tuple, each one of the obstacle types, or raise InvalidInput."""
+    expected = "a sequence of Sphere, Box, Capsule, Cylinder or HalfSpace"
+    if isinstance(obstacles, OBSTACLE_TYPES):
+        raise InvalidInput(field, expected, f"a single {type(obstacles).__name__}")
+    try:
+        items = tuple(cast(Iterable[object], obstacles))
+    except TypeError as exc:
+        raise InvalidInput(field, expected, type(obstacles).__name__) from exc
+    checked: list[Obstacle] = []
+    for index, obstacle in enumerate(items):
+        if not isinstance(obstacle, OBSTACLE_TYPES):
+            raise InvalidInput(
+                f"{field}[{index}]",
+                "a Sphere, Box, Capsule, Cylinder or HalfSpace",
+                type(obstacle).__name__,
+            )
+        checked.append(obstacle)
+    return tuple(checked)

@@ -7,10 +7,24 @@ directly on the same shapes; obstacles to their validation rules.
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 
+import coal
 import numpy as np
+import pinocchio as pin
 import pytest
-from qpik.robots import Box, Capsule, Cylinder, HalfSpace, InvalidInput, Sphere
+from qpik.robots import (
+    Box,
+    Capsule,
+    Cylinder,
+    HalfSpace,
+    InvalidInput,
+    ModelError,
+    Sphere,
+    load,
+    load_urdf,
+)
+from qpik.robots.catalog import CATALOG, robots_folder
 
 
 def translation(x: float, y: float, z: float) -> np.ndarray:
@@ -73,3 +87,407 @@ def test_a_capsule_of_zero_length_is_a_sphere_and_allowed():
     capsule = Capsule(np.eye(4), 0.1, 0)
     assert capsule.length == 0.0
     assert isinstance(capsule.length, float)
+
+
+# -- tiny inline models: closed forms ----------------------------------------------------------
+
+
+def link(name: str, geometry: str = "", xyz: str = "0 0 0", rpy: str = "0 0 0") -> str:
+    collision = (
+        f'<collision><origin xyz="{xyz}" rpy="{rpy}"/><geometry>{geometry}</geometry></collision>'
+        if geometry
+        else ""
+    )
+    return f'<link name="{name}">{collision}</link>'
+
+
+def joint(name: str, parent: str, child: str, kind: str, axis: str, xyz: str = "0 0 0") -> str:
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{xyz}"/><axis xyz="{axis}"/>'
+        '<limit lower="-3" upper="3" velocity="1" effort="1"/></joint>'
+    )
+
+
+def one_slider(geometry: str, xyz: str = "0 0 0", rpy: str = "0 0 0") -> str:
+    """A base and one link on a prismatic x joint, the link carrying ``geometry``."""
+    return (
+        '<robot name="slider">'
+        + link("base")
+        + link("carriage", geometry, xyz, rpy)
+        + joint("slide", "base", "carriage", "prismatic", "1 0 0")
+        + "</robot>"
+    )
+
+
+def three_links(radius_base: float, radius_tip: float) -> str:
+    """A base sphere and a tip sphere two joints apart (not adjacent), the middle bare."""
+    return (
+        '<robot name="chain">'
+        + link("base", f'<sphere radius="{radius_base}"/>')
+        + link("middle")
+        + link("tip", f'<sphere radius="{radius_tip}"/>', xyz="0.3 0 0")
+        + joint("j1", "base", "middle", "revolute", "0 0 1", xyz="0 0 0.4")
+        + joint("j2", "middle", "tip", "prismatic", "1 0 0")
+        + "</robot>"
+    )
+
+
+def by_pair(distances):
+    return {(d.a, d.b): d for d in distances}
+
+
+def assert_witnesses_consistent(pair):
+    """Apart, the witness points are ``distance`` apart along the normal."""
+    gap = pair.point_b - pair.point_a
+    np.testing.assert_allclose(np.linalg.norm(pair.normal), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(gap), abs(pair.distance), atol=1e-6)
+    np.testing.assert_allclose(gap, pair.distance * pair.normal, atol=1e-6)
+
+
+@pytest.mark.parametrize("x", [-0.4, 0.0, 0.25, 0.9])
+def test_sphere_link_to_sphere_obstacle_is_the_centre_gap_less_both_radii(x):
+    robot = load_urdf(one_slider('<sphere radius="0.1"/>', xyz="0 0.05 0.2"), "carriage")
+    obstacle = Sphere([0.5, -0.1, 0.3], 0.15, name="ball")
+    (pair,) = robot.distances([x], [obstacle], self_collision=False)
+    c1, c2 = np.array([x, 0.05, 0.2]), np.array(obstacle.center)
+    u = (c2 - c1) / np.linalg.norm(c2 - c1)
+    assert (pair.a, pair.b) == ("carriage", "ball")
+    np.testing.assert_allclose(pair.distance, np.linalg.norm(c2 - c1) - 0.25, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, u, atol=1e-9)
+    np.testing.assert_allclose(pair.point_a, c1 + 0.1 * u, atol=1e-9)
+    np.testing.assert_allclose(pair.point_b, c2 - 0.15 * u, atol=1e-9)
+
+
+def test_overlapping_spheres_give_the_penetration_depth_as_a_negative_distance():
+    robot = load_urdf(one_slider('<sphere radius="0.2"/>'), "carriage")
+    (pair,) = robot.distances([0.1], [Sphere([0.3, 0, 0], 0.1)])
+    np.testing.assert_allclose(pair.distance, 0.2 - 0.3, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, [1.0, 0.0, 0.0], atol=1e-9)
+    assert pair.b == "obstacles[0]"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_box_link_above_a_floor_is_its_lowest_corner_height(seed):
+    rng = np.random.default_rng(seed)
+    rpy = rng.uniform(-np.pi, np.pi, 3)
+    size = rng.uniform(0.05, 0.3, 3)
+    robot = load_urdf(
+        one_slider(
+            f'<box size="{size[0]} {size[1]} {size[2]}"/>',
+            xyz="0 0 0.5",
+            rpy=" ".join(repr(float(a)) for a in rpy),
+        ),
+        "carriage",
+    )
+    (pair,) = robot.distances([0.2], [HalfSpace([0, 0, 1], 0.1, name="floor")])
+    R = pin.rpy.rpyToMatrix(rpy)
+    corners = (
+        np.array([0.2, 0.0, 0.5])
+        + (
+            np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+            * (size / 2)
+        )
+        @ R.T
+    )
+    lowest = corners[np.argmin(corners[:, 2])]
+    np.testing.assert_allclose(pair.distance, lowest[2] - 0.1, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, [0.0, 0.0, -1.0], atol=1e-9)
+    np.testing.assert_allclose(pair.point_a, lowest, atol=1e-6)
+    np.testing.assert_allclose(pair.point_b, [lowest[0], lowest[1], 0.1], atol=1e-6)
+
+
+@pytest.mark.parametrize("center", [[0.1, 0.4, 0.0], [0.1, 0.0, 0.7], [0.3, -0.2, -0.5]])
+def test_capsule_link_to_sphere_is_the_segment_gap_less_both_radii(center):
+    # capsule along the link's z, of cylinder length 0.6, centred at (x, 0, 0)
+    robot = load_urdf(one_slider('<capsule radius="0.05" length="0.6"/>'), "carriage")
+    (pair,) = robot.distances([0.1], [Sphere(center, 0.08)])
+    c = np.array(center)
+    closest = np.array([0.1, 0.0, np.clip(c[2], -0.3, 0.3)])
+    np.testing.assert_allclose(pair.distance, np.linalg.norm(c - closest) - 0.13, atol=1e-9)
+    assert_witnesses_consistent(pair)
+
+
+def test_self_collision_of_two_spheres_two_joints_apart():
+    robot = load_urdf(three_links(0.1, 0.05), "tip")
+    q = np.array([0.7, 0.2])
+    (pair,) = robot.distances(q)
+    pose_tip = robot.fk(q, "tip")
+    c_tip = pose_tip[:3, :3] @ [0.3, 0.0, 0.0] + pose_tip[:3, 3]
+    assert (pair.a, pair.b) == ("base", "tip")
+    np.testing.assert_allclose(pair.distance, np.linalg.norm(c_tip) - 0.15, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, c_tip / np.linalg.norm(c_tip), atol=1e-9)
+    assert robot.distances(q, self_collision=False) == []
+
+
+def test_max_distance_leaves_out_the_farther_pairs():
+    robot = load_urdf(one_slider('<sphere radius="0.1"/>'), "carriage")
+    near, far = Sphere([0.3, 0, 0], 0.1, name="near"), Sphere([2, 0, 0], 0.1, name="far")
+    reported = robot.distances([0.0], [near, far], max_distance=0.5)
+    assert [(d.a, d.b) for d in reported] == [("carriage", "near")]
+
+
+def test_obstacles_are_in_the_base_frame_when_it_is_not_the_root():
+    urdf = (
+        '<robot name="offset">'
+        + link("root")
+        + link("base")
+        + link("carriage", '<sphere radius="0.1"/>')
+        + joint("mount", "root", "base", "fixed", "1 0 0", xyz="1 2 3")
+        + joint("slide", "base", "carriage", "prismatic", "1 0 0")
+        + "</robot>"
+    )
+    robot = load_urdf(urdf, "carriage", base_frame="base")
+    (pair,) = robot.distances([0.2], [Sphere([0.2, 0.0, 0.5], 0.1)])
+    np.testing.assert_allclose(pair.distance, 0.3, atol=1e-9)
+    np.testing.assert_allclose(pair.point_a, [0.2, 0.0, 0.1], atol=1e-9)
+
+
+def test_a_missing_mesh_loads_for_kinematics_and_is_named_when_collision_is_asked():
+    mesh = '<mesh filename="package://no_such_package/meshes/part.stl"/>'
+    robot = load_urdf(one_slider(mesh), "carriage")
+    np.testing.assert_allclose(robot.fk([0.3])[:3, 3], [0.3, 0.0, 0.0])
+    with pytest.raises(ModelError) as caught:
+        robot.distances([0.3])
+    assert "no_such_package/meshes/part.stl" in str(caught.value)
+    assert caught.value.field == "package_dirs"
+
+
+def test_package_dirs_resolve_a_users_mesh(tmp_path):
+    mesh_folder = tmp_path / "my_robot" / "meshes"
+    mesh_folder.mkdir(parents=True)
+    # a unit cube as an ASCII STL: its hull is the cube itself
+    corners = [(x, y, z) for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+    faces = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1)]
+    faces += [(2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    lines = ["solid cube"]
+    for face in faces:
+        lines += ["facet normal 0 0 0", "outer loop"]
+        lines += [f"vertex {' '.join(str(c) for c in corners[i])}" for i in face]
+        lines += ["endloop", "endfacet"]
+    (mesh_folder / "cube.stl").write_text("\n".join(lines + ["endsolid cube"]) + "\n")
+    mesh = '<mesh filename="package://my_robot/meshes/cube.stl"/>'
+    robot = load_urdf(one_slider(mesh), "carriage", package_dirs=[tmp_path])
+    floor, ceiling = HalfSpace([0, 0, 1], -0.5), HalfSpace([0, 0, -1], -1.25)
+    below, above = robot.distances([0.0], [floor, ceiling], self_collision=False)
+    # the cube spans z in [0, 1]: 0.5 above the floor z <= -0.5, 0.25 below the ceiling z >= 1.25
+    np.testing.assert_allclose([below.distance, above.distance], [0.5, 0.25], atol=1e-6)
+
+
+def test_an_srdf_disables_its_pairs(tmp_path):
+    srdf = tmp_path / "chain.srdf"
+    srdf.write_text(
+        '<robot name="chain"><disable_collisions link1="tip" link2="base" reason="Never"/></robot>'
+    )
+    robot = load_urdf(three_links(0.1, 0.05), "tip", srdf=srdf)
+    assert robot.distances([0.0, 0.0]) == []
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"q": [0.0, 0.0]}, "q"),
+        ({"q": [math.nan]}, "q"),
+        ({"q": [0.0], "obstacles": Sphere([0, 0, 0], 0.1)}, "obstacles"),
+        ({"q": [0.0], "obstacles": [Sphere([0, 0, 0], 0.1), "wall"]}, "obstacles[1]"),
+        ({"q": [0.0], "obstacles": 3}, "obstacles"),
+        ({"q": [0.0], "max_distance": math.nan}, "max_distance"),
+        ({"q": [0.0], "max_distance": "far"}, "max_distance"),
+        ({"q": [0.0], "self_collision": "yes"}, "self_collision"),
+    ],
+)
+def test_bad_distance_arguments_name_their_field(kwargs, field):
+    robot = load_urdf(one_slider('<sphere radius="0.1"/>'), "carriage")
+    with pytest.raises(InvalidInput) as caught:
+        robot.distances(**kwargs)
+    assert caught.value.field == field
+
+
+def test_sphere_link_to_a_turned_box_is_the_gap_to_its_closest_point():
+    robot = load_urdf(one_slider('<sphere radius="0.05"/>'), "carriage")
+    pose = translation(0.0, 0.6, 0.2)
+    pose[:3, :3] = pin.rpy.rpyToMatrix(np.array([0.3, -0.2, 0.9]))
+    box = Box(pose, [0.2, 0.4, 0.1])
+    (pair,) = robot.distances([0.1], [box])
+    # the closest point of the box: the sphere centre, in box axes, clipped to the half sizes
+    local = pose[:3, :3].T @ (np.array([0.1, 0.0, 0.0]) - pose[:3, 3])
+    closest = pose[:3, :3] @ np.clip(local, -np.array(box.size) / 2, np.array(box.size) / 2)
+    closest += pose[:3, 3]
+    np.testing.assert_allclose(
+        pair.distance, np.linalg.norm(closest - [0.1, 0.0, 0.0]) - 0.05, atol=1e-9
+    )
+    np.testing.assert_allclose(pair.point_b, closest, atol=1e-6)
+
+
+def test_sphere_link_on_a_cylinders_axis_is_the_gap_to_its_end_cap():
+    robot = load_urdf(one_slider('<sphere radius="0.05"/>'), "carriage")
+    pose = np.eye(4)
+    pose[:3, :3] = pin.rpy.rpyToMatrix(np.array([0.0, np.pi / 2, 0.0]))  # z along base x
+    pose[:3, 3] = (1.0, 0.0, 0.0)
+    (pair,) = robot.distances([0.2], [Cylinder(pose, 0.1, 0.4)])
+    # the end cap facing the sphere is at x = 1 - 0.4 / 2
+    np.testing.assert_allclose(pair.distance, (1.0 - 0.2) - 0.2 - 0.05, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, [1.0, 0.0, 0.0], atol=1e-9)
+
+
+# -- bundled robots: coal called directly on the packages' geometry ----------------------------
+
+
+def scene(rng: np.random.Generator) -> list:
+    """Five seeded obstacles around a bundled arm's workspace, one of each type."""
+
+    def pose() -> np.ndarray:
+        placed = np.eye(4)
+        placed[:3, :3] = pin.exp3(rng.normal(size=3))
+        placed[:3, 3] = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 0.9])
+        return placed
+
+    return [
+        Sphere(rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 0.9]), 0.1, name="ball"),
+        Box(pose(), [0.3, 0.2, 0.1], name="crate"),
+        Capsule(pose(), 0.05, 0.3, name="pole"),
+        Cylinder(pose(), 0.08, 0.2, name="can"),
+        HalfSpace([0, 0, 1], -0.05, name="floor"),
+    ]
+
+
+def coal_obstacle(obstacle) -> tuple:
+    """The obstacle as a coal shape and pose, written from URDF's conventions."""
+    if isinstance(obstacle, HalfSpace):
+        return coal.Halfspace(np.array(obstacle.normal), obstacle.offset), pin.SE3.Identity()
+    if isinstance(obstacle, Sphere):
+        return coal.Sphere(obstacle.radius), pin.SE3(np.eye(3), np.array(obstacle.center))
+    pose = pin.SE3(np.array(obstacle.pose))
+    if isinstance(obstacle, Box):
+        return coal.Box(*obstacle.size), pose
+    if isinstance(obstacle, Capsule):
+        return coal.Capsule(obstacle.radius, obstacle.length), pose
+    return coal.Cylinder(obstacle.radius, obstacle.length), pose
+
+
+class PackageGeometry:
+    """A bundled robot's collision geometry, built by Pinocchio from the package's URDF.
+
+    Meshes become their convex hulls, as the robot's collision model makes them.
+    """
+
+    def __init__(self, name: str, robot) -> None:
+        spec = CATALOG[name]
+        folder = robots_folder()
+        path = str(folder / (spec.collision_urdf or spec.urdf))
+        self.model = pin.buildModelFromUrdf(path)
+        self.geometry = pin.buildGeomFromUrdf(
+            self.model, path, pin.COLLISION, package_dirs=[str(folder.parent.parent)]
+        )
+        self.meshes = {}
+        for i, geometry in enumerate(self.geometry.geometryObjects):
+            if isinstance(geometry.geometry, coal.BVHModelBase):
+                self.meshes[i] = geometry.geometry
+                corners = coal.StdVec_Vec3s()
+                for vertex in geometry.geometry.vertices():
+                    corners.append(np.array(vertex))
+                geometry.geometry = coal.Convex.convexHull(corners, False, "Qt")
+        self.values = {**spec.locked_joints, **robot.locked_joints}
+        self.links = [self.model.frames[g.parentFrame].name for g in self.geometry.geometryObjects]
+
+    def place(self, robot, q: np.ndarray) -> list[pin.SE3]:
+        """Return each geometry's pose in the robot's base frame at ``q``."""
+        q_full = pin.neutral(self.model)
+        values = {**self.values, **dict(zip(robot.joint_names, q, strict=True))}
+        for name, value in values.items():
+            joint = self.model.joints[self.model.getJointId(name)]
+            if joint.nq == 2:  # a continuous joint: (cos, sin)
+                q_full[joint.idx_q : joint.idx_q + 2] = np.cos(value), np.sin(value)
+            else:
+                q_full[joint.idx_q] = value
+        data = self.model.createData()
+        geometry_data = pin.GeometryData(self.geometry)
+        pin.framesForwardKinematics(self.model, data, q_full)
+        pin.updateGeometryPlacements(self.model, data, self.geometry, geometry_data)
+        base = data.oMf[self.model.getFrameId(robot.base_frame, pin.FrameType.BODY)]
+        return [base.inverse() * placement for placement in geometry_data.oMg]
+
+    def distance(self, placements, link: str, shape, pose) -> float:
+        """Return the least coal distance between a link's geometries and a placed shape."""
+        return min(
+            coal.distance(g.geometry, placements[i], shape, pose, *request())
+            for i, g in enumerate(self.geometry.geometryObjects)
+            if self.links[i] == link
+        )
+
+
+def request() -> tuple:
+    return coal.DistanceRequest(), coal.DistanceResult()
+
+
+@pytest.fixture(scope="module", params=["panda", "ur5", "talos_left_arm"])
+def bundled(request):
+    robot = load(request.param)
+    return request.param, robot, PackageGeometry(request.param, robot)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_bundled_distances_equal_coal_on_the_packages_geometry(bundled, seed):
+    name, robot, package = bundled
+    rng = np.random.default_rng(seed)
+    q = robot.random(rng)
+    obstacles = scene(rng)
+    placements = package.place(robot, q)
+    reported = robot.distances(q, obstacles)
+    shapes = {o.name: coal_obstacle(o) for o in obstacles}
+    for pair in reported:
+        if pair.b in shapes:
+            expected = package.distance(placements, pair.a, *shapes[pair.b])
+        else:
+            expected = min(
+                package.distance(placements, pair.a, g.geometry, placements[i])
+                for i, g in enumerate(package.geometry.geometryObjects)
+                if package.links[i] == pair.b
+            )
+        np.testing.assert_allclose(pair.distance, expected, atol=1e-6, err_msg=f"{pair.a}-{pair.b}")
+        if pair.distance > 1e-6:
+            assert_witnesses_consistent(pair)
+    links_with_geometry = set(package.links)
+    obstacle_pairs = {(d.a, d.b) for d in reported if d.b in shapes}
+    assert obstacle_pairs == {(link, o) for link in links_with_geometry for o in shapes}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_mesh_hull_distances_are_at_most_the_mesh_distances(bundled, seed):
+    """A hull holds its mesh, so it is never farther from an obstacle than the mesh is."""
+    name, robot, package = bundled
+    rng = np.random.default_rng(seed)
+    q = robot.random(rng)
+    obstacles = scene(rng)
+    placements = package.place(robot, q)
+    by_link = {(d.a, d.b): d.distance for d in robot.distances(q, obstacles, self_collision=False)}
+    for obstacle in obstacles:
+        shape, pose = coal_obstacle(obstacle)
+        for i, mesh in package.meshes.items():
+            mesh_distance = coal.distance(mesh, placements[i], shape, pose, *request())
+            hull_distance = by_link[(package.links[i], obstacle.name)]
+            if mesh_distance > 0.0:  # a mesh's signed distance is not defined inside it
+                assert hull_distance <= mesh_distance + 1e-5  # GJK stops within ~1e-6 relative
+
+
+def test_panda_self_collision_pairs_leave_out_the_srdf_and_the_adjacent_links():
+    robot = load("panda")
+    pairs = {frozenset((d.a, d.b)) for d in robot.distances(robot.middle())}
+    disabled = {
+        frozenset((e.get("link1"), e.get("link2")))
+        for e in ET.parse(robots_folder() / CATALOG["panda"].srdf).getroot()
+    }
+    assert not pairs & disabled
+    assert frozenset(("panda_link1", "panda_link5")) in pairs
+    assert frozenset(("panda_link4", "panda_link5")) not in pairs  # joined by panda_joint5
+    assert frozenset(("panda_hand", "panda_leftfinger")) not in pairs  # locked together
+
+
+def test_robot_copies_share_the_collision_model_but_not_the_workspace():
+    robot = load("panda")
+    twin = robot.copy()
+    q = robot.middle()
+    mine, theirs = robot.distances(q), twin.distances(q)
+    assert [(d.a, d.b, d.distance) for d in mine] == [(d.a, d.b, d.distance) for d in theirs]
+    assert robot.collision is twin.collision
+    assert robot._collision_workspace is not twin._collision_workspace
