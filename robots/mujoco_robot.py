@@ -39,6 +39,9 @@ import pinocchio as pin
 
 from .errors import InvalidInput, ModelError, UnknownFrame
 from .jacobian import JointAxes
+from .mujoco_collision import MujocoCollision
+from .obstacles import Obstacle
+from .pair_distance import PairDistance
 from .robot import Robot
 from .spatial import rotation_6d, shift_reference_point
 
@@ -56,6 +59,8 @@ class MujocoRobot(Robot):
         configuration: This robot's own ``mink.Configuration`` (holds the ``MjData``);
             its ``q`` is the full model's ``qpos``, locked joints at their values.
         locked_joints: Values [rad or m] of the joints locked off the chain.
+        mjcf: The MJCF path or text the model was compiled from, or None;
+            :meth:`distances` re-reads it to add obstacles to the model.
     """
 
     backend = "mujoco"
@@ -69,8 +74,11 @@ class MujocoRobot(Robot):
         base_frame: str | None = None,
         velocity_limits: Mapping[str, float] | None = None,
         locked_joints: Mapping[str, float] | None = None,
+        mjcf: str | None = None,
     ) -> None:
         self.mj_model = mj_model
+        self.mjcf = mjcf
+        self._collision: MujocoCollision | None = None
         self.configuration = mink.Configuration(mj_model)
         model_joints, prismatic, lower, upper = _joints(mj_model)
         velocity = dict(velocity_limits or {})
@@ -133,6 +141,7 @@ class MujocoRobot(Robot):
             base_frame=self.base_frame,
             velocity_limits=self._velocity_limits,
             locked_joints=self.locked_joints,
+            mjcf=self.mjcf,
         )
 
     # -- MuJoCo primitives -------------------------------------------------------------------
@@ -205,6 +214,50 @@ class MujocoRobot(Robot):
         elif reference == pin.ReferenceFrame.WORLD:
             J = shift_reference_point(-pose[:3, 3]) @ J
         return pose, J
+
+    def unchecked_distances(
+        self,
+        q: np.ndarray,
+        obstacles: tuple[Obstacle, ...],
+        self_collision: bool,
+        max_distance: float,
+    ) -> list[PairDistance]:
+        """Return the pair distances from ``mj_geomDistance`` on the colliding geoms."""
+        if self._collision is None:
+            self._collision = MujocoCollision(
+                self.mj_model, self._spec_reader(), self._transform_base_world(), self.name
+            )
+        if not self._collision.geoms:
+            raise ModelError(
+                f"robot {self.name!r} has no colliding geoms on the MuJoCo backend "
+                "(contype or conaffinity non-zero); bundled robots are compiled without "
+                "their collision geometry: use the pinocchio backend",
+                field="robot",
+            )
+        self._update(q)
+        return self._collision.distances(
+            self.configuration.data.qpos,
+            self.configuration.data,
+            obstacles,
+            self_collision,
+            max_distance,
+        )
+
+    def _spec_reader(self) -> Callable[[], mujoco.MjSpec] | None:
+        """Return how to re-read the model as a spec, or None when it came compiled."""
+        source = self.mjcf
+        if source is None:
+            return None
+        return lambda: _read_mjcf(
+            source, mujoco.MjSpec.from_string, mujoco.MjSpec.from_file, "parse"
+        )
+
+    def _transform_base_world(self) -> np.ndarray:
+        """Return the 4x4 pose of MuJoCo's world in the base frame [m]."""
+        transform = np.eye(4)
+        transform[:3, :3] = self._rotation_base_world
+        transform[:3, 3] = self._position_base_world
+        return transform
 
     def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
         """Return the chain joints' axes from MuJoCo's ``xaxis`` and ``xanchor``."""
@@ -348,6 +401,7 @@ def load_mjcf(
         base_frame=base_frame,
         velocity_limits=velocity_limits,
         locked_joints=locked_joints,
+        mjcf=str(source),
     )
 
 

@@ -101,12 +101,9 @@ class UrdfCollisionModel:
         self.geometry_links = tuple(
             model.frames[g.parentFrame].name for g in self.geometry_model.geometryObjects
         )
-        link_joints = {
-            link: int(g.parentJoint)
-            for link, g in zip(
-                self.geometry_links, self.geometry_model.geometryObjects, strict=True
-            )
-        }
+        # links in the model's order (its tree, depth first), as MuJoCo orders bodies
+        in_model_order = sorted(self.geometry_model.geometryObjects, key=lambda g: g.parentFrame)
+        link_joints = {model.frames[g.parentFrame].name: int(g.parentJoint) for g in in_model_order}
         disabled = srdf_disabled_pairs(source.srdf) if source.srdf is not None else frozenset()
         self.link_pairs: list[LinkPair] = self_collision_pairs(
             link_joints, list(model.parents), disabled

@@ -22,6 +22,7 @@ from qpik.robots import (
     ModelError,
     Sphere,
     load,
+    load_mjcf,
     load_urdf,
 )
 from qpik.robots.catalog import CATALOG, robots_folder
@@ -491,3 +492,86 @@ def test_robot_copies_share_the_collision_model_but_not_the_workspace():
     assert [(d.a, d.b, d.distance) for d in mine] == [(d.a, d.b, d.distance) for d in theirs]
     assert robot.collision is twin.collision
     assert robot._collision_workspace is not twin._collision_workspace
+
+
+# -- the MuJoCo backend: mj_geomDistance on the same primitives --------------------------------
+
+#: One chain, written as URDF and as MJCF: a box base, a capsule, a cylinder and a sphere link.
+PRIMITIVES_URDF = (
+    '<robot name="primitives">'
+    + link("base", '<box size="0.3 0.2 0.1"/>')
+    + link("upper", '<capsule radius="0.04" length="0.4"/>', xyz="0 0 0.25")
+    + link("fore", '<cylinder radius="0.05" length="0.3"/>', xyz="0.2 0 0", rpy="0 1.5707963 0")
+    + link("hand", '<sphere radius="0.06"/>', xyz="0.05 0 0")
+    + joint("shoulder", "base", "upper", "revolute", "0 0 1", xyz="0 0 0.1")
+    + joint("elbow", "upper", "fore", "revolute", "0 1 0", xyz="0 0 0.5")
+    + joint("wrist", "fore", "hand", "prismatic", "1 0 0", xyz="0.35 0 0")
+    + "</robot>"
+)
+
+PRIMITIVES_MJCF = """
+<mujoco model="primitives">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="base">
+      <geom type="box" size="0.15 0.1 0.05"/>
+      <body name="upper" pos="0 0 0.1">
+        <joint name="shoulder" type="hinge" axis="0 0 1" range="-3 3"/>
+        <geom type="capsule" size="0.04 0.2" pos="0 0 0.25"/>
+        <body name="fore" pos="0 0 0.5">
+          <joint name="elbow" type="hinge" axis="0 1 0" range="-3 3"/>
+          <geom type="cylinder" size="0.05 0.15" pos="0.2 0 0" euler="0 1.5707963 0"/>
+          <body name="hand" pos="0.35 0 0">
+            <joint name="wrist" type="slide" axis="1 0 0" range="-3 3"/>
+            <geom type="sphere" size="0.06" pos="0.05 0 0"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def primitives():
+    return load_urdf(PRIMITIVES_URDF, "hand"), load_mjcf(PRIMITIVES_MJCF, "hand")
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mujoco_and_pinocchio_agree_on_primitives(primitives, seed):
+    pinocchio_robot, mujoco_robot = primitives
+    rng = np.random.default_rng(seed)
+    q = rng.uniform([-3, -2.5, -0.3], [3, 2.5, 0.3])
+    obstacles = scene(rng)
+    expected = by_pair(pinocchio_robot.distances(q, obstacles))
+    found = by_pair(mujoco_robot.distances(q, obstacles))
+    assert set(found) == set(expected)
+    assert {("base", "fore"), ("base", "hand"), ("upper", "hand")} <= set(found)
+    for key, pair in found.items():
+        # closed forms on both sides for sphere, capsule and box; GJK (coal) and
+        # MPR/GJK (MuJoCo's ccd) for the cylinder, each converged to ~1e-6
+        np.testing.assert_allclose(pair.distance, expected[key].distance, atol=2e-6, err_msg=key)
+        if pair.distance > 1e-3:
+            # a distance converged to 1e-6 fixes its direction to about sqrt(1e-6)
+            np.testing.assert_allclose(pair.normal, expected[key].normal, atol=5e-3, err_msg=key)
+            assert_witnesses_consistent(pair)
+
+
+def test_mujoco_sphere_overlap_is_negative_with_the_separating_normal(primitives):
+    _, mujoco_robot = primitives
+    hand = mujoco_robot.fk([0.0, 0.0, 0.0], "hand")
+    centre = hand[:3, :3] @ [0.05, 0.0, 0.0] + hand[:3, 3]
+    ball = Sphere(centre + [0.1, 0.0, 0.0], 0.06, name="ball")
+    pair = by_pair(mujoco_robot.distances([0.0, 0.0, 0.0], [ball], self_collision=False))[
+        ("hand", "ball")
+    ]
+    np.testing.assert_allclose(pair.distance, 0.1 - 0.12, atol=1e-9)
+    np.testing.assert_allclose(pair.normal, [1.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_bundled_robots_on_mujoco_say_they_have_no_collision_geometry():
+    robot = load("panda", backend="mujoco")
+    with pytest.raises(ModelError) as caught:
+        robot.distances(robot.middle())
+    assert "use the pinocchio backend" in str(caught.value)
