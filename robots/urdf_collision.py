@@ -260,8 +260,10 @@ class PinocchioCollision:
         transform_base_world = pin.SE3(transform_world_base).inverse()
         self._rotation_base_world = transform_base_world.rotation.copy()
         self._position_base_world = transform_base_world.translation.copy()
+        self._base_is_world = transform_base_world.isIdentity()
         self._request = coal.DistanceRequest()
-        self._result = coal.DistanceResult()
+        self._shapes = [g.geometry for g in model.geometry_model.geometryObjects]
+        self._results = [coal.DistanceResult() for _ in self._shapes]
 
     def distances(
         self,
@@ -288,31 +290,34 @@ class PinocchioCollision:
                 if best.min_distance <= max_distance:
                     found.append(self._pair(a, b, best))
         placed = self.obstacles.placed(obstacles)
-        objects = geometry_model.geometryObjects
         oMg = self.data.oMg
+        links, shapes, results = self.model.geometry_links, self._shapes, self._results
         for index, (obstacle, (shape, pose)) in enumerate(zip(obstacles, placed, strict=True)):
-            label = obstacle_label(obstacle, index)
-            best_by_link: dict[str, PairDistance] = {}
-            for g, link in enumerate(self.model.geometry_links):
-                result = self._result
+            # one result per geometry, so each link's pair is built once, from its best
+            closest: dict[str, int] = {}
+            for g, link in enumerate(links):
+                result = results[g]
                 result.clear()
-                distance = coal.distance(
-                    objects[g].geometry, oMg[g], shape, pose, self._request, result
-                )
-                held = best_by_link.get(link)
-                if distance <= max_distance and (held is None or distance < held.distance):
-                    best_by_link[link] = self._pair(link, label, result)
-            found.extend(best_by_link.values())
+                distance = coal.distance(shapes[g], oMg[g], shape, pose, self._request, result)
+                held = closest.get(link)
+                if distance <= max_distance and (
+                    held is None or distance < results[held].min_distance
+                ):
+                    closest[link] = g
+            label = obstacle_label(obstacle, index)
+            found.extend(self._pair(link, label, results[g]) for link, g in closest.items())
         return found
 
     def _pair(self, a: str, b: str, result: coal.DistanceResult) -> PairDistance:
         """Return a coal result (Pinocchio's world) as a pair distance in the base frame."""
+        # coal hands out views of its result, which the next call overwrites: copies
+        point_a, point_b = result.getNearestPoint1(), result.getNearestPoint2()
+        normal = result.normal
+        if self._base_is_world:  # the points are in the base frame already: copying saves 2 us
+            return PairDistance(
+                a, b, float(result.min_distance), point_a.copy(), point_b.copy(), normal.copy()
+            )
         R, t = self._rotation_base_world, self._position_base_world
         return PairDistance(
-            a=a,
-            b=b,
-            distance=float(result.min_distance),
-            point_a=R @ result.getNearestPoint1() + t,
-            point_b=R @ result.getNearestPoint2() + t,
-            normal=R @ result.normal,
+            a, b, float(result.min_distance), R @ point_a + t, R @ point_b + t, R @ normal
         )

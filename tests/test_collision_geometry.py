@@ -484,6 +484,18 @@ def test_panda_self_collision_pairs_leave_out_the_srdf_and_the_adjacent_links():
     assert frozenset(("panda_hand", "panda_leftfinger")) not in pairs  # locked together
 
 
+@pytest.mark.parametrize("backend", ["pinocchio", "mujoco"])
+def test_a_calls_results_are_its_own_after_the_next_call(primitives, backend):
+    robot = primitives[0] if backend == "pinocchio" else primitives[1]
+    first = robot.distances([0.3, 0.2, 0.1], [Sphere([0.5, 0.0, 0.5], 0.1)])
+    kept = [(d.point_a.copy(), d.point_b.copy(), d.normal.copy()) for d in first]
+    robot.distances([-1.0, 1.0, -0.2], [Sphere([0.1, 0.3, 0.2], 0.1)])
+    for pair, (point_a, point_b, normal) in zip(first, kept, strict=True):
+        np.testing.assert_array_equal(pair.point_a, point_a)
+        np.testing.assert_array_equal(pair.point_b, point_b)
+        np.testing.assert_array_equal(pair.normal, normal)
+
+
 def test_robot_copies_share_the_collision_model_but_not_the_workspace():
     robot = load("panda")
     twin = robot.copy()
