@@ -17,7 +17,16 @@ import mujoco
 import numpy as np
 
 from .errors import ModelError
-from .obstacles import Box, Capsule, Cylinder, HalfSpace, Obstacle, Sphere, pose_matrix
+from .obstacles import (
+    Box,
+    Capsule,
+    Cylinder,
+    HalfSpace,
+    Obstacle,
+    Sphere,
+    obstacle_label,
+    pose_matrix,
+)
 from .pair_distance import PairDistance
 
 #: ``mj_geomDistance``'s cut-off when the caller gives none [m]: farther than any robot.
@@ -168,7 +177,7 @@ class MujocoCollision:
                     found.append(self._pair(a, b, best))
         first_geom = model.ngeom - len(obstacles)
         for k, obstacle in enumerate(obstacles):
-            label = obstacle.name if obstacle.name is not None else f"obstacles[{k}]"
+            label = obstacle_label(obstacle, k)
             best_by_link: dict[str, tuple[float, np.ndarray]] = {}
             for g, link in zip(self.geoms, self.links, strict=True):
                 result = self._distance(model, data, g, first_geom + k, cutoff)

@@ -67,6 +67,17 @@ def _set(obstacle: object, **values: Any) -> None:
         object.__setattr__(obstacle, key, value)
 
 
+def _set_axial(obstacle: Capsule | Cylinder, *, positive_length: bool) -> None:
+    """Check and store the pose, radius, length and name of a capsule or cylinder."""
+    _set(
+        obstacle,
+        pose=_pose(obstacle.pose, "pose"),
+        radius=_length(obstacle.radius, "radius", positive=True),
+        length=_length(obstacle.length, "length", positive=positive_length),
+        name=_name(obstacle.name),
+    )
+
+
 @dataclass(frozen=True)
 class Sphere:
     """A ball of ``radius`` [m] about ``center`` [m] (base frame)."""
@@ -112,13 +123,7 @@ class Capsule:
     name: str | None = None
 
     def __post_init__(self) -> None:
-        _set(
-            self,
-            pose=_pose(self.pose, "pose"),
-            radius=_length(self.radius, "radius", positive=True),
-            length=_length(self.length, "length", positive=False),
-            name=_name(self.name),
-        )
+        _set_axial(self, positive_length=False)  # length 0: a sphere, still a capsule
 
 
 @dataclass(frozen=True)
@@ -131,13 +136,7 @@ class Cylinder:
     name: str | None = None
 
     def __post_init__(self) -> None:
-        _set(
-            self,
-            pose=_pose(self.pose, "pose"),
-            radius=_length(self.radius, "radius", positive=True),
-            length=_length(self.length, "length", positive=True),
-            name=_name(self.name),
-        )
+        _set_axial(self, positive_length=True)
 
 
 @dataclass(frozen=True)
