@@ -28,7 +28,6 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import InvalidInput, ModelError, UnknownFrame
-from .example_robot_data import package_folder
 from .pinocchio_robot import PinocchioRobot
 from .urdf_collision import CollisionSource
 
@@ -149,8 +148,8 @@ def load_urdf(
             clipped into range).
         name: Robot name (default: the URDF's robot name).
         package_dirs: Folders in which ``package://NAME/...`` mesh paths of
-            ``<collision>`` elements resolve, searched before the installed
-            example-robot-data and the URDF file's own folder.
+            ``<collision>`` elements resolve, searched before the URDF file's
+            own folder and the installed example-robot-data.
         srdf: Path of an SRDF whose ``<disable_collisions>`` link pairs are
             left out of self-collision.
         collision_urdf: Path or text of a URDF with the same joints whose
@@ -186,11 +185,12 @@ def load_urdf(
 def _mesh_folders(
     package_dirs: Sequence[str | os.PathLike[str]], source: str | os.PathLike[str]
 ) -> tuple[str, ...]:
-    """Return where meshes resolve: the user's folders, example-robot-data's, the URDF's own."""
+    """Return where meshes resolve: the user's folders, then the URDF file's own.
+
+    The installed example-robot-data is searched after these, when the
+    geometry is built (finding it takes 15 ms, which loading does not pay).
+    """
     folders = [os.fspath(folder) for folder in package_dirs]
-    installed = package_folder()
-    if installed is not None:
-        folders.append(str(installed))
     text = str(source)
     if not text.lstrip().startswith("<"):
         folders.append(os.path.dirname(os.path.abspath(text)))

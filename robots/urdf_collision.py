@@ -25,6 +25,7 @@ import pinocchio as pin
 from .coal_obstacles import CoalObstacles
 from .collision_pairs import LinkPair, self_collision_pairs, srdf_disabled_pairs
 from .errors import ModelError
+from .example_robot_data import package_folder
 from .obstacles import Obstacle, obstacle_label
 from .pair_distance import PairDistance
 
@@ -36,7 +37,8 @@ class CollisionSource:
     Attributes:
         urdf: URDF text whose ``<collision>`` elements are the geometry; its
             joints are the robot's (continuous joints already bounded).
-        package_dirs: Folders that ``package://NAME/...`` mesh paths resolve in.
+        package_dirs: Folders that ``package://NAME/...`` mesh paths resolve in,
+            before the installed example-robot-data.
         srdf: Path of an SRDF whose ``<disable_collisions>`` pairs are not
             checked, or None.
     """
@@ -129,15 +131,15 @@ def _reduced_geometry(
             source's joints are not the robot's.
     """
     urdf, capsules = _split_capsules(source.urdf)
+    installed = package_folder()
+    folders = [*source.package_dirs, *([str(installed)] if installed is not None else [])]
     try:
         full = pin.buildModelFromXML(urdf)
-        geometry = pin.buildGeomFromUrdfString(
-            full, urdf, pin.COLLISION, package_dirs=list(source.package_dirs)
-        )
+        geometry = pin.buildGeomFromUrdfString(full, urdf, pin.COLLISION, package_dirs=folders)
     except (RuntimeError, ValueError) as exc:
         raise ModelError(
             f"collision geometry of robot {robot!r} cannot be built: {exc} "
-            f"(package_dirs: {list(source.package_dirs)}); kinematics needs no meshes, "
+            f"(package_dirs searched: {folders}); kinematics needs no meshes, "
             "collision does",
             field="package_dirs",
         ) from exc
