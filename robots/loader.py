@@ -29,7 +29,7 @@ import pinocchio as pin
 
 from .errors import InvalidInput, ModelError, UnknownFrame
 from .pinocchio_robot import PinocchioRobot
-from .urdf_collision import CollisionSource
+from .urdf_collision import CollisionSource, split_capsules
 
 #: Range given to continuous joints [rad].
 CONTINUOUS_RANGE = (-math.pi, math.pi)
@@ -89,7 +89,8 @@ def _build_model(
 ) -> tuple[pin.Model, str, str, dict[str, float]]:
     urdf = _normalise_joints(urdf)
     try:
-        full = pin.buildModelFromXML(urdf)
+        # without capsules, which urdfdom refuses (on stderr) and kinematics ignores
+        full = pin.buildModelFromXML(split_capsules(urdf)[0])
     except (RuntimeError, ValueError) as exc:
         raise ModelError(f"source: Pinocchio cannot build the URDF: {exc}", field="source") from exc
     if full.nq != full.nv:

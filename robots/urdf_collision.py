@@ -130,7 +130,7 @@ def _reduced_geometry(
         ModelError: A mesh file is missing (the message names it), or the
             source's joints are not the robot's.
     """
-    urdf, capsules = _split_capsules(source.urdf)
+    urdf, capsules = split_capsules(source.urdf)
     installed = package_folder()
     folders = [*source.package_dirs, *([str(installed)] if installed is not None else [])]
     try:
@@ -195,7 +195,7 @@ class _Capsule:
         )
 
 
-def _split_capsules(urdf: str) -> tuple[str, list[_Capsule]]:
+def split_capsules(urdf: str) -> tuple[str, list[_Capsule]]:
     """Return the URDF without its capsule collision elements, and the capsules.
 
     Capsules are common in URDFs written for collision checking (ROS 2's

@@ -209,6 +209,11 @@ def test_capsule_link_to_sphere_is_the_segment_gap_less_both_radii(center):
     assert_witnesses_consistent(pair)
 
 
+def test_a_capsule_link_loads_without_urdfdoms_complaint(capfd):
+    load_urdf(one_slider('<capsule radius="0.05" length="0.6"/>'), "carriage")
+    assert capfd.readouterr().err == ""
+
+
 def test_self_collision_of_two_spheres_two_joints_apart():
     robot = load_urdf(three_links(0.1, 0.05), "tip")
     q = np.array([0.7, 0.2])
