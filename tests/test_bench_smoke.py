@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-# The contract of issue 6, spelled out here rather than imported from bench/: the suites in
+# The bench contract, spelled out here rather than imported from bench/: the suites in
 # report order, the keys of a result row, and packages whose versions every meta must give.
 SUITES = ("step", "ik", "agreement", "service", "scale")
 ROW_KEYS = ("suite", "system", "robot", "metric", "value", "unit")

@@ -5,7 +5,7 @@ streams requests whose answers are checked against the library; a worker is
 SIGKILLed, SIGSTOPped (it hangs, its socket stays open) or SIGTERMed in the
 middle, or the router is SIGKILLed and restarted. Every request must be
 answered exactly once, correctly, from the caller's point of view. Each test
-prints the figures the issue asks for (lost requests, worst latency during
+prints the figures a deployment is judged by (lost requests, worst latency during
 the failure, reconnection time); ``pytest -s`` shows them.
 """
 

@@ -3,7 +3,7 @@
 Two parts, over a real ``qpik serve`` on loopback and raw zenoh queries (so
 that the number of replies is what any client would see):
 
-* a table of hand-written bad requests, one for each kind the issue lists
+* a table of hand-written bad requests, one for each kind a client can send
   (malformed JSON, wrong types, missing fields, wrong lengths, NaN and
   infinity, quaternions far from unit norm, non-rotations, ``dt <= 0``,
   negative costs, unknown names, duplicated tasks, empty task lists, caps on
