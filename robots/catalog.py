@@ -10,7 +10,7 @@ from typing import NoReturn
 from .errors import InvalidInput, MissingTipFrame, ModelError, UnknownRobot
 from .example_robot_data import robots_folder
 from .loader import load_urdf, urdf_tip_candidates
-from .mujoco_model import mujoco_model
+from .mujoco_model import compile_chain, mujoco_spec
 from .mujoco_robot import MujocoRobot, mjcf_tip_candidates
 from .pinocchio_robot import PinocchioRobot
 from .robot import Robot
@@ -105,12 +105,15 @@ def _load_cached(name: str) -> PinocchioRobot:
 @cache
 def _mujoco_cached(name: str) -> MujocoRobot:
     urdf_robot = _load_cached(name)
+    spec = mujoco_spec(urdf_robot)
     return MujocoRobot(
-        mujoco_model(urdf_robot),
+        compile_chain(spec, urdf_robot),
         name=name,
         tip_frame=urdf_robot.tip_frame,
         base_frame=urdf_robot.base_frame,
         velocity_limits=dict(zip(urdf_robot.joint_names, urdf_robot.velocity_limit, strict=True)),
+        spec=spec,
+        geom_frames=False,
     )
 
 

@@ -1,21 +1,24 @@
 """Signed distances on a MuJoCo model's colliding geoms, through ``mujoco.mj_geomDistance``.
 
 A geom collides when its ``contype`` or ``conaffinity`` is non-zero; its link
-is its body. Self-collision pairs are the pairs of bodies that are not
-adjacent (welded together, or one's weld the parent of the other's), whose
-geoms pass MuJoCo's ``contype``/``conaffinity`` filter and that no
-``<exclude>`` names. Obstacles become mocap geoms of a copy of the model
-(``contype = conaffinity = 0``, so they change no contact), compiled once
-per set of obstacle shapes; their poses are set per call.
+is its body. Self-collision pairs are those of
+:mod:`~qpik.robots.collision_pairs`, a body's weld standing for the joint
+that moves a link: bodies not welded together, whose welds are not parent
+and child, that no ``<exclude>`` names; of their geom pairs, those that
+pass MuJoCo's ``contype``/``conaffinity`` filter. Obstacles become mocap
+geoms of a copy of the model, compiled once per set of obstacle shapes, that
+serves distances only (it is never stepped); their poses are set per call.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
+from .collision_pairs import self_collision_pairs
 from .errors import ModelError
 from .obstacles import (
     Box,
@@ -34,6 +37,18 @@ FAR = 1e6
 
 #: The part of an obstacle that fixes its compiled geom: type and size.
 Shape = tuple[int, tuple[float, ...]]
+
+#: Name of the bodies and geoms of obstacles in the scene model, before their index.
+OBSTACLE_PREFIX = "qpik_obstacle_"
+
+
+class _Scene(NamedTuple):
+    """The model with the obstacles' mocap geoms, its data, the geoms' and mocaps' ids."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    geoms: list[int]
+    mocaps: list[int]
 
 
 def mujoco_shape(obstacle: Obstacle) -> Shape:
@@ -75,12 +90,13 @@ def _collides(model: mujoco.MjModel, g1: int, g2: int) -> bool:
     )
 
 
-def _adjacent(model: mujoco.MjModel, body_a: int, body_b: int) -> bool:
-    """Whether two bodies are welded together or one's weld is the parent of the other's."""
-    weld_a, weld_b = int(model.body_weldid[body_a]), int(model.body_weldid[body_b])
-    parent_a = int(model.body_weldid[model.body_parentid[weld_a]])
-    parent_b = int(model.body_weldid[model.body_parentid[weld_b]])
-    return weld_a == weld_b or parent_a == weld_b or parent_b == weld_a
+def _excluded_pairs(model: mujoco.MjModel) -> frozenset[frozenset[str]]:
+    """Return the body pairs of the model's ``<exclude>`` elements, by name."""
+    # a signature is (body1 << 16) + body2
+    return frozenset(
+        frozenset((model.body(int(s) >> 16).name, model.body(int(s) & 0xFFFF).name))
+        for s in model.exclude_signature
+    )
 
 
 class MujocoCollision:
@@ -108,45 +124,56 @@ class MujocoCollision:
             g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]
         ]
         self.links = [model.body(int(model.geom_bodyid[g])).name for g in self.geoms]
-        excluded = set(int(s) for s in model.exclude_signature)
         bodies: dict[str, int] = {}
         for g, link in zip(self.geoms, self.links, strict=True):
             bodies.setdefault(link, int(model.geom_bodyid[g]))
+        # a body's weld plays the part of the joint that moves a link (collision_pairs)
+        welds = {link: int(model.body_weldid[body]) for link, body in bodies.items()}
+        weld_parents = [int(model.body_weldid[p]) for p in model.body_parentid]
         self.pairs: list[tuple[str, str, list[tuple[int, int]]]] = []
-        names = list(bodies)
-        for i, a in enumerate(names):
-            for b in names[i + 1 :]:
-                body_a, body_b = bodies[a], bodies[b]
-                low, high = sorted((body_a, body_b))
-                if _adjacent(model, body_a, body_b) or (low << 16) + high in excluded:
-                    continue
-                geom_pairs = [
-                    (g1, g2)
-                    for g1, l1 in zip(self.geoms, self.links, strict=True)
-                    if l1 == a
-                    for g2, l2 in zip(self.geoms, self.links, strict=True)
-                    if l2 == b and _collides(model, g1, g2)
-                ]
-                if geom_pairs:
-                    self.pairs.append((a, b, geom_pairs))
-        self._scenes: dict[tuple[Shape, ...], tuple[mujoco.MjModel, mujoco.MjData]] = {}
+        for a, b in self_collision_pairs(welds, weld_parents, _excluded_pairs(model)):
+            geom_pairs = [
+                (g1, g2)
+                for g1, l1 in zip(self.geoms, self.links, strict=True)
+                if l1 == a
+                for g2, l2 in zip(self.geoms, self.links, strict=True)
+                if l2 == b and _collides(model, g1, g2)
+            ]
+            if geom_pairs:
+                self.pairs.append((a, b, geom_pairs))
+        self._scenes: dict[tuple[Shape, ...], _Scene] = {}
         self._fromto = np.zeros(6)
 
-    def _scene(self, shapes: tuple[Shape, ...]) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    def _scene(self, shapes: tuple[Shape, ...]) -> _Scene:
         """Return the model with one mocap geom per obstacle shape, compiled once per shapes."""
         if shapes not in self._scenes:
             if self._read_spec is None:
                 raise ModelError(
                     f"robot {self.robot!r}: obstacles on the MuJoCo backend need the robot "
-                    "loaded from MJCF (load_mjcf), whose model can be extended",
+                    "loaded from MJCF (load_mjcf) or bundled, whose model can be extended",
                     field="obstacles",
                 )
             spec = self._read_spec()
             for index, (kind, size) in enumerate(shapes):
-                body = spec.worldbody.add_body(name=f"qpik_obstacle_{index}", mocap=True)
-                body.add_geom(type=mujoco.mjtGeom(kind), size=list(size), contype=0, conaffinity=0)
-            scene = spec.compile()
-            self._scenes = {shapes: (scene, mujoco.MjData(scene))}  # only the last set
+                body = spec.worldbody.add_body(name=f"{OBSTACLE_PREFIX}{index}", mocap=True)
+                # conaffinity so that a compiler's discardvisual keeps it; the scene
+                # only measures distances, it is never stepped, so it makes no contact
+                body.add_geom(
+                    name=f"{OBSTACLE_PREFIX}{index}",
+                    type=mujoco.mjtGeom(kind),
+                    size=list(size),
+                    contype=0,
+                    conaffinity=1,
+                )
+            model = spec.compile()
+            names = [f"{OBSTACLE_PREFIX}{index}" for index in range(len(shapes))]
+            scene = _Scene(
+                model,
+                mujoco.MjData(model),
+                [int(model.geom(name).id) for name in names],
+                [int(model.body_mocapid[model.body(name).id]) for name in names],
+            )
+            self._scenes = {shapes: scene}  # only the last set
         return self._scenes[shapes]
 
     def distances(
@@ -159,28 +186,31 @@ class MujocoCollision:
     ) -> list[PairDistance]:
         """Return the pair distances for the full ``qpos`` [rad or m], ``data`` at it."""
         model = self.model
+        obstacle_geoms: list[int] = []
         if obstacles:
-            model, data = self._scene(tuple(mujoco_shape(o) for o in obstacles))
+            scene = self._scene(tuple(mujoco_shape(o) for o in obstacles))
+            model, data, obstacle_geoms = scene.model, scene.data, scene.geoms
             data.qpos[:] = qpos
-            first = model.nmocap - len(obstacles)
-            for k, obstacle in enumerate(obstacles):
+            for mocap, obstacle in zip(scene.mocaps, obstacles, strict=True):
                 pose = self._transform_world_base @ geom_pose_base(obstacle)
-                data.mocap_pos[first + k] = pose[:3, 3]
-                mujoco.mju_mat2Quat(data.mocap_quat[first + k], pose[:3, :3].flatten())
+                data.mocap_pos[mocap] = pose[:3, 3]
+                mujoco.mju_mat2Quat(data.mocap_quat[mocap], pose[:3, :3].flatten())
             mujoco.mj_kinematics(model, data)
         cutoff = max_distance if np.isfinite(max_distance) else FAR
         found: list[PairDistance] = []
         if self_collision:
             for a, b, geom_pairs in self.pairs:
-                best = min((self._distance(model, data, g1, g2, cutoff) for g1, g2 in geom_pairs))
+                best = min(
+                    (self._distance(model, data, g1, g2, cutoff) for g1, g2 in geom_pairs),
+                    key=lambda result: result[0],
+                )
                 if best[0] <= max_distance:
                     found.append(self._pair(a, b, best))
-        first_geom = model.ngeom - len(obstacles)
-        for k, obstacle in enumerate(obstacles):
+        for k, (obstacle, obstacle_geom) in enumerate(zip(obstacles, obstacle_geoms, strict=True)):
             label = obstacle_label(obstacle, k)
             best_by_link: dict[str, tuple[float, np.ndarray]] = {}
             for g, link in zip(self.geoms, self.links, strict=True):
-                result = self._distance(model, data, g, first_geom + k, cutoff)
+                result = self._distance(model, data, g, obstacle_geom, cutoff)
                 held = best_by_link.get(link)
                 if result[0] <= max_distance and (held is None or result[0] < held[0]):
                     best_by_link[link] = result

@@ -61,6 +61,10 @@ class MujocoRobot(Robot):
         locked_joints: Values [rad or m] of the joints locked off the chain.
         mjcf: The MJCF path or text the model was compiled from, or None;
             :meth:`distances` re-reads it to add obstacles to the model.
+        spec: The spec the model was compiled from, or None; :meth:`distances`
+            copies it to add obstacles when there is no ``mjcf``.
+        geom_frames: Whether named geoms are frames too (False for a model
+            compiled from a URDF, whose geoms are its collision geometry).
     """
 
     backend = "mujoco"
@@ -75,9 +79,13 @@ class MujocoRobot(Robot):
         velocity_limits: Mapping[str, float] | None = None,
         locked_joints: Mapping[str, float] | None = None,
         mjcf: str | None = None,
+        spec: mujoco.MjSpec | None = None,
+        geom_frames: bool = True,
     ) -> None:
         self.mj_model = mj_model
         self.mjcf = mjcf
+        self.spec = spec
+        self.geom_frames = geom_frames
         self._collision: MujocoCollision | None = None
         self.configuration = mink.Configuration(mj_model)
         model_joints, prismatic, lower, upper = _joints(mj_model)
@@ -86,7 +94,7 @@ class MujocoRobot(Robot):
         if unknown:
             raise InvalidInput("velocity_limits", f"joint names of the model, got {unknown}")
         self._velocity_limits = velocity
-        self._frames, frame_ids = _index_frames(mj_model)
+        self._frames, frame_ids = _index_frames(mj_model, geom_frames)
         base = base_frame if base_frame is not None else mj_model.body(0).name or "world"
         if base_frame is None and base not in frame_ids:  # the world body may be nameless
             frame_ids[base] = len(self._frames)
@@ -142,6 +150,8 @@ class MujocoRobot(Robot):
             velocity_limits=self._velocity_limits,
             locked_joints=self.locked_joints,
             mjcf=self.mjcf,
+            spec=self.spec,
+            geom_frames=self.geom_frames,
         )
 
     # -- MuJoCo primitives -------------------------------------------------------------------
@@ -230,8 +240,7 @@ class MujocoRobot(Robot):
         if not self._collision.geoms:
             raise ModelError(
                 f"robot {self.name!r} has no colliding geoms on the MuJoCo backend "
-                "(contype or conaffinity non-zero); bundled robots are compiled without "
-                "their collision geometry: use the pinocchio backend",
+                "(contype or conaffinity non-zero)",
                 field="robot",
             )
         self._update(q)
@@ -245,9 +254,9 @@ class MujocoRobot(Robot):
 
     def _spec_reader(self) -> Callable[[], mujoco.MjSpec] | None:
         """Return how to re-read the model as a spec, or None when it came compiled."""
-        source = self.mjcf
+        source, spec = self.mjcf, self.spec
         if source is None:
-            return None
+            return None if spec is None else spec.copy
         return lambda: _read_mjcf(
             source, mujoco.MjSpec.from_string, mujoco.MjSpec.from_file, "parse"
         )
@@ -348,13 +357,15 @@ def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
     return indices
 
 
-def _index_frames(model: mujoco.MjModel) -> tuple[list[tuple[int, int]], dict[str, int]]:
+def _index_frames(
+    model: mujoco.MjModel, geom_frames: bool
+) -> tuple[list[tuple[int, int]], dict[str, int]]:
     frames: list[tuple[int, int]] = []
     ids: dict[str, int] = {}
     for kind, count, accessor in (
         (_SITE, model.nsite, model.site),
         (_BODY, model.nbody, model.body),
-        (_GEOM, model.ngeom, model.geom),
+        (_GEOM, model.ngeom if geom_frames else 0, model.geom),
     ):
         for index in range(count):
             name = accessor(index).name

@@ -14,6 +14,7 @@ copies); each robot owns its :class:`PinocchioCollision` workspace.
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -46,6 +47,39 @@ class CollisionSource:
     urdf: str
     package_dirs: tuple[str, ...] = ()
     srdf: str | None = None
+
+
+def mesh_folders(source: CollisionSource) -> list[str]:
+    """Return the folders that mesh paths resolve in: the source's, then example-robot-data's."""
+    installed = package_folder()
+    return [*source.package_dirs, *([str(installed)] if installed is not None else [])]
+
+
+def resolve_mesh(filename: str, folders: list[str], robot: str) -> str:
+    """Return the absolute path of a URDF mesh ``filename``, as Pinocchio resolves it.
+
+    ``package://NAME/PATH`` and relative paths are searched in ``folders`` in
+    order; ``file://`` and absolute paths are taken as they are.
+
+    Raises:
+        ModelError: No folder holds the file (field ``package_dirs``).
+    """
+    path = filename.removeprefix("file://")
+    if path.startswith("package://"):
+        path = path.removeprefix("package://")
+    elif os.path.isabs(path):
+        if os.path.isfile(path):
+            return path
+        folders = []
+    for folder in folders:
+        candidate = os.path.join(folder, path)
+        if os.path.isfile(candidate):
+            return os.path.abspath(candidate)
+    raise ModelError(
+        f"collision geometry of robot {robot!r}: mesh {filename!r} not found "
+        f"(package_dirs searched: {folders})",
+        field="package_dirs",
+    )
 
 
 class LazyCollisionModel:
@@ -85,7 +119,8 @@ class UrdfCollisionModel:
     Attributes:
         geometry_model: Pinocchio's geometry model on the robot's joints, its
             collision pairs the geometry pairs of ``link_pairs``.
-        geometry_links: The link of each geometry, in geometry order.
+        geometry_links: The link of each geometry, in geometry order: links in
+            :func:`tree_order`, each link's geometries in the URDF's order.
         link_pairs: The link pairs checked for self-collision.
         pair_groups: For each link pair, the indices of its geometry pairs.
     """
@@ -97,15 +132,23 @@ class UrdfCollisionModel:
         locked_joints: Mapping[str, float],
         robot: str,
     ) -> None:
-        self.geometry_model = _reduced_geometry(source, model, locked_joints, robot)
-        for geometry in self.geometry_model.geometryObjects:
+        reduced = _reduced_geometry(source, model, locked_joints, robot)
+        # geometries in the order MuJoCo gives a URDF's bodies, so both backends list alike
+        rank = tree_order(source.urdf)
+        self.geometry_model = pin.GeometryModel()
+        for geometry in sorted(
+            reduced.geometryObjects,
+            key=lambda g: rank.get(model.frames[g.parentFrame].name, len(rank)),
+        ):
             _to_convex(geometry)
+            self.geometry_model.addGeometryObject(geometry)
         self.geometry_links = tuple(
             model.frames[g.parentFrame].name for g in self.geometry_model.geometryObjects
         )
-        # links in the model's order (its tree, depth first), as MuJoCo orders bodies
-        in_model_order = sorted(self.geometry_model.geometryObjects, key=lambda g: g.parentFrame)
-        link_joints = {model.frames[g.parentFrame].name: int(g.parentJoint) for g in in_model_order}
+        link_joints = {
+            model.frames[g.parentFrame].name: int(g.parentJoint)
+            for g in self.geometry_model.geometryObjects
+        }
         disabled = srdf_disabled_pairs(source.srdf) if source.srdf is not None else frozenset()
         self.link_pairs: list[LinkPair] = self_collision_pairs(
             link_joints, list(model.parents), disabled
@@ -121,6 +164,31 @@ class UrdfCollisionModel:
             self.pair_groups.append(group)
 
 
+def tree_order(urdf: str) -> dict[str, int]:
+    """Return each link's rank in the URDF's tree, depth first, children in joint order.
+
+    The order in which MuJoCo's URDF compiler creates a URDF's bodies (Pinocchio
+    visits children by joint name instead).
+    """
+    root = ET.fromstring(urdf)
+    children: dict[str, list[str]] = {}
+    has_parent: set[str] = set()
+    for joint in root.iter("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is not None and child is not None:
+            children.setdefault(parent.get("link", ""), []).append(child.get("link", ""))
+            has_parent.add(child.get("link", ""))
+    roots = [link.get("name", "") for link in root.iter("link")]
+    pending = [link for link in roots if link not in has_parent]
+    rank: dict[str, int] = {}
+    while pending:
+        link = pending.pop(0)
+        if link not in rank:  # a malformed URDF may loop
+            rank[link] = len(rank)
+            pending[:0] = children.get(link, [])
+    return rank
+
+
 def _reduced_geometry(
     source: CollisionSource, model: pin.Model, locked_joints: Mapping[str, float], robot: str
 ) -> pin.GeometryModel:
@@ -131,8 +199,7 @@ def _reduced_geometry(
             source's joints are not the robot's.
     """
     urdf, capsules = split_capsules(source.urdf)
-    installed = package_folder()
-    folders = [*source.package_dirs, *([str(installed)] if installed is not None else [])]
+    folders = mesh_folders(source)
     try:
         full = pin.buildModelFromXML(urdf)
         geometry = pin.buildGeomFromUrdfString(full, urdf, pin.COLLISION, package_dirs=folders)

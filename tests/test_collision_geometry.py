@@ -21,9 +21,11 @@ from qpik.robots import (
     InvalidInput,
     ModelError,
     Sphere,
+    available,
     load,
     load_mjcf,
     load_urdf,
+    mujoco_model,
 )
 from qpik.robots.catalog import CATALOG, robots_folder
 
@@ -587,8 +589,98 @@ def test_mujoco_sphere_overlap_is_negative_with_the_separating_normal(primitives
     np.testing.assert_allclose(pair.normal, [1.0, 0.0, 0.0], atol=1e-9)
 
 
-def test_bundled_robots_on_mujoco_say_they_have_no_collision_geometry():
-    robot = load("panda", backend="mujoco")
-    with pytest.raises(ModelError) as caught:
-        robot.distances(robot.middle())
-    assert "use the pinocchio backend" in str(caught.value)
+def test_mujoco_obstacles_survive_a_compiler_that_discards_visual_geoms(primitives):
+    pinocchio_robot, _ = primitives
+    discarding = load_mjcf(
+        PRIMITIVES_MJCF.replace('angle="radian"', 'angle="radian" discardvisual="true"'), "hand"
+    )
+    q, ball = [0.4, 0.3, 0.1], Sphere([0.3, 0.2, 0.6], 0.1, name="ball")
+    found = by_pair(discarding.distances(q, [ball], self_collision=False))
+    expected = by_pair(pinocchio_robot.distances(q, [ball], self_collision=False))
+    assert set(found) == set(expected)
+    for key, pair in found.items():
+        np.testing.assert_allclose(pair.distance, expected[key].distance, atol=2e-6)
+
+
+# -- bundled robots on MuJoCo: the URDF's collision geometry as geoms --------------------------
+
+#: Agreement of the two backends on bundled robots [m]. Both collide the same
+#: primitives and the same convex hulls of the meshes' vertices (qhull on both
+#: sides), so apart they differ by their solvers' tolerances only (GJK in coal,
+#: MuJoCo's ccd; measured up to 2e-6 over the nine robots).
+BUNDLED_AGREEMENT = 5e-6
+
+#: Relative agreement on penetration depths: MuJoCo's depth of two overlapping
+#: cylinders differs from coal's EPA by up to 7 % (measured on the panda's
+#: cylinders; 3e-7 m on every other robot).
+PENETRATION_AGREEMENT = 0.1
+
+
+@pytest.fixture(scope="module", params=available())
+def both_backends(request):
+    return load(request.param), load(request.param, backend="mujoco")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_mujoco_and_pinocchio_agree_on_every_bundled_robot(both_backends, seed):
+    pinocchio_robot, mujoco_robot = both_backends
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        q = pinocchio_robot.random(rng)
+        obstacles = scene(rng)
+        expected = pinocchio_robot.distances(q, obstacles)
+        found = mujoco_robot.distances(q, obstacles)
+        # the same pairs, in the same order
+        assert [(d.a, d.b) for d in found] == [(d.a, d.b) for d in expected]
+        for pair, reference in zip(found, expected, strict=True):
+            if reference.distance > -BUNDLED_AGREEMENT:
+                np.testing.assert_allclose(
+                    pair.distance, reference.distance, atol=BUNDLED_AGREEMENT, err_msg=pair.b
+                )
+            else:
+                assert pair.distance < 0, (pair.a, pair.b)
+                np.testing.assert_allclose(
+                    pair.distance, reference.distance, rtol=PENETRATION_AGREEMENT, err_msg=pair.b
+                )
+            if reference.distance > 1e-2:
+                # the witness points of two faces are not unique, their gap vector is;
+                # near parallel faces a distance converged to 1e-6 fixes it to ~1e-3
+                gap = pair.point_b - pair.point_a
+                np.testing.assert_allclose(
+                    gap, reference.point_b - reference.point_a, atol=2e-3
+                )
+                np.testing.assert_allclose(pair.normal, reference.normal, atol=1e-2)
+
+
+def test_mujoco_self_collision_pairs_are_the_pinocchio_ones(both_backends):
+    """Every non-adjacent link pair less the SRDF's, whatever MuJoCo's own filter would drop."""
+    pinocchio_robot, mujoco_robot = both_backends
+    q = pinocchio_robot.middle()
+    expected = [(d.a, d.b) for d in pinocchio_robot.distances(q)]
+    assert [(d.a, d.b) for d in mujoco_robot.distances(q)] == expected
+    spec = CATALOG[pinocchio_robot.name]
+    if spec.srdf is not None:
+        disabled = {
+            frozenset((e.get("link1"), e.get("link2")))
+            for e in ET.parse(robots_folder() / spec.srdf).getroot().iter("disable_collisions")
+        }
+        assert not {frozenset(pair) for pair in expected} & disabled
+
+
+def test_mujoco_collision_geoms_are_named_after_their_links_and_are_no_frames(both_backends):
+    pinocchio_robot, mujoco_robot = both_backends
+    model = mujoco_model(pinocchio_robot)
+    spec = CATALOG[pinocchio_robot.name]
+    urdf = ET.parse(robots_folder() / (spec.collision_urdf or spec.urdf)).getroot()
+    expected = [
+        f"{link.get('name')}/collision_{index}"
+        for link in urdf.iter("link")
+        for index, _ in enumerate(link.findall("collision"))
+    ]
+    names = [model.geom(g).name for g in range(model.ngeom)]
+    assert sorted(names) == sorted(expected)
+    for g, name in enumerate(names):
+        assert model.body(int(model.geom_bodyid[g])).name == name.rpartition("/collision_")[0]
+        assert model.geom_contype[g] == 1 and model.geom_conaffinity[g] == 1
+    assert not set(names) & set(mujoco_robot.frames)
+    assert mujoco_robot.copy().frames == mujoco_robot.frames
