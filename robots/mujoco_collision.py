@@ -35,6 +35,9 @@ from .pair_distance import PairDistance
 #: ``mj_geomDistance``'s cut-off when the caller gives none [m]: farther than any robot.
 FAR = 1e6
 
+#: How far past ``max_distance`` the cut-off lies [m] (any positive value would do).
+CUTOFF_MARGIN = 1e-6
+
 #: The part of an obstacle that fixes its compiled geom: type and size.
 Shape = tuple[int, tuple[float, ...]]
 
@@ -183,8 +186,13 @@ class MujocoCollision:
         obstacles: tuple[Obstacle, ...],
         self_collision: bool,
         max_distance: float,
+        per_geometry: bool = False,
     ) -> list[PairDistance]:
-        """Return the pair distances for the full ``qpos`` [rad or m], ``data`` at it."""
+        """Return the pair distances for the full ``qpos`` [rad or m], ``data`` at it.
+
+        Each pair of a link and a link or an obstacle at its closest geoms, or
+        with ``per_geometry`` each of its geom pairs within ``max_distance`` [m].
+        """
         model = self.model
         obstacle_geoms: list[int] = []
         if obstacles:
@@ -196,10 +204,18 @@ class MujocoCollision:
                 data.mocap_pos[mocap] = pose[:3, 3]
                 mujoco.mju_mat2Quat(data.mocap_quat[mocap], pose[:3, :3].flatten())
             mujoco.mj_kinematics(model, data)
-        cutoff = max_distance if np.isfinite(max_distance) else FAR
+        # mj_geomDistance returns the cut-off itself for a pair beyond it: a cut-off
+        # past max_distance keeps such pairs out of the "<= max_distance" test
+        cutoff = max_distance + CUTOFF_MARGIN if np.isfinite(max_distance) else FAR
         found: list[PairDistance] = []
         if self_collision:
             for a, b, geom_pairs in self.pairs:
+                if per_geometry:
+                    for g1, g2 in geom_pairs:
+                        result = self._distance(model, data, g1, g2, cutoff)
+                        if result[0] <= max_distance:
+                            found.append(self._pair(a, b, result))
+                    continue
                 best = min(
                     (self._distance(model, data, g1, g2, cutoff) for g1, g2 in geom_pairs),
                     key=lambda result: result[0],
@@ -211,8 +227,13 @@ class MujocoCollision:
             best_by_link: dict[str, tuple[float, np.ndarray]] = {}
             for g, link in zip(self.geoms, self.links, strict=True):
                 result = self._distance(model, data, g, obstacle_geom, cutoff)
+                if result[0] > max_distance:
+                    continue
+                if per_geometry:
+                    found.append(self._pair(link, label, result))
+                    continue
                 held = best_by_link.get(link)
-                if result[0] <= max_distance and (held is None or result[0] < held[0]):
+                if held is None or result[0] < held[0]:
                     best_by_link[link] = result
             found.extend(self._pair(link, label, r) for link, r in best_by_link.items())
         return found

@@ -231,6 +231,8 @@ class MujocoRobot(Robot):
         obstacles: tuple[Obstacle, ...],
         self_collision: bool,
         max_distance: float,
+        *,
+        per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the pair distances from ``mj_geomDistance`` on the colliding geoms."""
         if self._collision is None:
@@ -250,6 +252,7 @@ class MujocoRobot(Robot):
             obstacles,
             self_collision,
             max_distance,
+            per_geometry,
         )
 
     def _spec_reader(self) -> Callable[[], mujoco.MjSpec] | None:

@@ -116,6 +116,8 @@ class PinocchioRobot(Robot):
         obstacles: tuple[Obstacle, ...],
         self_collision: bool,
         max_distance: float,
+        *,
+        per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the pair distances from coal on the URDF's collision geometry."""
         if self._collision_workspace is None:
@@ -127,7 +129,7 @@ class PinocchioRobot(Robot):
             shared = self.collision.get(self.model, self.locked_joints, self.name)
             self._collision_workspace = PinocchioCollision(shared, self.transform_world_base)
         return self._collision_workspace.distances(
-            self.model, self.data, q, obstacles, self_collision, max_distance
+            self.model, self.data, q, obstacles, self_collision, max_distance, per_geometry
         )
 
     def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:

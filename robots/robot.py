@@ -123,8 +123,19 @@ class Robot(abc.ABC):
         obstacles: tuple[Obstacle, ...],
         self_collision: bool,
         max_distance: float,
+        *,
+        per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the pair distances for validated input (see :meth:`distances`).
+
+        For callers that checked their input once (the solvers' collision
+        limit, each step). With ``per_geometry``, one :class:`PairDistance`
+        per *geometry* pair within ``max_distance`` [m] instead of one per
+        link pair at its closest geometries: a link made of several spheres
+        gets one entry per sphere near an obstacle, each naming the link
+        (``a``) and the other link or obstacle (``b``), so several entries
+        may share ``(a, b)``. The minimum over a link pair's entries is the
+        link pair's own entry.
 
         Raises:
             ModelError: The backend or the model has no collision geometry.

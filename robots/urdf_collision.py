@@ -342,11 +342,13 @@ class PinocchioCollision:
         obstacles: tuple[Obstacle, ...],
         self_collision: bool,
         max_distance: float,
+        per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the link-link and link-obstacle distances within ``max_distance`` [m].
 
-        Each link pair reports its closest geometry pair. Links first, in
-        geometry order; then each link against each obstacle.
+        Each link pair reports its closest geometry pair, or with
+        ``per_geometry`` each of its geometry pairs within ``max_distance``.
+        Links first, in geometry order; then each link against each obstacle.
         """
         geometry_model = self.model.geometry_model
         pin.updateGeometryPlacements(robot_model, robot_data, geometry_model, self.data, q)
@@ -355,6 +357,13 @@ class PinocchioCollision:
             pin.computeDistances(geometry_model, self.data)
             results = self.data.distanceResults
             for (a, b), group in zip(self.model.link_pairs, self.model.pair_groups, strict=True):
+                if per_geometry:
+                    found.extend(
+                        self._pair(a, b, results[k])
+                        for k in group
+                        if results[k].min_distance <= max_distance
+                    )
+                    continue
                 best = min((results[k] for k in group), key=lambda r: r.min_distance)
                 if best.min_distance <= max_distance:
                     found.append(self._pair(a, b, best))
@@ -362,18 +371,21 @@ class PinocchioCollision:
         oMg = self.data.oMg
         links, shapes, results = self.model.geometry_links, self._shapes, self._results
         for index, (obstacle, (shape, pose)) in enumerate(zip(obstacles, placed, strict=True)):
+            label = obstacle_label(obstacle, index)
             # one result per geometry, so each link's pair is built once, from its best
             closest: dict[str, int] = {}
             for g, link in enumerate(links):
                 result = results[g]
                 result.clear()
                 distance = coal.distance(shapes[g], oMg[g], shape, pose, self._request, result)
+                if distance > max_distance:
+                    continue
+                if per_geometry:
+                    found.append(self._pair(link, label, result))
+                    continue
                 held = closest.get(link)
-                if distance <= max_distance and (
-                    held is None or distance < results[held].min_distance
-                ):
+                if held is None or distance < results[held].min_distance:
                     closest[link] = g
-            label = obstacle_label(obstacle, index)
             found.extend(self._pair(link, label, results[g]) for link, g in closest.items())
         return found
 

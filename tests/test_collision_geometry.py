@@ -646,9 +646,7 @@ def test_mujoco_and_pinocchio_agree_on_every_bundled_robot(both_backends, seed):
                 # the witness points of two faces are not unique, their gap vector is;
                 # near parallel faces a distance converged to 1e-6 fixes it to ~1e-3
                 gap = pair.point_b - pair.point_a
-                np.testing.assert_allclose(
-                    gap, reference.point_b - reference.point_a, atol=2e-3
-                )
+                np.testing.assert_allclose(gap, reference.point_b - reference.point_a, atol=2e-3)
                 np.testing.assert_allclose(pair.normal, reference.normal, atol=1e-2)
 
 
@@ -684,3 +682,60 @@ def test_mujoco_collision_geoms_are_named_after_their_links_and_are_no_frames(bo
         assert model.geom_contype[g] == 1 and model.geom_conaffinity[g] == 1
     assert not set(names) & set(mujoco_robot.frames)
     assert mujoco_robot.copy().frames == mujoco_robot.frames
+
+
+# -- per-geometry pairs, for the QP's collision rows --------------------------------------------
+
+
+def test_per_geometry_gives_one_row_per_sphere_near_an_obstacle():
+    sphere = '<geometry><sphere radius="0.05"/></geometry>'
+    two_spheres = (
+        '<robot name="dumbbell">'
+        + link("base")
+        + '<link name="bar">'
+        + f'<collision><origin xyz="0 0.2 0"/>{sphere}</collision>'
+        + f'<collision><origin xyz="0 -0.2 0"/>{sphere}</collision>'
+        + "</link>"
+        + joint("slide", "base", "bar", "prismatic", "1 0 0")
+        + "</robot>"
+    )
+    robot = load_urdf(two_spheres, "bar")
+    ball = Sphere([0.5, 0.0, 0.0], 0.1, name="ball")
+    q = np.array([0.1])
+    rows = robot.unchecked_distances(q, (ball,), False, np.inf, per_geometry=True)
+    gaps = [np.hypot(0.4, 0.2) - 0.15, np.hypot(0.4, 0.2) - 0.15]
+    assert [(d.a, d.b) for d in rows] == [("bar", "ball"), ("bar", "ball")]
+    np.testing.assert_allclose([d.distance for d in rows], gaps, atol=1e-9)
+    # each witness on its own sphere, a radius from the centre towards the ball
+    lean = 0.05 * 0.2 / np.hypot(0.4, 0.2)
+    np.testing.assert_allclose([d.point_a[1] for d in rows], [0.2 - lean, -0.2 + lean], atol=1e-9)
+    (closest,) = robot.distances(q, [ball])
+    assert closest.distance == min(d.distance for d in rows)
+    # only the sphere within max_distance is a row: move the ball towards y = 0.2
+    near_one = Sphere([0.3, 0.35, 0.0], 0.1, name="ball")
+    rows = robot.unchecked_distances(q, (near_one,), False, 0.2, per_geometry=True)
+    assert len(rows) == 1 and rows[0].point_a[1] > 0.0
+
+
+@pytest.mark.parametrize("backend", ["pinocchio", "mujoco"])
+@pytest.mark.parametrize("seed", range(3))
+def test_per_geometry_minimum_over_a_link_pair_is_the_link_pairs_answer(backend, seed):
+    robot = load("panda", backend=backend)
+    rng = np.random.default_rng(seed)
+    for max_distance in (np.inf, 0.1):
+        q, obstacles = robot.random(rng), tuple(scene(rng))
+        per_link = robot.unchecked_distances(q, obstacles, True, max_distance)
+        rows = robot.unchecked_distances(q, obstacles, True, max_distance, per_geometry=True)
+        assert all(d.distance <= max_distance for d in rows)
+        grouped: dict[tuple[str, str], list[float]] = {}
+        for row in rows:
+            grouped.setdefault((row.a, row.b), []).append(row.distance)
+            if row.distance > 1e-6:
+                assert_witnesses_consistent(row)
+        assert list(grouped) == [(d.a, d.b) for d in per_link]
+        for pair in per_link:
+            # the second call may start the solvers from the first's answers: equal to
+            # the solvers' tolerance (1e-6)
+            np.testing.assert_allclose(min(grouped[(pair.a, pair.b)]), pair.distance, atol=1e-6)
+        if max_distance == np.inf:  # every geometry pair: the panda's links are 3 to 6 spheres
+            assert len(rows) > 4 * len(per_link)
