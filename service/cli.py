@@ -12,6 +12,8 @@
     qpik fk ROBOT --q Q1 Q2 ... [--frame FRAME]...
     qpik jacobian ROBOT --q Q1 Q2 ... [--frame FRAME] [--reference world_aligned]
     qpik statics ROBOT --q Q1 ... --force FX FY FZ --torque NX NY NZ [--frame FRAME]
+    qpik distances ROBOT --q Q1 ... [--obstacles JSON|FILE|-] [--no-self-collision]
+                   [--max-distance M]
     qpik ik ROBOT --target X Y Z [W QX QY QZ] | --target JSON [--seed Q1 ...] [--method qp]
     qpik step ROBOT --request FILE|-
 
@@ -203,6 +205,22 @@ def _parser() -> argparse.ArgumentParser:
     statics.add_argument("--torque", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar="N")
     statics.add_argument("--frame")
     statics.add_argument("--reference", choices=("local", "world", "world_aligned"))
+    distances = query("distances", "signed distances between the links, and to obstacles, at q")
+    distances.add_argument("--q", type=float, nargs="+", required=True, metavar="Q")
+    distances.add_argument(
+        "--obstacles",
+        metavar="JSON|FILE|-",
+        help='the obstacles: a JSON list (\'[{"type": "sphere", ...}]\'), '
+        "a file holding one, or - for stdin (default: none)",
+    )
+    distances.add_argument(
+        "--no-self-collision",
+        dest="self_collision",
+        action="store_false",
+        default=None,
+        help="leave out the pairs of links",
+    )
+    distances.add_argument("--max-distance", type=float, metavar="M", help="[m] (default: none)")
     ik = query("ik", "a configuration that puts the frame at a target position or pose")
     ik.add_argument(
         "--target",
@@ -279,6 +297,16 @@ def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
         return path, _compact(
             {"q": args.q, "frame": args.frame, "wrench": wrench, "reference": args.reference}
         )
+    if command == "distances":
+        return path, _compact(
+            {
+                "q": args.q,
+                "obstacles": None if args.obstacles is None else _obstacles(args.obstacles),
+                "self_collision": args.self_collision,
+                # inf is "no limit", which JSON says by leaving the field out
+                "max_distance": None if args.max_distance == math.inf else args.max_distance,
+            }
+        )
     if command == "ik":
         return path, _compact(
             {
@@ -298,6 +326,18 @@ def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
     if not isinstance(body, dict):
         raise InvalidInput("request", "a JSON object (the step request body)", type(body).__name__)
     return path, body
+
+
+def _obstacles(value: str) -> Any:
+    """Return the list of ``--obstacles``: JSON text (``[...]``), a file holding it, or ``-``."""
+    if value.lstrip().startswith("["):
+        text = value
+    else:
+        text = sys.stdin.read() if value == "-" else Path(value).read_text()
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInput("obstacles", "a JSON list of obstacles", str(exc)) from exc
 
 
 def _compact(body: dict[str, Any]) -> dict[str, Any]:

@@ -44,6 +44,7 @@ from typing import Any, overload
 import numpy as np
 import zenoh
 from qpik.robots.errors import InvalidInput, QpikError
+from qpik.robots.obstacles import OBSTACLE_TYPES
 from qpik.robots.validation import as_vector
 from qpik.solvers.errors import DeadlineExceeded
 
@@ -52,11 +53,12 @@ from .batches import DEFAULT_IN_FLIGHT, MAX_IN_FLIGHT, ChunkResults, SpreadBatch
 from .codec import check_numbers, decode, encode, none_to_inf, pose_from_json
 from .config import DEFAULT_PREFIX, client_config, connect_endpoints
 from .discovery import MAX_RETRY_PAUSE, RETRY_PAUSE, WorkerDirectory
-from .replies import IkReply, JacobianReply, StepReply
+from .replies import DistancesReply, IkReply, JacobianReply, StepReply
 from .requests import default_deadline_ms
 from .requests.fields import MAX_TIMEOUT_MS, request_timeout_ms
 from .requests.ik import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .requests.ik import MAX_TARGETS
+from .requests.obstacles import obstacle_to_json
 from .session import close_at_exit, closed, open_session
 
 logger = logging.getLogger(__name__)
@@ -426,6 +428,40 @@ class Client:
         )
         return np.array(self.request(f"{robot}/statics", body)["tau"], dtype=float)
 
+    def distances(
+        self,
+        robot: str,
+        q: Any,
+        obstacles: Iterable[Any] = (),
+        *,
+        self_collision: bool | None = None,
+        max_distance: float | None = None,
+    ) -> DistancesReply:
+        """Return the signed distances [m] of :meth:`Robot.distances <qpik.robots.Robot.distances>`.
+
+        Args:
+            robot: The robot's name.
+            q: The configuration [rad or m].
+            obstacles: In the base frame: the library's obstacles (``Sphere``, ``Box``,
+                ``Capsule``, ``Cylinder``, ``HalfSpace``) or their wire objects.
+            self_collision: Whether to report link-link pairs (default: the worker's,
+                true).
+            max_distance: Leave out pairs farther apart [m] (default, or ``inf``: none).
+
+        Returns:
+            The pairs as the library's :class:`~qpik.robots.PairDistance`, in its
+            order, with the least distance and its pair.
+        """
+        body = _without_none(
+            {
+                "q": q,
+                "obstacles": _obstacles(obstacles),
+                "self_collision": self_collision,
+                "max_distance": None if max_distance == math.inf else max_distance,
+            }
+        )
+        return DistancesReply.from_json(self.request(f"{robot}/distances", body))
+
     def step(
         self,
         robot: str,
@@ -734,6 +770,20 @@ def _ik_target(value: Any, field: str) -> Any:
     ):
         return {"position": as_vector(check_numbers(list(value), field), 3, field).tolist()}
     return value
+
+
+def _obstacles(obstacles: Iterable[Any]) -> list[Any] | None:
+    """The wire list of ``obstacles`` (None for none): the library's obstacles as wire objects.
+
+    Raises:
+        InvalidInput: ``obstacles`` is a single obstacle or not a sequence.
+    """
+    if isinstance(obstacles, (*OBSTACLE_TYPES, str, bytes, dict)) or not isinstance(
+        obstacles, Iterable
+    ):
+        raise InvalidInput("obstacles", "a sequence of obstacles", type(obstacles).__name__)
+    wire = [obstacle_to_json(o) if isinstance(o, OBSTACLE_TYPES) else o for o in obstacles]
+    return wire or None
 
 
 def _task(task: Any, index: int) -> dict[str, Any]:

@@ -53,6 +53,7 @@ HANDLERS: dict[str, Handler] = {
     "fk": handlers.fk,
     "jacobian": handlers.jacobian,
     "statics": handlers.statics,
+    "distances": handlers.distances,
     "step": handlers.step,
     "ik": handlers.ik,
 }
@@ -132,8 +133,11 @@ class Dispatcher:
 
         The first step or IK of a process pays for lazy imports and the QP
         workspaces' set-up (milliseconds: the first 5 ms IK of a cold worker
-        ran out of budget after two iterations). A worker calls this before it
-        declares anything, so its first client gets warm answers.
+        ran out of budget after two iterations), the first ``distances`` for
+        building the collision geometry (tens of milliseconds). A worker calls
+        this before it declares anything, so its first client gets warm answers.
+        A robot without collision geometry is served all the same; its
+        ``distances`` requests get the reason, which is logged here once.
         """
         for name in self.robot_names:
             robot = self._served[name].robot
@@ -143,11 +147,21 @@ class Dispatcher:
             requests = {
                 "fk": {"q": q.tolist()},
                 "jacobian": {"q": q.tolist()},
+                "distances": {"q": q.tolist()},
                 "step": {"q": q.tolist(), "dt": 0.01, "tasks": [frame]},
                 "ik": {"target": pose, "timeout_ms": 100.0},
             }
             for endpoint, body in requests.items():
-                reply = self._route(name, endpoint, body, time.perf_counter() + 1.0)
+                try:
+                    reply = self._route(name, endpoint, body, time.perf_counter() + 1.0)
+                except Exception as exc:
+                    if endpoint != "distances":
+                        raise
+                    # Collision geometry is optional: without it (or with a broken one) the
+                    # robot is served all the same, and its distances requests get the error.
+                    level = logging.INFO if isinstance(exc, QpikError) else logging.WARNING
+                    logger.log(level, "%s: no distances: %s: %s", name, type(exc).__name__, exc)
+                    continue
                 logger.debug("warm-up %s/%s: %d fields", name, endpoint, len(reply))
 
     def handle(

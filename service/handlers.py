@@ -28,8 +28,9 @@ from qpik.solvers import (
 from qpik.solvers.backends import DEFAULT_SOLVER
 
 from .codec import finite_or_none, pose_to_json
-from .replies import ik_to_json, step_to_json
+from .replies import distances_to_json, ik_to_json, step_to_json
 from .requests import parse_empty, parse_fk, parse_jacobian, parse_statics
+from .requests.distances import parse_distances
 from .requests.ik import IkRequest, parse_ik
 from .requests.step import StepRequest, parse_step
 from .served_robot import ServedRobot
@@ -122,6 +123,21 @@ def _jacobian(robot: Robot, q: np.ndarray, frame: str, reference: Reference) -> 
         q, robot.frame_id(frame), robot.check_reference(reference)
     )
     return J
+
+
+def distances(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
+    """``distances``: :meth:`Robot.distances <qpik.robots.Robot.distances>`, least first at the top.
+
+    The obstacle set is read through the robot's cache, and the collision backend
+    keeps its objects per set of shapes, so a scene sent again costs neither again.
+    """
+    robot = served.robot
+    request = parse_distances(robot, body, served.obstacles)
+    # Every argument is checked: the robot's unchecked entry, no second check.
+    pairs = robot.unchecked_distances(
+        request.q, request.obstacles, request.self_collision, request.max_distance
+    )
+    return distances_to_json(pairs)
 
 
 def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:

@@ -9,10 +9,12 @@ fields of ``docs/protocol.md``; the client side (:class:`StepReply`,
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
+from qpik.robots import PairDistance
 from qpik.solvers import IKSolution, StepResult
 
 from .codec import finite_or_none
@@ -99,6 +101,38 @@ def ik_to_json(solution: IKSolution) -> dict[str, Any]:
         "time_ms": solution.time_ms,
         "restarts": solution.restarts,
         "status": solution.status,
+        "min_distance": solution.min_distance,
+    }
+
+
+def pair_to_json(pair: PairDistance) -> dict[str, Any]:
+    """Return one pair of a ``distances`` reply: the :class:`~qpik.robots.PairDistance` fields."""
+    return {
+        "a": pair.a,
+        "b": pair.b,
+        "distance": pair.distance,
+        "point_a": pair.point_a.tolist(),
+        "point_b": pair.point_b.tolist(),
+        "normal": pair.normal.tolist(),
+    }
+
+
+def closest(pairs: Sequence[PairDistance]) -> PairDistance | None:
+    """The pair of least signed distance (the first of equals), or None when there is none."""
+    return min(pairs, key=lambda pair: pair.distance, default=None)
+
+
+def distances_to_json(pairs: Sequence[PairDistance]) -> dict[str, Any]:
+    """Return the ``distances`` reply: the least distance, its pair, and every pair in order.
+
+    ``min_distance`` is ``null`` (infinite) and ``closest_pair`` ``null`` when no pair
+    is reported (no obstacle, no self-collision pair, or all beyond ``max_distance``).
+    """
+    nearest = closest(pairs)
+    return {
+        "min_distance": None if nearest is None else nearest.distance,
+        "closest_pair": None if nearest is None else pair_to_json(nearest),
+        "pairs": [pair_to_json(pair) for pair in pairs],
     }
 
 
@@ -262,7 +296,9 @@ class IkReply:
             axes, for information only.
         time_ms: Worker time spent on this target [ms].
         restarts: Random restarts used.
-        status: Why the solver stopped (``"converged"``, ``"timeout"``, ...).
+        status: Why the solver stopped (``"converged"``, ``"timeout"``, ``"collision"``, ...).
+        min_distance: The smallest distance between the bodies at ``q`` [m] when
+            collisions were asked about; None otherwise.
     """
 
     success: bool
@@ -273,6 +309,7 @@ class IkReply:
     time_ms: float
     restarts: int
     status: str
+    min_distance: float | None = None
 
     @classmethod
     def from_json(cls, body: dict[str, Any]) -> IkReply:
@@ -288,5 +325,45 @@ class IkReply:
                 time_ms=float(body["time_ms"]),
                 restarts=int(body["restarts"]),
                 status=body["status"],
+                min_distance=None if body["min_distance"] is None else float(body["min_distance"]),
             ),
+        )
+
+
+def pair_from_json(body: dict[str, Any]) -> PairDistance:
+    """Read one pair of a ``distances`` reply into a :class:`~qpik.robots.PairDistance`."""
+    return PairDistance(
+        a=body["a"],
+        b=body["b"],
+        distance=float(body["distance"]),
+        point_a=np.array(body["point_a"], dtype=float),
+        point_b=np.array(body["point_b"], dtype=float),
+        normal=np.array(body["normal"], dtype=float),
+    )
+
+
+@dataclass(frozen=True)
+class DistancesReply:
+    """A ``distances`` reply.
+
+    Attributes:
+        min_distance: The least signed distance [m] (``inf`` when no pair is reported).
+        closest_pair: The pair at ``min_distance``, or None.
+        pairs: Every pair reported, in the library's order (self-collision pairs,
+            then each link against each obstacle), as :meth:`Robot.distances
+            <qpik.robots.Robot.distances>` returns them.
+    """
+
+    min_distance: float
+    closest_pair: PairDistance | None
+    pairs: tuple[PairDistance, ...]
+
+    @classmethod
+    def from_json(cls, body: dict[str, Any]) -> DistancesReply:
+        """Read a ``distances`` reply body."""
+        nearest = body["closest_pair"]
+        return cls(
+            min_distance=_inf(body["min_distance"]),
+            closest_pair=None if nearest is None else pair_from_json(nearest),
+            pairs=tuple(pair_from_json(pair) for pair in body["pairs"]),
         )

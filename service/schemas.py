@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import get_args
 
+from qpik.robots import PairDistance
 from qpik.solvers import IKSolution
 from qpik.solvers.ik_solution import Status
 
@@ -72,6 +73,10 @@ _IK_FIELD_TYPES: dict[str, Schema] = {
     "np.ndarray": _ref("vector"),
     "int": _INTEGER,
     "float": _NUMBER,
+    "float | None": {
+        "description": "Null when not asked for.",
+        "type": ["number", "null"],
+    },
     "Status": {"description": f"One of {list(get_args(Status))}.", **_STRING},
 }
 
@@ -80,6 +85,16 @@ _IK_RESULT_PROPERTIES: dict[str, Schema] = {
     f.name: _IK_FIELD_TYPES[str(f.type)] for f in dataclasses.fields(IKSolution)
 }
 _IK_RESULT_REQUIRED = tuple(_IK_RESULT_PROPERTIES)
+
+#: One pair of a ``distances`` reply: the fields of :class:`~qpik.robots.PairDistance`.
+_PAIR_FIELD_TYPES: dict[str, Schema] = {
+    "str": _STRING,
+    "float": _NUMBER,
+    "np.ndarray": _ref("vector3"),
+}
+_PAIR_PROPERTIES: dict[str, Schema] = {
+    f.name: _PAIR_FIELD_TYPES[str(f.type)] for f in dataclasses.fields(PairDistance)
+}
 
 #: Definitions shared by the message schemas.
 COMMON: Schema = {
@@ -166,6 +181,12 @@ COMMON: Schema = {
             ("joint", "limit", "side", "value", "bound", "amount"),
         ),
         "ik_result": _plain_object(_IK_RESULT_PROPERTIES, _IK_RESULT_REQUIRED),
+        "pair_distance": {
+            "description": "Signed distance [m] between link a and a link or obstacle b, "
+            "negative when they overlap; witness points [m] and the unit normal from a to b, "
+            "in the base frame.",
+            **_plain_object(_PAIR_PROPERTIES, tuple(_PAIR_PROPERTIES)),
+        },
         "joint": {
             "type": "object",
             "properties": {
@@ -204,6 +225,14 @@ SCHEMAS: dict[str, Schema] = {
         ("jacobian", "singular_values", "rank", "manipulability", "condition_number"),
     ),
     "statics.reply": _object({"tau": _ref("vector")}, ("tau",)),
+    "distances.reply": _object(
+        {
+            "min_distance": _ref("nullable_number"),
+            "closest_pair": {"oneOf": [{"type": "null"}, _ref("pair_distance")]},
+            "pairs": {"type": "array", "items": _ref("pair_distance")},
+        },
+        ("min_distance", "closest_pair", "pairs"),
+    ),
     "step.reply": _object(
         {
             "velocity": _ref("vector"),

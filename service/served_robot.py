@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from qpik.robots import Robot
 from qpik.solvers import DiffIK
 
+from .requests.obstacles import ObstacleCache
 from .requests.step import TaskCache
 
 
@@ -28,12 +29,15 @@ class ServedRobot:
         solvers: Differential-IK objects by QP solver name, made on first use.
         tasks: The tasks built for earlier ``step`` requests, reused when a request's
             match (see :class:`~qpik.service.requests.step.TaskCache`).
+        obstacles: The obstacle sets read for earlier requests, by their JSON text
+            (see :class:`~qpik.service.requests.obstacles.ObstacleCache`).
     """
 
     robot: Robot
     lock: threading.RLock = field(default_factory=threading.RLock)
     solvers: dict[str, DiffIK] = field(default_factory=dict)
     tasks: TaskCache = field(default_factory=TaskCache)
+    obstacles: ObstacleCache = field(default_factory=ObstacleCache)
 
     def diff_ik(self, solver: str) -> DiffIK:
         """Return this robot's :class:`~qpik.solvers.DiffIK` for ``solver`` (made once).

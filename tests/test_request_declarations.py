@@ -41,6 +41,7 @@ VALID: dict[str, dict[str, Any]] = {
     "fk": {"q": Q},
     "jacobian": {"q": Q},
     "statics": {"q": Q, "wrench": {"force": [0.0, 0.0, 1.0], "torque": [0.0, 0.0, 0.0]}},
+    "distances": {"q": Q, "obstacles": [{"type": "sphere", "center": [0.5, 0, 0.5], "radius": 1}]},
     "step": {"q": Q, "dt": 0.01, "tasks": [{"type": "posture", "target": Q}], "compare": False},
     "ik": {"target": POSE, "timeout_ms": 50.0},
 }
@@ -276,6 +277,6 @@ def test_an_absent_field_reads_as_its_default_checked_now():
             assert repr(now) == repr(field.absent), field.name
             checked += 1
     assert checked > 10
-    values = REQUEST_FIELDS["step"].read(PANDA, {"q": Q, "dt": 0.01, "tasks": []}, skip="tasks")
+    values = REQUEST_FIELDS["step"].read(PANDA, {"q": Q, "dt": 0.01, "tasks": []}, skip=("tasks",))
     assert values["priorities"] == "weighted" and values["compare"] is True
     assert values["damping"].value == DEFAULT_DAMPING and values["limits"] is None

@@ -377,7 +377,8 @@ def test_ik_equals_the_library(client, session, name, rng):
             {},
             "invalid_request",
             "key",
-            "key: expected an endpoint in ['info', 'fk', 'jacobian', 'statics', 'step', 'ik'",
+            "key: expected an endpoint in ['info', 'fk', 'jacobian', 'statics', 'distances', "
+            "'step', 'ik'",
         ),
         (
             "qpik/panda/step",

@@ -353,6 +353,7 @@ def test_warm_up_answers_every_endpoint_in_process(caplog):
     assert [line.split(":")[0] for line in lines] == [
         "warm-up ur5/fk",
         "warm-up ur5/jacobian",
+        "warm-up ur5/distances",
         "warm-up ur5/step",
         "warm-up ur5/ik",
     ]

@@ -7,6 +7,7 @@ its parser reads the declaration to check a request, and
 
 from typing import Any
 
+from .distances import DISTANCES_FIELDS, DistancesRequest, parse_distances
 from .fields import DEFAULT_TIMEOUT_MS, Field, Fields, Kind, request_timeout_ms
 from .fk import FK_FIELDS, FkRequest, parse_fk
 from .ik import IK_FIELDS, IkRequest, default_timeout_ms, parse_ik
@@ -22,6 +23,7 @@ REQUEST_FIELDS: dict[str, Fields] = {
     "fk": FK_FIELDS,
     "jacobian": JACOBIAN_FIELDS,
     "statics": STATICS_FIELDS,
+    "distances": DISTANCES_FIELDS,
     "step": STEP_FIELDS,
     "ik": IK_FIELDS,
 }
@@ -42,6 +44,7 @@ def deadline_ms(endpoint: str, body: dict[str, Any]) -> float:
 
 
 __all__ = [
+    "DistancesRequest",
     "Field",
     "Fields",
     "FkRequest",
@@ -53,6 +56,7 @@ __all__ = [
     "StepRequest",
     "deadline_ms",
     "default_deadline_ms",
+    "parse_distances",
     "parse_empty",
     "parse_fk",
     "parse_ik",

@@ -152,7 +152,7 @@ class Fields:
         object.__setattr__(self, "_at_read", at_read)
 
     def read(
-        self, robot: Robot, body: dict[str, Any], at: str = "", skip: str = ""
+        self, robot: Robot, body: dict[str, Any], at: str = "", skip: tuple[str, ...] = ()
     ) -> dict[str, Any]:
         """Check ``body`` field by field, in its own order; return each field's typed value.
 
@@ -160,8 +160,9 @@ class Fields:
             robot: The robot the request is for.
             body: The request (``at`` empty) or an object inside one.
             at: Where ``body`` is in the request (``"wrench"``); empty for the request.
-            skip: A field the caller reads itself, with what the kind's check cannot
-                take (``step``'s tasks, with the robot's task cache); not in the result.
+            skip: Fields the caller reads itself, with what the kind's check cannot
+                take (``step``'s tasks and obstacles, with the robot's caches); not in
+                the result.
 
         Raises:
             InvalidInput: A missing required field, an unknown one, or a bad value,
@@ -172,7 +173,7 @@ class Fields:
         checks = self._checks
         for name, value in body.items():  # in the request's order
             check = checks.get(name)
-            if check is not None and name != skip:  # None: a common field, the dispatcher's
+            if check is not None and name not in skip:  # None: a common field, the dispatcher's
                 values[name] = check(robot, value, f"{at}.{name}" if at else name)
         for name, check, default in self._at_read:
             if name not in body:

@@ -656,7 +656,7 @@ def parse_step(robot: Robot, body: dict[str, Any], cache: TaskCache | None = Non
 
     ``cache`` holds tasks built for earlier requests of ``robot`` (see :class:`TaskCache`).
     """
-    values = STEP_FIELDS.read(robot, body, skip="tasks")
+    values = STEP_FIELDS.read(robot, body, skip=("tasks",))
     return StepRequest(
         q=values["q"],
         dt=values["dt"],
