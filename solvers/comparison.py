@@ -22,6 +22,7 @@ from qpik.robots import Robot
 from . import closed_form
 from .lazy_property import lazy_property
 from .levels import EvaluatedTask, residual_norm
+from .limits.collision_limit import CollisionCheck, CollisionLimit
 from .problem import ActiveLimit
 
 #: Violations smaller than this are not reported [rad, rad/s].
@@ -89,6 +90,9 @@ class PseudoInverseAnswer:
         task_errors: Per task (order given), ``||e - J dq||`` predicted after the step.
         limit_violations: Where it breaks the robot's position or velocity limits.
         residuals: Per priority level, ``||A_p dq - b_p||`` [cost].
+        collision: The distances at ``q_next`` within the step's collision limit's
+            detection distance, and the pairs it would make overlap (None
+            when the step has no :class:`~qpik.solvers.CollisionLimit`).
         top_singular_values: The singular values of the priority-0 level's stacked
             weighted Jacobian ``A_0`` (descending), from the SVD the closed form
             computed for its null space; None when it needed none (one level only).
@@ -103,8 +107,10 @@ class PseudoInverseAnswer:
         q_next: np.ndarray,
         members: Sequence[Sequence[int]] | None = None,
         top_singular_values: np.ndarray | None = None,
+        collision_limit: CollisionLimit | None = None,
     ) -> None:
         self._robot = robot
+        self._collision_limit = collision_limit
         self._evaluated = evaluated
         self._members = members  # per level, its tasks' indices in ``evaluated``; None: one
         self.dq = dq
@@ -125,6 +131,12 @@ class PseudoInverseAnswer:
     def limit_violations(self) -> tuple[LimitViolation, ...]:
         """Where ``q_next`` leaves the position range or ``velocity`` the velocity limit."""
         return limit_violations(self._robot, self.q_next, self.velocity)
+
+    @lazy_property
+    def collision(self) -> CollisionCheck | None:
+        """Where the pseudo-inverse step would take the bodies (one distance query)."""
+        limit = self._collision_limit
+        return None if limit is None else limit.check(self.q_next)
 
     @lazy_property
     def residuals(self) -> tuple[float, ...]:
@@ -227,6 +239,7 @@ def compare_with_pseudo_inverse(
     targets: Sequence[np.ndarray],
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
+    collision_limit: CollisionLimit | None = None,
 ) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
@@ -243,12 +256,14 @@ def compare_with_pseudo_inverse(
         robot: The robot (joint names, limits).
         members: Per level, the indices (in ``result.evaluated``) of its tasks;
             None: every task is in the one level.
+        collision_limit: The step's collision limit, whose distances the
+            answer's ``collision`` reports (None: the step has none).
     """
     dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
     spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
-        robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum
+        robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum, collision_limit
     )
     difference = result.velocity - velocity
     return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)

@@ -32,17 +32,20 @@ from .checks import as_dt, as_float_vector
 from .closed_form import NullSpaceChain
 from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
+from .errors import NoSolution
 from .kinematics import Kinematics
-from .levels import EvaluatedTask
+from .levels import EvaluatedTask, Level
 from .limits import (
     Bounds,
     BoxLimit,
+    CollisionLimit,
     ConfigurationLimit,
     Limit,
     RowLimit,
     VelocityLimit,
 )
-from .priorities import solve_strict, solve_weighted
+from .limits.collision_limit import CollisionRows
+from .priorities import Outcome, solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import InequalityRows, Mode, StepResult
 from .step_workspace import Layout, StepWorkspace
@@ -191,7 +194,7 @@ class DiffIK:
                 the bounds; a copy of the problem and its status are attached.
         """
         start = time.perf_counter_ns()
-        q, dt, evaluated, layout, damping, outside, inequalities = self._prepare(
+        q, dt, evaluated, layout, damping, outside, inequalities, collision = self._prepare(
             q, tasks, dt, limits, velocity_previous
         )
         chosen_mode = self.mode if mode is None else _check_mode(mode)
@@ -202,21 +205,39 @@ class DiffIK:
         # The levels' SVDs, made when first needed and shared by the cascade and the
         # comparison (none when neither runs: the plain weighted step needs no SVD).
         chain = NullSpaceChain(layout.matrices) if strict or comparing else None
-        if chain is not None and strict:
-            outcome = solve_strict(levels, damping, workspace, self.backend, chain)
-        else:
-            outcome = solve_weighted(workspace, layout.weighted, damping, self.backend)
+        try:
+            outcome = self._solve(strict, levels, layout, damping, chain)
+        except NoSolution:
+            held = None if collision is None else CollisionLimit.held(collision)
+            if held is None or held.constraint.h is None or inequalities is None:
+                raise
+            # The pairs below the minimum distance cannot all separate within the
+            # other limits: hold them instead, which dq = 0 satisfies.
+            logger.info("step: collision recovery infeasible, pairs held")
+            collision = held
+            inequalities = inequalities.with_block(held.limit.name, held.constraint.h)
+            workspace.problem.h = inequalities.h
+            outcome = self._solve(strict, levels, layout, damping, chain)
         box = workspace.problem.box
         assert box is not None  # set by _bounds
         relaxed = box.relaxed
         dq = outcome.dq
+        scale = 1.0
+        if collision is not None and collision.pairs:
+            scale = collision.limit.verify(collision, q, dq)
+            if scale != 1.0:
+                logger.info("step shortened to %g of the QP's answer by the true distances", scale)
+                dq = dq * scale
+        # A start in collision is reported like one outside the position limits:
+        # its rows let the overlapping pairs separate, never close further.
+        colliding = collision is not None and any([pair.distance < 0.0 for pair in collision.pairs])
         result = StepResult(
             velocity=dq / dt,
             dq=dq,
             q=q,
             q_next=q + dq,
             dt=dt,
-            status="recovered" if relaxed or outside else "ok",
+            status="recovered" if relaxed or outside or colliding else "ok",
             mode=chosen_mode,
             solver=self.solver,
             solver_status=outcome.status,
@@ -231,6 +252,8 @@ class DiffIK:
             evaluated=evaluated,
             level_solves=outcome.levels,
             inequalities=inequalities,
+            collision_rows=collision,
+            collision_scale=scale,
         )
         if relaxed or outside:
             logger.info(
@@ -245,11 +268,25 @@ class DiffIK:
                 [level.b for level in levels],
                 self.robot,
                 [level.members for level in levels],
+                None if collision is None else collision.limit,
             )
         if chain is not None and chain.has_svd(0):
             result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result
+
+    def _solve(
+        self,
+        strict: bool,
+        levels: tuple[Level, ...],
+        layout: Layout,
+        damping: float,
+        chain: NullSpaceChain | None,
+    ) -> Outcome:
+        """Solve the step's problem (in the workspace): the cascade, or one weighted QP."""
+        if chain is not None and strict:
+            return solve_strict(levels, damping, self._workspace, self.backend, chain)
+        return solve_weighted(self._workspace, layout.weighted, damping, self.backend)
 
     def build(
         self,
@@ -266,7 +303,7 @@ class DiffIK:
         solves this problem with only the priority-0 tasks first); the row
         limits' rows are ``G, h`` (None when none gave rows).
         """
-        _, _, _, layout, damping, _, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
+        _, _, _, layout, damping, _, _, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
         return self._workspace.fill(layout.A, layout.b, damping).copy()
 
     def reset(self) -> None:
@@ -290,13 +327,15 @@ class DiffIK:
         float,
         tuple[str, ...],
         InequalityRows | None,
+        CollisionRows | None,
     ]:
         """Check the input, evaluate and stack every task, merge the limits, choose the damping.
 
-        Returns ``(q, dt, evaluated, layout, damping, outside, inequalities)``:
-        the stacked residual is in ``layout`` (the workspace's buffers), the
-        bounds and rows in the workspace problem, and ``inequalities`` names
-        the rows (None when there are none).
+        Returns ``(q, dt, evaluated, layout, damping, outside, inequalities,
+        collision)``: the stacked residual is in ``layout`` (the workspace's
+        buffers), the bounds and rows in the workspace problem, ``inequalities``
+        names the rows (None when there are none) and ``collision`` holds the
+        collision limit's pairs (None without a :class:`CollisionLimit`).
         """
         robot = self.robot
         q, outside = self._check_configuration(q)
@@ -315,7 +354,9 @@ class DiffIK:
         layout = self._workspace.stack(evaluated, rows, tuple([task.priority for task in tasks]))
         problem = self._workspace.problem
         self._bounds(problem, q, dt, v_prev, box_limits)
-        inequalities = self._rows(kinematics, dt, v_prev, row_limits) if row_limits else None
+        inequalities, collision = (
+            self._rows(kinematics, dt, v_prev, row_limits) if row_limits else (None, None)
+        )
         if inequalities is not None:
             problem.G, problem.h = inequalities.G, inequalities.h
         elif problem.G is not None:  # the reused problem must not keep an earlier step's rows
@@ -332,6 +373,7 @@ class DiffIK:
             damping if damping > MIN_DAMPING else MIN_DAMPING,
             outside,
             inequalities,
+            collision,
         )
 
     def _check_tasks(self, tasks: Any) -> Sequence[Task]:
@@ -356,7 +398,16 @@ class DiffIK:
             raise InvalidInput("limits", "a list of Limit objects", type(limits).__name__)
         boxes: list[BoxLimit] = []
         rows: list[tuple[int, RowLimit]] = []
+        collision: int | None = None
         for index, limit in enumerate(limits):
+            if isinstance(limit, CollisionLimit):
+                if collision is not None:
+                    raise InvalidInput(
+                        f"limits[{index}]",
+                        f"one CollisionLimit (limits[{collision}] is one; give it every obstacle)",
+                        "a second",
+                    )
+                collision = index
             if isinstance(limit, BoxLimit):
                 boxes.append(limit)
             elif isinstance(limit, RowLimit):
@@ -377,10 +428,11 @@ class DiffIK:
         dt: float,
         velocity_previous: np.ndarray | None,
         limits: tuple[tuple[int, RowLimit], ...],
-    ) -> InequalityRows | None:
+    ) -> tuple[InequalityRows | None, CollisionRows | None]:
         """Return the row limits' rows stacked, each block named after its limit.
 
-        None when every row limit is inactive this step.
+        The rows are None when every row limit is inactive this step; the
+        collision limit's rows come with their pairs (None without one).
 
         Raises:
             InvalidInput: A limit's rows are malformed (named ``limits[i]``).
@@ -391,9 +443,14 @@ class DiffIK:
         hs: list[np.ndarray] = []
         names: list[str] = []
         stops: list[int] = []
+        collision: CollisionRows | None = None
         for index, limit in limits:
             try:
-                G, h = limit.compute_constraint(kinematics, dt, velocity_previous)
+                if isinstance(limit, CollisionLimit):  # its pairs name its rows in the report
+                    collision = limit.compute_rows(kinematics, dt)
+                    G, h = collision.constraint
+                else:
+                    G, h = limit.compute_constraint(kinematics, dt, velocity_previous)
             except UnknownFrame as exc:
                 raise UnknownFrame(
                     exc.name, exc.robot, field=f"limits[{index}].{exc.field}"
@@ -408,10 +465,11 @@ class DiffIK:
             names.append(limit.name)
             stops.append(G.shape[0] + (stops[-1] if stops else 0))
         if not Gs:
-            return None
+            return None, collision
         if len(Gs) == 1:
-            return InequalityRows(Gs[0], hs[0], tuple(names), tuple(stops))
-        return InequalityRows(np.vstack(Gs), np.concatenate(hs), tuple(names), tuple(stops))
+            return InequalityRows(Gs[0], hs[0], tuple(names), tuple(stops)), collision
+        rows = InequalityRows(np.vstack(Gs), np.concatenate(hs), tuple(names), tuple(stops))
+        return rows, collision
 
     def _bounds(
         self,

@@ -8,9 +8,11 @@ from typing import Literal
 import numpy as np
 
 #: Why a solve stopped: ``"converged"``, ``"timeout"`` (the budget spent without
-#: converging), or, for :func:`~qpik.solvers.iterative_ik`, why its last attempt
-#: ended: ``"max_iterations"`` or ``"stalled"``.
-Status = Literal["converged", "max_iterations", "stalled", "timeout"]
+#: converging), ``"collision"`` (for :func:`~qpik.solvers.solve_ik` with obstacles
+#: or self-collision: the budget spent with only solutions that collide), or, for
+#: :func:`~qpik.solvers.iterative_ik`, why its last attempt ended:
+#: ``"max_iterations"`` or ``"stalled"``.
+Status = Literal["converged", "collision", "max_iterations", "stalled", "timeout"]
 
 
 @dataclass(frozen=True)
@@ -20,7 +22,8 @@ class IKSolution:
     Attributes:
         success: Whether the position error, and for a pose target the orientation
             error, are within their tolerances (the position's alone for a
-            position target or a zero orientation weight).
+            position target or a zero orientation weight), and, when collisions
+            were asked about, every pair is at least the minimum distance apart.
         q: The configuration found, or the best iterate when unsuccessful (within
             the position limits) [rad or m].
         iterations: Iterations over all attempts (for ``solve_ik``, kinematics
@@ -31,6 +34,8 @@ class IKSolution:
             ``R_t = I``, reported for information only.
         time_ms: Wall time [ms].
         status: Why it stopped (:data:`Status`).
+        min_distance: When collisions were asked about, the smallest signed
+            distance between the bodies at ``q`` [m], over every pair; None otherwise.
     """
 
     success: bool
@@ -41,3 +46,4 @@ class IKSolution:
     orientation_error: float
     time_ms: float
     status: Status
+    min_distance: float | None = None

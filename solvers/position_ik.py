@@ -39,6 +39,13 @@ followed by one that starts from the same configuration with that joint at
 the other end of its range, the angle the QP was pushing it toward across the
 gap the limits leave out. See ``docs/formulation.md`` for the measurements behind
 the rule.
+
+With obstacles or self-collision asked for, the iterates may pass through
+collision; a configuration on target counts only if every pair of
+:meth:`Robot.distances <qpik.robots.Robot.distances>` is at least
+``minimum_distance`` apart. One that is not is kept (the best such is returned,
+status ``"collision"``, if the budget ends with nothing better) and the search
+goes on from a random configuration.
 """
 
 from __future__ import annotations
@@ -46,18 +53,21 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from qpik.robots import Robot
+from qpik.robots import Obstacle, Robot
 from qpik.robots.errors import InvalidInput
+from qpik.robots.robot import check_obstacles
 
 from .backends import DEFAULT_SOLVER, Backend, make_backend
 from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
 from .ik_solution import IKSolution, Status
 from .ik_target import as_ik_target, as_tolerance
+from .limits.collision_limit import MINIMUM_DISTANCE
 from .tasks.frame_task import rotation_error_and_jacobian
 
 logger = logging.getLogger(__name__)
@@ -119,6 +129,9 @@ def solve_ik(
     rng: np.random.Generator | int | None = 0,
     solver: str = DEFAULT_SOLVER,
     max_step: float = MAX_STEP,
+    obstacles: Sequence[Obstacle] = (),
+    self_collision: bool = False,
+    minimum_distance: float = MINIMUM_DISTANCE,
 ) -> IKSolution:
     """Find ``q`` within the position limits that puts ``frame`` at ``target``.
 
@@ -136,15 +149,23 @@ def solve_ik(
         rng: Generator or seed of the random restarts.
         solver: QP backend name.
         max_step: Trust region: largest joint change per iteration [rad or m].
+        obstacles: Obstacles in the base frame (:mod:`qpik.robots.obstacles`): a
+            solution must keep every link ``minimum_distance`` from each.
+        self_collision: Whether a solution must keep the links apart too
+            (the pairs of :meth:`Robot.distances <qpik.robots.Robot.distances>`).
+        minimum_distance: The gap a solution keeps [m], when obstacles are given
+            or ``self_collision`` is set.
 
     Returns:
         The :class:`IKSolution` (``success`` False with the best iterate when the
-        budget runs out).
+        budget runs out; status ``"collision"`` when every solution found collides,
+        the best of them returned).
 
     Raises:
         InvalidInput: A malformed argument.
         UnknownFrame: No such frame.
         UnknownSolver: No such solver.
+        ModelError: Collisions are asked about and the robot has no collision geometry.
     """
     start = time.perf_counter()
     frame_id = robot.frame_id(robot.tip_frame if frame is None else frame, field="frame")
@@ -156,7 +177,10 @@ def solve_ik(
     q = np.clip(q, robot.lower, robot.upper)
     _check_rng(rng)
     backend = make_backend(solver)
-    search = _Search(robot, frame_id, transform_base_target, position_only, step, backend, rng)
+    clearance = _clearance(robot, obstacles, self_collision, minimum_distance)
+    search = _Search(
+        robot, frame_id, transform_base_target, position_only, step, backend, rng, clearance
+    )
     status, best_q, position, orientation = search.run(
         q,
         position_tolerance * position_tolerance,
@@ -172,6 +196,7 @@ def solve_ik(
         orientation_error=orientation,
         time_ms=(time.perf_counter() - start) * 1e3,
         status=status,
+        min_distance=None if clearance is None else clearance.min_distance(best_q),
     )
 
 
@@ -192,8 +217,10 @@ class _Search:
         max_step: float,
         backend: Backend,
         rng: np.random.Generator | int | None,
+        clearance: _Clearance | None = None,
     ) -> None:
         n = robot.dof
+        self.clearance = clearance
         self.robot = robot
         self.frame_id = frame_id
         self.position_target = transform_base_target[:3, 3]  # the checked copy's own views
@@ -313,6 +340,8 @@ class _Search:
         history: list[float] = []  # this attempt's squared errors
         turned = False  # whether this attempt started from a turn-over (TURN_GAP)
         status: Status = "timeout"
+        clearance = self.clearance
+        colliding = None  # the best solution that collides, as ``best``
         while True:
             pose, J = robot.unchecked_jacobian_and_pose(q, frame_id, _WORLD_ALIGNED)
             iterations += 1
@@ -337,8 +366,19 @@ class _Search:
                 squared_position <= squared_position_tolerance
                 and squared_orientation <= squared_orientation_tolerance
             ):
-                status = "converged"
-                break
+                if clearance is None or clearance.is_clear(q):
+                    status = "converged"
+                    break
+                # On target, but in collision: keep it, and look elsewhere.
+                if colliding is None or squared < colliding[0]:
+                    colliding = (squared, q, squared_position, squared_orientation)
+                if clock() >= deadline:
+                    break
+                q, turned = self.restart(), False
+                attempt = stalled = 0
+                previous = math.inf
+                history = []
+                continue
             if clock() >= deadline:
                 break
             # Stalled: the error fell by less than 1 - STALL_RATIO (compared squared).
@@ -389,7 +429,10 @@ class _Search:
             if wrapped is not None and _any(q != q_next):
                 q = _wrap(q_next, q, lower, upper, wrapped)
         self.iterations = iterations
-        if status != "converged":
+        if status != "converged" and colliding is not None:
+            status = "collision"
+            _, q, squared_position, squared_orientation = colliding
+        elif status != "converged":
             _, q, squared_position, squared_orientation = best
         if position_only:
             squared_orientation = self.squared_orientation_error(q)
@@ -425,6 +468,53 @@ def _wrap(
     )
     q = np.where(wrapped, q_next - FULL_TURN * turns, clipped)
     return np.minimum(np.maximum(q, lower), upper)
+
+
+class _Clearance:
+    """Whether a configuration keeps the bodies ``minimum_distance`` apart."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: tuple[Obstacle, ...],
+        self_collision: bool,
+        minimum_distance: float,
+    ) -> None:
+        self.robot = robot
+        self.obstacles = obstacles
+        self.self_collision = self_collision
+        self.minimum_distance = minimum_distance
+
+    def is_clear(self, q: np.ndarray) -> bool:
+        """Whether every pair is at least ``minimum_distance`` apart at ``q``."""
+        d_min = self.minimum_distance
+        pairs = self.robot.unchecked_distances(q, self.obstacles, self.self_collision, d_min)
+        return all([pair.distance >= d_min for pair in pairs])
+
+    def min_distance(self, q: np.ndarray) -> float:
+        """The smallest signed distance at ``q`` over every pair [m] (``inf``: no pair)."""
+        pairs = self.robot.unchecked_distances(q, self.obstacles, self.self_collision, math.inf)
+        return min([pair.distance for pair in pairs], default=math.inf)
+
+
+def _clearance(
+    robot: Robot, obstacles: Any, self_collision: Any, minimum_distance: Any
+) -> _Clearance | None:
+    """Return the collision check of a solution, or None when none is asked for.
+
+    Raises:
+        InvalidInput: A malformed obstacle, flag or distance (the field is named).
+        ModelError: The robot has no collision geometry.
+    """
+    checked = check_obstacles(obstacles)
+    if not isinstance(self_collision, (bool, np.bool_)):
+        raise InvalidInput("self_collision", "a bool", type(self_collision).__name__)
+    d_min = as_scalar(minimum_distance, "minimum_distance")
+    if not checked and not self_collision:
+        return None
+    clearance = _Clearance(robot, checked, bool(self_collision), d_min)
+    robot.unchecked_distances(robot.middle(), checked, bool(self_collision), 0.0)  # builds it
+    return clearance
 
 
 def _check_rng(rng: Any) -> None:

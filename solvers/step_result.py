@@ -12,6 +12,7 @@ from . import linalg
 from .comparison import Comparison
 from .lazy_property import lazy_property
 from .levels import EvaluatedTask, LevelSolve, residual_norm
+from .limits.collision_limit import CollisionReport, CollisionRows
 from .problem import ActiveLimit, BoxBounds, RelaxedLimit
 
 Mode = Literal["weighted", "strict"]
@@ -102,6 +103,14 @@ class InequalityRows(NamedTuple):
     limit_names: tuple[str, ...]
     stops: tuple[int, ...]
 
+    def with_block(self, limit: str, h: np.ndarray) -> InequalityRows:
+        """Return the rows with the right-hand sides of ``limit``'s block replaced by ``h``."""
+        k = self.limit_names.index(limit)
+        start = self.stops[k - 1] if k else 0
+        sides = self.h.copy()
+        sides[start : self.stops[k]] = h
+        return self._replace(h=sides)
+
     def active(self, x: np.ndarray, tolerance: float) -> tuple[ActiveRows, ...]:
         """Return, per limit with any, the rows ``x`` (n,) touches to ``tolerance``.
 
@@ -131,7 +140,8 @@ class StepResult:
         q_next: ``q + dq`` (n,).
         dt: Step duration [s].
         status: ``"ok"``, or ``"recovered"`` when the start was outside the position
-            limits or a limit had to be relaxed (see ``outside_limits``, ``relaxed_limits``).
+            limits, a limit had to be relaxed (see ``outside_limits``,
+            ``relaxed_limits``) or two bodies overlapped at the start (see ``collision``).
         mode: ``"weighted"`` or ``"strict"``.
         solver: Backend name.
         solver_status: The backend's status of the last QP.
@@ -146,6 +156,12 @@ class StepResult:
         tolerance: Distance to a bound under which it counts as active [rad or m].
         inequalities: The step's general rows ``G dq <= h`` and their limits
             (None when no row limit gave rows).
+        collision_rows: The collision limit's rows and the pair of each (None
+            without a :class:`~qpik.solvers.CollisionLimit`).
+        collision_scale: The fraction of the QP's answer taken: 1, unless the true
+            distances at ``q + dq`` broke what the first-order rows promised
+            (:meth:`CollisionLimit.verify <qpik.solvers.CollisionLimit.verify>`).
+
         evaluated: Each task's error and Jacobian at ``q`` (order given).
         level_solves: Each QP solved, with the indices of its level's tasks.
         primary_singular_values: The singular values of the priority-0 level's
@@ -154,7 +170,7 @@ class StepResult:
 
     The diagnostics below are computed on first access, so a control loop that
     reads only ``velocity`` does not pay for them: ``active_limits``,
-    ``active_rows``, ``tasks``, ``singularity``, ``levels``.
+    ``active_rows``, ``tasks``, ``singularity``, ``levels``, ``collision``.
     """
 
     velocity: np.ndarray
@@ -177,6 +193,8 @@ class StepResult:
     evaluated: tuple[EvaluatedTask, ...] = field(default=(), repr=False)
     level_solves: tuple[LevelSolve, ...] = field(default=(), repr=False)
     inequalities: InequalityRows | None = field(default=None, repr=False)
+    collision_rows: CollisionRows | None = field(default=None, repr=False)
+    collision_scale: float = field(default=1.0, repr=False)
     primary_singular_values: np.ndarray | None = field(default=None, repr=False)
     comparison: Comparison | None = None
 
@@ -190,6 +208,21 @@ class StepResult:
         """Per row limit, the rows ``G dq <= h`` the answer touches (see ``InequalityRows``)."""
         rows = self.inequalities
         return () if rows is None else rows.active(self.dq, self.tolerance)
+
+    @lazy_property
+    def collision(self) -> CollisionReport | None:
+        """The distances at ``q_next`` and the pairs the collision limit held (None without one).
+
+        One distance query at ``q_next``, on first access.
+        """
+        rows = self.collision_rows
+        if rows is None:
+            return None
+        limit = rows.limit
+        binding = next(
+            (active.rows for active in self.active_rows if active.limit == limit.name), ()
+        )
+        return limit.report(rows, limit.check(self.q_next), binding, self.collision_scale)
 
     @lazy_property
     def tasks(self) -> tuple[TaskReport, ...]:
@@ -272,9 +305,7 @@ class StepResult:
         )
 
 
-def _unweighted(
-    spectrum: np.ndarray | None, primary: list[EvaluatedTask]
-) -> np.ndarray | None:
+def _unweighted(spectrum: np.ndarray | None, primary: list[EvaluatedTask]) -> np.ndarray | None:
     """The primary Jacobian's singular values from ``A_0``'s, when one cost weighs every row."""
     if spectrum is None or not primary:
         return None

@@ -191,10 +191,10 @@ def test_iteration_cap_and_time_budget(ur5: Robot, rng) -> None:
     assert not capped.success and capped.status == "max_iterations" and capped.iterations == 3
     far = np.eye(4)
     far[:3, 3] = [5.0, 0.0, 0.0]
-    budget = iterative_ik(ur5, far, timeout_ms=2.0, restarts=None)
+    budget = iterative_ik(ur5, far, timeout_ms=20.0, restarts=None)  # a restart fits when loaded
     assert not budget.success and budget.status == "timeout"
     assert budget.restarts >= 1 and budget.iterations > 0
-    assert isinstance(budget, IKSolution) and budget.time_ms >= 2.0
+    assert isinstance(budget, IKSolution) and budget.time_ms >= 20.0
 
 
 def test_adaptive_damping_is_accepted_and_converges(panda: Robot, rng) -> None:

@@ -1,6 +1,7 @@
 """Limits on the joint displacement of one step: box bounds and general rows."""
 
 from .acceleration_limit import AccelerationLimit
+from .collision_limit import CollisionCheck, CollisionLimit, CollisionReport, CollisionRows
 from .configuration_limit import ConfigurationLimit
 from .frame_velocity_limit import FrameVelocityLimit
 from .limit import Bounds, BoxLimit, Constraint, Limit, RowLimit
@@ -10,6 +11,10 @@ __all__ = [
     "AccelerationLimit",
     "Bounds",
     "BoxLimit",
+    "CollisionCheck",
+    "CollisionLimit",
+    "CollisionReport",
+    "CollisionRows",
     "ConfigurationLimit",
     "Constraint",
     "FrameVelocityLimit",
