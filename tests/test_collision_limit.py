@@ -184,6 +184,15 @@ def test_sweep_keeps_every_pair_apart(arm: Robot, solver: str) -> None:
     assert set(statuses) == {"ok"}
 
 
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_sweep_keeps_every_pair_apart_on_mujoco(name: str) -> None:
+    """The same sweep on the MuJoCo backend: MuJoCo's kinematics and its own distances."""
+    robot = load(name, backend="mujoco")
+    worst, penetrating, disagreeing, _ = run_sweep(robot, "daqp", "weighted")
+    assert worst >= CollisionLimit(robot).minimum_distance - TOLERANCE
+    assert penetrating > 50 and disagreeing == 0
+
+
 @pytest.mark.parametrize("solver", ["daqp", "proxqp"])
 def test_sweep_keeps_every_pair_apart_in_the_cascade(arm: Robot, solver: str) -> None:
     worst, penetrating, _, _ = run_sweep(arm, solver, "strict")
