@@ -8,6 +8,7 @@ SIGKILL; ``kill``: SIGKILL at once).
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -23,6 +24,18 @@ import zenoh
 
 QPIK = Path(sys.executable).with_name("qpik")
 START_TIMEOUT = 60.0
+
+
+def run_cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+    """Run ``qpik *args`` (a query command) to its end; its exit code, stdout and stderr."""
+    return subprocess.run(
+        [str(QPIK), *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
 
 
 def free_port() -> int:

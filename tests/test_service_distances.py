@@ -10,8 +10,6 @@ errors that reading the list anew gives.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 from typing import Any
 
 import numpy as np
@@ -32,7 +30,7 @@ from qpik.service.requests.obstacles import (
 )
 from qpik.service.schemas import COMMON, SCHEMAS
 from referencing import Registry, Resource
-from service_helpers import QPIK, client_fixture, only_reply, session_fixture, worker_fixture
+from service_helpers import client_fixture, only_reply, run_cli, session_fixture, worker_fixture
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 
@@ -451,17 +449,6 @@ def test_bad_inputs_get_one_typed_error_and_the_worker_goes_on(client, session, 
         client.distances("panda", q, SCENE[0])
     assert worker.process.poll() is None
     assert_same_pairs(client.distances("panda", q, SCENE).pairs, panda.distances(q, SCENE))
-
-
-def run_cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [str(QPIK), *args],
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "PYTHONWARNINGS": "ignore"},
-    )
 
 
 def test_cli_distances(worker, tmp_path, ur5):

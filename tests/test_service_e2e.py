@@ -9,7 +9,6 @@ subprocess in teardown.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import time
 from collections.abc import Iterator
@@ -58,6 +57,7 @@ from service_helpers import (
     free_port,
     only_reply,
     raw_get,
+    run_cli,
     session_config,
     session_fixture,
     start_worker,
@@ -583,17 +583,6 @@ def test_two_workers_answer_each_query_exactly_once(two_workers):
 
 
 # -- the command line ------------------------------------------------------------------------
-
-
-def run_cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [str(QPIK), *args],
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "PYTHONWARNINGS": "ignore"},
-    )
 
 
 def test_cli_queries_print_json_and_errors_exit_non_zero(worker):
