@@ -200,6 +200,35 @@ def test_sweep_keeps_every_pair_apart_in_the_cascade(arm: Robot, solver: str) ->
     assert penetrating > 50
 
 
+#: Where each arm's tool is driven to fold it onto itself: beside its own base.
+FOLD_GOALS = {"panda": [0.05, 0.0, 0.3], "ur5": [0.0, 0.0, 0.2]}
+
+
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_folding_onto_itself_keeps_the_links_apart(arm: Robot, mode: str) -> None:
+    """The tool driven to the arm's own base over 300 ticks, held there 200 more."""
+    limit = CollisionLimit(arm, self_collision=True)
+    ik = DiffIK(arm, limits=[ConfigurationLimit(arm), VelocityLimit(arm), limit])
+    q = np.array(STARTS[arm.name])
+    start = Kinematics(arm, q).frame(arm.tip_frame)[0].copy()
+    task = FrameTask(arm.tip_frame, start, orientation_cost=0.0)
+    posture = PostureTask(q.copy(), cost=1e-3, priority=1 if mode == "strict" else 0)
+    goal = np.array(FOLD_GOALS[arm.name])
+    worst, penetrating = math.inf, 0
+    for tick in range(500):
+        s = min(1.0, tick / 300)
+        target = start.copy()
+        target[:3, 3] = (1 - s) * start[:3, 3] + s * goal
+        task.set_target(target)
+        result = ik.step(q, [task, posture], DT, mode=mode)
+        q = result.q_next
+        worst = min(worst, min_distance(arm, q, ()))
+        assert result.comparison is not None and result.comparison.pinv.collision is not None
+        penetrating += bool(result.comparison.pinv.collision.penetrating)
+    assert worst >= limit.minimum_distance - TOLERANCE
+    assert penetrating > 50
+
+
 # -- a start in collision, and the reports ----------------------------------------------------
 
 
