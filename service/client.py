@@ -470,6 +470,9 @@ class Client:
         dt: float,
         *,
         limits: dict[str, Any] | None = None,
+        obstacles: Iterable[Any] = (),
+        self_collision: bool | None = None,
+        collision: dict[str, Any] | None = None,
         velocity_previous: Any = None,
         damping: float | dict[str, Any] | None = None,
         priorities: str | None = None,
@@ -479,7 +482,10 @@ class Client:
         """Solve one differential-IK step on the worker (fields as in ``docs/protocol.md``).
 
         ``tasks`` are the protocol's task objects; numpy arrays may stand for
-        vectors, and a 4x4 array for a ``target`` pose.
+        vectors, and a 4x4 array for a ``target`` pose. ``obstacles`` are the
+        library's obstacles or their wire objects; with any, or ``self_collision``,
+        the step adds a collision limit (``collision``: its options) and the reply's
+        ``collision`` is the library's :class:`~qpik.solvers.CollisionReport`.
         """
         body = _without_none(
             {
@@ -487,6 +493,9 @@ class Client:
                 "dt": dt,
                 "tasks": [_task(task, i) for i, task in enumerate(tasks)],
                 "limits": limits,
+                "obstacles": _obstacles(obstacles),
+                "self_collision": self_collision,
+                "collision": collision,
                 "velocity_previous": velocity_previous,
                 "damping": damping,
                 "priorities": priorities,
@@ -507,14 +516,20 @@ class Client:
         timeout_ms: float | None = None,
         method: str | None = None,
         solver: str | None = None,
+        obstacles: Iterable[Any] = (),
+        self_collision: bool | None = None,
+        minimum_distance: float | None = None,
     ) -> IkReply:
         """Find ``q`` putting ``frame`` at ``target`` on the worker.
 
         ``target``: a 4x4 pose, a 3-vector position (position-only IK: ``success`` on
         the position error alone), or a wire target, in the base frame [m].
         ``tolerance``: one number for both errors, or ``(position [m], orientation [rad])``.
+        ``obstacles`` (the library's or wire objects) and ``self_collision``: a solution
+        keeps every pair ``minimum_distance`` [m] apart (method ``"qp"``).
         """
         body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
+        body.update(_collision_body(obstacles, self_collision, minimum_distance))
         body["target"] = _ik_target(target, "target")
         return IkReply.from_json(self.request(f"{robot}/ik", body))
 
@@ -532,6 +547,9 @@ class Client:
         spread: bool | None = None,
         chunk_size: int | None = None,
         in_flight: int = DEFAULT_IN_FLIGHT,
+        obstacles: Iterable[Any] = (),
+        self_collision: bool | None = None,
+        minimum_distance: float | None = None,
     ) -> list[IkReply]:
         """Solve a batch of targets, over every worker serving the robot; one reply per target.
 
@@ -575,6 +593,10 @@ class Client:
                 ``N / (16 workers)``).
             in_flight: Chunks each worker has outstanding, 1 to 16 (default 2:
                 one computing while the next one waits on the worker).
+            obstacles: The library's obstacles or their wire objects, which every
+                solution keeps ``minimum_distance`` away from (method ``"qp"``).
+            self_collision: Whether every solution keeps its links that far apart too.
+            minimum_distance: The gap kept [m] (default: the worker's, 0.005).
 
         Raises:
             InvalidInput: A malformed argument, naming it (``targets[3]``,
@@ -584,6 +606,7 @@ class Client:
             QpikError: The subclass of a worker's error reply.
         """
         body = self._ik_body(frame, seed, tolerance, timeout_ms, method, solver)
+        body.update(_collision_body(obstacles, self_collision, minimum_distance))
         poses = _targets(targets)
         if spread is not None and not isinstance(spread, bool):
             raise InvalidInput("spread", "True, False or None", repr(spread))
@@ -784,6 +807,21 @@ def _obstacles(obstacles: Iterable[Any]) -> list[Any] | None:
         raise InvalidInput("obstacles", "a sequence of obstacles", type(obstacles).__name__)
     wire = [obstacle_to_json(o) if isinstance(o, OBSTACLE_TYPES) else o for o in obstacles]
     return wire or None
+
+
+def _collision_body(
+    obstacles: Iterable[Any], self_collision: bool | None, minimum_distance: float | None
+) -> dict[str, Any]:
+    """The ``obstacles``, ``self_collision`` and ``collision`` fields of an ``ik`` request."""
+    return _without_none(
+        {
+            "obstacles": _obstacles(obstacles),
+            "self_collision": self_collision,
+            "collision": None
+            if minimum_distance is None
+            else {"minimum_distance": minimum_distance},
+        }
+    )
 
 
 def _task(task: Any, index: int) -> dict[str, Any]:

@@ -142,7 +142,8 @@ def distances(served: ServedRobot, body: dict[str, Any], deadline: float) -> dic
 
 def step(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, Any]:
     """``step``: one :meth:`DiffIK.step <qpik.solvers.DiffIK.step>`, with its diagnostics."""
-    return step_to_json(solve_step(served, parse_step(served.robot, body, served.tasks)))
+    request = parse_step(served.robot, body, served.tasks, served.obstacles)
+    return step_to_json(solve_step(served, request))
 
 
 def solve_step(served: ServedRobot, request: StepRequest) -> StepResult:
@@ -150,17 +151,24 @@ def solve_step(served: ServedRobot, request: StepRequest) -> StepResult:
 
     The robot's ``DiffIK`` for the requested solver is kept between requests
     (its QP workspaces and warm starts), and so are the tasks built from the
-    same fields (:class:`~qpik.service.requests.step.TaskCache`); the request's
+    same fields (:class:`~qpik.service.requests.step.TaskCache`), and the
+    collision limits built for the same scene
+    (:class:`~qpik.service.requests.collision.CollisionLimitCache`); the request's
     damping rule and targets are set on them before each step, so no setting
-    of one request outlives it.
+    of one request outlives it. A collision limit joins the request's limits
+    (the default ones when it gives none).
     """
     ik = served.diff_ik(request.solver)
     ik.damping = request.damping
+    limits = request.limits
+    if request.collision is not None:
+        collision = served.collision_limits.get(served.robot, request.collision)
+        limits = (*(ik.limits if limits is None else limits), collision)
     return ik.step(
         request.q,
         request.tasks,
         request.dt,
-        limits=request.limits,
+        limits=limits,
         velocity_previous=request.velocity_previous,
         mode=request.mode,  # type: ignore[arg-type]
         compare=request.compare,
@@ -173,7 +181,7 @@ def ik(served: ServedRobot, body: dict[str, Any], deadline: float) -> dict[str, 
     The budget is what is left of the request's deadline (``timeout_ms`` after
     the worker received it, so time spent waiting for the robot counts).
     """
-    request = parse_ik(served.robot, body)
+    request = parse_ik(served.robot, body, served.obstacles)
     results = []
     count = len(request.targets)
     for index, target in enumerate(request.targets):
@@ -199,6 +207,14 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
     tolerance = request.tolerance
     solution: IKSolution
     if request.method == "qp":
+        collision = request.collision
+        avoid: dict[str, Any] = {}
+        if collision is not None:
+            avoid = {
+                "obstacles": collision.obstacles,
+                "self_collision": collision.self_collision,
+                "minimum_distance": collision.minimum_distance,
+            }
         solution = solve_ik(
             robot,
             target,
@@ -207,6 +223,7 @@ def solve_one(robot: Robot, request: IkRequest, target: Any, budget_ms: float) -
             tolerance=tolerance,
             timeout_ms=budget_ms,
             solver=request.solver or DEFAULT_SOLVER,
+            **avoid,
         )
     else:
         solution = iterative_ik(

@@ -8,14 +8,15 @@ fields of ``docs/protocol.md``; the client side (:class:`StepReply`,
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 from qpik.robots import PairDistance
-from qpik.solvers import IKSolution, StepResult
+from qpik.solvers import CollisionCheck, CollisionReport, IKSolution, StepResult
 
 from .codec import finite_or_none
 
@@ -63,6 +64,7 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
             "sigma_min": singularity.sigma_min,
             "damping": singularity.damping,
         },
+        "collision": None if result.collision is None else record_to_json(result.collision),
         "comparison": None,
     }
     comparison = result.comparison
@@ -84,6 +86,7 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
                     for v in pinv.limit_violations
                 ],
                 "task_errors": list(pinv.task_errors),
+                "collision": None if pinv.collision is None else record_to_json(pinv.collision),
             },
             "velocity_difference": comparison.velocity_difference,
         }
@@ -101,7 +104,10 @@ def ik_to_json(solution: IKSolution) -> dict[str, Any]:
         "time_ms": solution.time_ms,
         "restarts": solution.restarts,
         "status": solution.status,
-        "min_distance": solution.min_distance,
+        # None when collisions were not asked about; an infinity (no pair at all) is null too.
+        "min_distance": None
+        if solution.min_distance is None
+        else finite_or_none(solution.min_distance),
     }
 
 
@@ -115,6 +121,25 @@ def pair_to_json(pair: PairDistance) -> dict[str, Any]:
         "point_b": pair.point_b.tolist(),
         "normal": pair.normal.tolist(),
     }
+
+
+def _value_to_json(value: Any) -> Any:
+    if type(value) is PairDistance:
+        return pair_to_json(value)
+    if type(value) is tuple:
+        return [_value_to_json(item) for item in value]
+    if type(value) is float:
+        return finite_or_none(value)
+    return value
+
+
+def record_to_json(record: CollisionReport | CollisionCheck) -> dict[str, Any]:
+    """Return a collision report's fields, by their library names.
+
+    A pair is written as in ``distances``, a tuple as a list, an infinite
+    distance as ``null``.
+    """
+    return {f.name: _value_to_json(getattr(record, f.name)) for f in dataclasses.fields(record)}
 
 
 def closest(pairs: Sequence[PairDistance]) -> PairDistance | None:
@@ -188,6 +213,38 @@ class JacobianReply:
         )
 
 
+def pair_from_json(body: dict[str, Any]) -> PairDistance:
+    """Read one pair of a ``distances`` reply into a :class:`~qpik.robots.PairDistance`."""
+    return PairDistance(
+        a=body["a"],
+        b=body["b"],
+        distance=float(body["distance"]),
+        point_a=np.array(body["point_a"], dtype=float),
+        point_b=np.array(body["point_b"], dtype=float),
+        normal=np.array(body["normal"], dtype=float),
+    )
+
+
+#: How a collision report's field reads back, by the annotation of its library field.
+_FIELD_READERS: dict[str, Callable[[Any], Any]] = {
+    "float": _inf,
+    "PairDistance | None": lambda value: None if value is None else pair_from_json(value),
+    "tuple[PairDistance, ...]": lambda value: tuple(pair_from_json(pair) for pair in value),
+    "tuple[int, ...]": lambda value: tuple(int(index) for index in value),
+}
+
+_Record = TypeVar("_Record", CollisionReport, CollisionCheck)
+
+
+def record_from_json(cls: type[_Record], body: dict[str, Any] | None) -> _Record | None:
+    """Read a collision report of a ``step`` reply into the library's ``cls`` (None: null)."""
+    if body is None:
+        return None
+    return cls(
+        **{f.name: _FIELD_READERS[str(f.type)](body[f.name]) for f in dataclasses.fields(cls)}
+    )
+
+
 @dataclass(frozen=True)
 class PinvReply:
     """The pseudo-inverse answer of a ``step`` reply's comparison.
@@ -197,12 +254,15 @@ class PinvReply:
         q_next: ``q + velocity dt``.
         limit_violations: ``{"joint", "limit", "side", "value", "bound", "amount"}`` each.
         task_errors: Per task, the predicted error after the step.
+        collision: Where the answer takes the bodies (distances at its ``q_next``
+            and the pairs it makes overlap), or None without a collision limit.
     """
 
     velocity: np.ndarray
     q_next: np.ndarray
     limit_violations: tuple[dict[str, Any], ...]
     task_errors: np.ndarray
+    collision: CollisionCheck | None
 
 
 @dataclass(frozen=True)
@@ -221,6 +281,8 @@ class StepReply:
         tasks: ``{"name", "kind", "priority", "error_before", "error_after"}`` per task.
         manipulability, condition_number, sigma_min, damping: The singularity report
             (``condition_number`` is ``inf`` at a singularity).
+        collision: What the collision limit did (distances at ``q_next``, the pairs
+            that gave rows and those the answer touches), or None without one.
         pinv: The pseudo-inverse answer, or None when ``compare`` was false.
         velocity_difference: ``||v_qp - v_pinv||`` [rad/s], or None.
     """
@@ -238,6 +300,7 @@ class StepReply:
     condition_number: float
     sigma_min: float
     damping: float
+    collision: CollisionReport | None
     pinv: PinvReply | None
     velocity_difference: float | None
 
@@ -256,6 +319,7 @@ class StepReply:
                     "q_next": np.array(answer["q_next"], dtype=float),
                     "limit_violations": tuple(answer["limit_violations"]),
                     "task_errors": np.array(answer["task_errors"], dtype=float),
+                    "collision": record_from_json(CollisionCheck, answer["collision"]),
                 },
             )
         return _frozen(
@@ -274,6 +338,7 @@ class StepReply:
                 condition_number=_inf(singularity["condition_number"]),
                 sigma_min=float(singularity["sigma_min"]),
                 damping=float(singularity["damping"]),
+                collision=record_from_json(CollisionReport, body["collision"]),
                 pinv=pinv,
                 velocity_difference=None
                 if comparison is None
@@ -328,18 +393,6 @@ class IkReply:
                 min_distance=None if body["min_distance"] is None else float(body["min_distance"]),
             ),
         )
-
-
-def pair_from_json(body: dict[str, Any]) -> PairDistance:
-    """Read one pair of a ``distances`` reply into a :class:`~qpik.robots.PairDistance`."""
-    return PairDistance(
-        a=body["a"],
-        b=body["b"],
-        distance=float(body["distance"]),
-        point_a=np.array(body["point_a"], dtype=float),
-        point_b=np.array(body["point_b"], dtype=float),
-        normal=np.array(body["normal"], dtype=float),
-    )
 
 
 @dataclass(frozen=True)

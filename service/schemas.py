@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import get_args
 
 from qpik.robots import PairDistance
-from qpik.solvers import IKSolution
+from qpik.solvers import CollisionCheck, CollisionReport, IKSolution
 from qpik.solvers.ik_solution import Status
 
 from .protocol import ERROR_CLASSES, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
@@ -95,6 +95,21 @@ _PAIR_FIELD_TYPES: dict[str, Schema] = {
 _PAIR_PROPERTIES: dict[str, Schema] = {
     f.name: _PAIR_FIELD_TYPES[str(f.type)] for f in dataclasses.fields(PairDistance)
 }
+
+#: The JSON Schema of each annotation the collision reports' fields carry.
+_RECORD_FIELD_TYPES: dict[str, Schema] = {
+    "float": _ref("nullable_number"),
+    "PairDistance | None": {"oneOf": [{"type": "null"}, _ref("pair_distance")]},
+    "tuple[PairDistance, ...]": {"type": "array", "items": _ref("pair_distance")},
+    "tuple[int, ...]": {"type": "array", "items": _INTEGER},
+}
+
+
+def _record(cls: type, description: str) -> Schema:
+    """The schema of a collision report: the fields of the library's dataclass ``cls``."""
+    properties = {f.name: _RECORD_FIELD_TYPES[str(f.type)] for f in dataclasses.fields(cls)}
+    return {"description": description, **_plain_object(properties, tuple(properties))}
+
 
 #: Definitions shared by the message schemas.
 COMMON: Schema = {
@@ -187,6 +202,18 @@ COMMON: Schema = {
             "in the base frame.",
             **_plain_object(_PAIR_PROPERTIES, tuple(_PAIR_PROPERTIES)),
         },
+        "collision_report": _record(
+            CollisionReport,
+            "What the step's collision limit did: the distances at q_next (min_distance null "
+            "when no pair is within the detection distance), the pairs within it at q (one per "
+            "row), the indices of those the answer touches, and the fraction of the answer "
+            "taken.",
+        ),
+        "collision_check": _record(
+            CollisionCheck,
+            "The distances at the pseudo-inverse answer's q_next, within the detection "
+            "distance (min_distance null when no pair is), and the pairs it makes overlap.",
+        ),
         "joint": {
             "type": "object",
             "properties": {
@@ -267,6 +294,7 @@ SCHEMAS: dict[str, Schema] = {
                 ("manipulability", "condition_number", "sigma_min", "damping"),
                 id_field=False,
             ),
+            "collision": {"oneOf": [{"type": "null"}, _ref("collision_report")]},
             "comparison": {
                 "oneOf": [
                     {"type": "null"},
@@ -281,8 +309,17 @@ SCHEMAS: dict[str, Schema] = {
                                         "items": _ref("limit_violation"),
                                     },
                                     "task_errors": _ref("vector"),
+                                    "collision": {
+                                        "oneOf": [{"type": "null"}, _ref("collision_check")]
+                                    },
                                 },
-                                ("velocity", "q_next", "limit_violations", "task_errors"),
+                                (
+                                    "velocity",
+                                    "q_next",
+                                    "limit_violations",
+                                    "task_errors",
+                                    "collision",
+                                ),
                                 id_field=False,
                             ),
                             "velocity_difference": _NUMBER,
@@ -304,6 +341,7 @@ SCHEMAS: dict[str, Schema] = {
             "outside_limits",
             "tasks",
             "singularity",
+            "collision",
             "comparison",
         ),
     ),

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from qpik.robots import Robot
 from qpik.solvers import DiffIK
 
+from .requests.collision import CollisionLimitCache
 from .requests.obstacles import ObstacleCache
 from .requests.step import TaskCache
 
@@ -31,6 +32,8 @@ class ServedRobot:
             match (see :class:`~qpik.service.requests.step.TaskCache`).
         obstacles: The obstacle sets read for earlier requests, by their JSON text
             (see :class:`~qpik.service.requests.obstacles.ObstacleCache`).
+        collision_limits: The collision limits built for earlier ``step`` requests
+            (see :class:`~qpik.service.requests.collision.CollisionLimitCache`).
     """
 
     robot: Robot
@@ -38,6 +41,7 @@ class ServedRobot:
     solvers: dict[str, DiffIK] = field(default_factory=dict)
     tasks: TaskCache = field(default_factory=TaskCache)
     obstacles: ObstacleCache = field(default_factory=ObstacleCache)
+    collision_limits: CollisionLimitCache = field(default_factory=CollisionLimitCache)
 
     def diff_ik(self, solver: str) -> DiffIK:
         """Return this robot's :class:`~qpik.solvers.DiffIK` for ``solver`` (made once).

@@ -11,7 +11,10 @@ frame's axes).
 :func:`qpik.solvers.solve_ik` (iterated QP steps within the position limits,
 random restarts within the budget), ``"pinv"`` and ``"dls"`` are
 :func:`qpik.solvers.iterative_ik` with that closed-form step (restarts until
-the budget is spent). A batch (``"targets"``) shares one budget: target ``k``
+the budget is spent). With ``obstacles`` or ``"self_collision": true``
+(``"qp"`` only; self-collision is off by default), a solution must also keep
+every pair ``collision.minimum_distance`` apart (:func:`~qpik.solvers.solve_ik`'s
+rule). A batch (``"targets"``) shares one budget: target ``k``
 of ``N`` gets what is left divided by ``N - k``; when nothing is left before a
 target starts, the request fails with ``timeout``.
 """
@@ -29,6 +32,7 @@ from qpik.robots.validation import as_vector
 from qpik.solvers import solve_ik
 
 from ..codec import check_numbers, finite_floats, pose_from_json
+from .collision import IK_COLLISION, CollisionRequest, collision_fields, collision_request
 from .fields import (
     CONFIGURATION,
     FRAME,
@@ -43,6 +47,7 @@ from .fields import (
     request_timeout_ms,
     string,
 )
+from .obstacles import ObstacleCache, request_obstacles
 
 #: IK methods of the protocol.
 METHODS = ("qp", "pinv", "dls")
@@ -72,6 +77,8 @@ class IkRequest:
         timeout_ms: Budget of the whole request [ms], counted from its arrival.
         method: ``"qp"``, ``"pinv"`` or ``"dls"``.
         solver: QP backend (``"qp"`` only), or None for the default.
+        collision: The obstacles, self-collision and minimum distance a solution
+            keeps (``"qp"`` only), or None: collisions are not looked at.
     """
 
     targets: tuple[np.ndarray, ...]
@@ -82,6 +89,7 @@ class IkRequest:
     timeout_ms: float
     method: str
     solver: str | None
+    collision: CollisionRequest | None = None
 
 
 _TARGET = (
@@ -165,6 +173,9 @@ IK_FIELDS = Fields(
             optional(string("a solver name")),
             description='QP backend, with method "qp" only (absent: the default).',
         ),
+        *collision_fields(
+            IK_COLLISION, 'Also keep the links apart, with method "qp" only (default false).'
+        ),
     ),
     one_of=("target", "targets"),
 )
@@ -177,15 +188,26 @@ def default_timeout_ms(body: dict[str, Any]) -> float:
     return DEFAULT_TIMEOUT_MS * min(count, MAX_TARGETS)
 
 
-def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
-    """Check an ``ik`` request (:data:`IK_FIELDS`): exactly one of ``target`` and ``targets``."""
-    values = IK_FIELDS.read(robot, body)
+def parse_ik(
+    robot: Robot, body: dict[str, Any], obstacles: ObstacleCache | None = None
+) -> IkRequest:
+    """Check an ``ik`` request (:data:`IK_FIELDS`): exactly one of ``target`` and ``targets``.
+
+    ``obstacles`` holds the obstacle sets read for earlier requests (None: read anew).
+    """
+    values = IK_FIELDS.read(robot, body, skip=("obstacles",))
     target, targets = values["target"], values["targets"]
     if (target is None) == (targets is None):
         raise InvalidInput("target", 'exactly one of "target" (a pose) and "targets" (a list)')
     method, solver = values["method"], values["solver"]
     if solver is not None and method != "qp":
         raise InvalidInput("solver", f'no solver with method {method!r} (only "qp")', repr(solver))
+    collision = collision_request(
+        request_obstacles(robot, body, obstacles), values["self_collision"], values["collision"]
+    )
+    if collision is not None and method != "qp":
+        field = "obstacles" if collision.obstacles else "self_collision"
+        raise InvalidInput(field, f'no collision avoidance with method {method!r} (only "qp")')
     return IkRequest(
         targets=(target,) if targets is None else targets,
         batch=targets is not None,
@@ -195,4 +217,5 @@ def parse_ik(robot: Robot, body: dict[str, Any]) -> IkRequest:
         timeout_ms=request_timeout_ms(body, default_timeout_ms(body)),
         method=method,
         solver=solver,
+        collision=collision,
     )

@@ -3,9 +3,11 @@
 Every field is checked here or by the solver classes it builds; errors of a
 task's constructor are renamed ``tasks[i].<field>`` so that the reply names
 the exact place. Defaults (``docs/protocol.md`` lists them too): the robot's
-position and velocity limits, the solvers' default damping, ``weighted``
-priorities, the solvers' default QP backend, and the pseudo-inverse
-comparison on.
+position and velocity limits, no collision limit (no obstacles, and
+self-collision off, so that a request without these fields keeps the meaning
+it had before the protocol had them), the solvers' default damping,
+``weighted`` priorities, the solvers' default QP backend, and the
+pseudo-inverse comparison on.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from qpik.solvers.backends import DEFAULT_SOLVER
 from qpik.solvers.diff_ik import DEFAULT_DAMPING
 
 from ..codec import check_numbers, pose_from_json
+from .collision import STEP_COLLISION, CollisionRequest, collision_fields, collision_request
 from .fields import (
     BOOLEAN,
     CONFIGURATION,
@@ -56,6 +59,7 @@ from .fields import (
     ref,
     string,
 )
+from .obstacles import ObstacleCache, request_obstacles
 
 #: Priority modes, the protocol's ``priorities``.
 PRIORITIES = ("weighted", "strict")
@@ -205,6 +209,8 @@ class StepRequest:
         tasks: The tasks, built.
         limits: The limits of this step, or None for the default (position and velocity).
         velocity_previous: Previous joint velocity [rad/s] (acceleration limit), or None.
+        collision: What the step's collision limit is built from, or None: no
+            obstacles and no self-collision, no collision limit.
         damping: The damping rule.
         mode: ``"weighted"`` or ``"strict"``.
         solver: QP backend name.
@@ -216,6 +222,7 @@ class StepRequest:
     tasks: tuple[Task, ...]
     limits: tuple[Limit, ...] | None
     velocity_previous: np.ndarray | None
+    collision: CollisionRequest | None
     damping: Damping
     mode: str
     solver: str
@@ -621,6 +628,10 @@ STEP_FIELDS = Fields(
             ),
             description="Absent: the robot's position and velocity limits.",
         ),
+        *collision_fields(
+            STEP_COLLISION,
+            "Also keep the links apart (default false: only obstacles are avoided).",
+        ),
         Field(
             "velocity_previous",
             optional(JOINT_VECTOR),
@@ -651,18 +662,29 @@ STEP_FIELDS = Fields(
 )
 
 
-def parse_step(robot: Robot, body: dict[str, Any], cache: TaskCache | None = None) -> StepRequest:
+def parse_step(
+    robot: Robot,
+    body: dict[str, Any],
+    cache: TaskCache | None = None,
+    obstacles: ObstacleCache | None = None,
+) -> StepRequest:
     """Check a ``step`` request (:data:`STEP_FIELDS`; the module docstring lists the defaults).
 
-    ``cache`` holds tasks built for earlier requests of ``robot`` (see :class:`TaskCache`).
+    ``cache`` holds tasks built for earlier requests of ``robot`` (see :class:`TaskCache`),
+    ``obstacles`` the obstacle sets read for them (see :class:`ObstacleCache`); None
+    builds and reads anew.
     """
-    values = STEP_FIELDS.read(robot, body, skip=("tasks",))
+    values = STEP_FIELDS.read(robot, body, skip=("tasks", "obstacles"))
+    collision = collision_request(
+        request_obstacles(robot, body, obstacles), values["self_collision"], values["collision"]
+    )
     return StepRequest(
         q=values["q"],
         dt=values["dt"],
         tasks=parse_tasks(robot, body["tasks"], cache),
         limits=values["limits"],
         velocity_previous=values["velocity_previous"],
+        collision=collision,
         damping=values["damping"],
         mode=values["priorities"],
         solver=values["solver"],
