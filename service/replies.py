@@ -48,6 +48,7 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
             for r in result.relaxed_limits
         ],
         "outside_limits": list(result.outside_limits),
+        "active_rows": [{"limit": a.limit, "rows": list(a.rows)} for a in result.active_rows],
         "tasks": [
             {
                 "name": t.name,
@@ -278,6 +279,8 @@ class StepReply:
         active_limits: ``{"joint", "limit", "side", "bound"}`` each.
         relaxed_limits: ``{"joint", "limit", "side", "requested", "applied", "amount"}`` each.
         outside_limits: Joints that started outside their position range.
+        active_rows: ``{"limit", "rows"}`` per row limit (frame velocity, collision)
+            whose rows the answer touches, ``rows`` indices among that limit's own.
         tasks: ``{"name", "kind", "priority", "error_before", "error_after"}`` per task.
         manipulability, condition_number, sigma_min, damping: The singularity report
             (``condition_number`` is ``inf`` at a singularity).
@@ -295,6 +298,7 @@ class StepReply:
     active_limits: tuple[dict[str, Any], ...]
     relaxed_limits: tuple[dict[str, Any], ...]
     outside_limits: tuple[str, ...]
+    active_rows: tuple[dict[str, Any], ...]
     tasks: tuple[dict[str, Any], ...]
     manipulability: float
     condition_number: float
@@ -333,6 +337,7 @@ class StepReply:
                 active_limits=tuple(body["active_limits"]),
                 relaxed_limits=tuple(body["relaxed_limits"]),
                 outside_limits=tuple(body["outside_limits"]),
+                active_rows=tuple(body["active_rows"]),
                 tasks=tuple(body["tasks"]),
                 manipulability=float(singularity["manipulability"]),
                 condition_number=_inf(singularity["condition_number"]),

@@ -270,6 +270,13 @@ SCHEMAS: dict[str, Schema] = {
             "active_limits": {"type": "array", "items": _ref("named_bound")},
             "relaxed_limits": {"type": "array", "items": _ref("relaxed_limit")},
             "outside_limits": {"type": "array", "items": _STRING},
+            "active_rows": {
+                "type": "array",
+                "items": _plain_object(
+                    {"limit": _STRING, "rows": {"type": "array", "items": _INTEGER}},
+                    ("limit", "rows"),
+                ),
+            },
             "tasks": {
                 "type": "array",
                 "items": _object(
@@ -339,6 +346,7 @@ SCHEMAS: dict[str, Schema] = {
             "active_limits",
             "relaxed_limits",
             "outside_limits",
+            "active_rows",
             "tasks",
             "singularity",
             "collision",

@@ -95,6 +95,7 @@ def test_a_step_with_obstacles_is_the_librarys_with_a_collision_limit(options):
     report = StepReply.from_json(reply)
     assert isinstance(report.collision, CollisionReport)
     assert report.collision.binding and report.collision.step_scale == 1.0
+    assert report.active_rows == ({"limit": "collision", "rows": list(report.collision.binding)},)
     minimum = options.get("minimum_distance", 0.005)
     assert report.collision.min_distance >= minimum - 1e-4
     assert all(

@@ -712,3 +712,87 @@ def test_bad_ik_requests(dispatcher, change, code, field, message):
     assert reply["error"]["code"] == code
     assert reply["error"].get("field") == field
     assert reply["error"]["message"].startswith(message), reply["error"]["message"]
+
+
+# -- general-inequality limits: frame velocity, the rows the answer touches -------------------
+
+
+def test_a_frame_velocity_limit_is_the_librarys_and_its_rows_are_reported(dispatcher, panda):
+    from qpik.solvers import (
+        ConfigurationLimit,
+        DiffIK,
+        FrameTask,
+        FrameVelocityLimit,
+        VelocityLimit,
+    )
+
+    q = panda.middle()
+    body = step_body(panda, q)
+    body["dt"] = 0.1
+    body["limits"] = {"frame_velocity": {"frame": panda.tip_frame, "max_linear_speed": 0.05}}
+    validate("step.request", body)
+    ok, reply = call(dispatcher, "panda", "step", body)
+    assert ok, reply
+    validate("step.reply", reply)
+    target = pose_from_json(body["tasks"][0]["target"], "t")
+    limits = (
+        ConfigurationLimit(panda),
+        VelocityLimit(panda),
+        FrameVelocityLimit(panda, panda.tip_frame, max_linear_speed=0.05),
+    )
+    expected = DiffIK(panda).step(q, [FrameTask(panda.tip_frame, target)], 0.1, limits=limits)
+    np.testing.assert_allclose(reply["velocity"], expected.velocity, rtol=0, atol=1e-12)
+    assert reply["active_rows"] == [
+        {"limit": a.limit, "rows": list(a.rows)} for a in expected.active_rows
+    ]
+    assert reply["active_rows"] and reply["active_rows"][0]["limit"] == "frame_velocity"
+    speed = np.linalg.norm(panda.jacobian(q)[:3] @ np.array(reply["velocity"]))
+    assert speed <= 0.05 + 1e-9
+    # Unlimited, the step moves the hand 3.7 cm in 0.1 s, faster than the limit.
+    ok, free = call(dispatcher, "panda", "step", {**body, "limits": {}})
+    assert ok and free["active_rows"] == []
+    assert np.linalg.norm(panda.jacobian(q)[:3] @ np.array(free["velocity"])) > 0.3
+
+
+@pytest.mark.parametrize(
+    ("change", "code", "field", "message"),
+    [
+        (
+            {"max_linear_speed": 0},
+            "invalid_request",
+            "limits.frame_velocity.max_linear_speed",
+            "limits.frame_velocity.max_linear_speed: expected",
+        ),
+        (
+            {"max_linear_speed": True},
+            "invalid_request",
+            "limits.frame_velocity.max_linear_speed",
+            "limits.frame_velocity.max_linear_speed: expected a number",
+        ),
+        (
+            {"frame": "hand", "max_linear_speed": 1.0},
+            "unknown_frame",
+            "limits.frame_velocity.frame",
+            "limits.frame_velocity.frame: robot 'panda' has no frame 'hand'",
+        ),
+        (
+            {},
+            "invalid_request",
+            "limits.frame_velocity.max_linear_speed",
+            "limits.frame_velocity.max_linear_speed: expected this required field",
+        ),
+        (
+            {"max_linear_speed": 1.0, "max_angular_speed": 1.0},
+            "invalid_request",
+            "limits.frame_velocity.max_angular_speed",
+            "limits.frame_velocity.max_angular_speed: expected no such field",
+        ),
+    ],
+)
+def test_bad_frame_velocity_limits_name_the_field(dispatcher, panda, change, code, field, message):
+    body = {**step_body(panda, panda.middle()), "limits": {"frame_velocity": change}}
+    ok, reply = call(dispatcher, "panda", "step", body)
+    assert not ok
+    assert reply["error"]["code"] == code
+    assert reply["error"]["field"] == field
+    assert reply["error"]["message"].startswith(message), reply["error"]["message"]

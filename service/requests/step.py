@@ -27,6 +27,7 @@ from qpik.solvers import (
     Damping,
     ErrorAdaptiveDamping,
     FrameTask,
+    FrameVelocityLimit,
     JointLimitTask,
     Limit,
     ManipulabilityTask,
@@ -167,6 +168,19 @@ VELOCITY_LIMIT_FIELDS = Fields((Field("max_velocity", _RATE),))
 
 #: An acceleration limit's options.
 ACCELERATION_LIMIT_FIELDS = Fields((Field("max_acceleration", _RATE, required=True),))
+
+#: A frame velocity limit's options.
+FRAME_VELOCITY_LIMIT_FIELDS = Fields(
+    (
+        Field("frame", _FRAME, description="The frame whose origin is limited (absent: the tip)."),
+        Field(
+            "max_linear_speed",
+            _number(exclusive_minimum=0),
+            required=True,
+            description="Largest speed of the frame's origin [m/s].",
+        ),
+    )
+)
 
 
 def _damping_fields(kind: str, *options: Field) -> Fields:
@@ -477,7 +491,9 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
         return None
     if not isinstance(value, dict):
         raise InvalidInput(
-            "limits", '{"position"?, "velocity"?, "acceleration"?}', type(value).__name__
+            "limits",
+            '{"position"?, "velocity"?, "acceleration"?, "frame_velocity"?}',
+            type(value).__name__,
         )
     check_fields(value, LIMITS_FIELDS.names, LIMITS_FIELDS.required, "limits")
     limits: list[Limit] = []
@@ -510,7 +526,20 @@ def parse_limits(robot: Robot, value: Any) -> tuple[Limit, ...] | None:
                 "limits.acceleration",
             )
         )
+    frame_velocity = value.get("frame_velocity")
+    if frame_velocity is not None:
+        limits.append(_frame_velocity_limit(robot, frame_velocity, "limits.frame_velocity"))
     return tuple(limits)
+
+
+def _frame_velocity_limit(robot: Robot, value: Any, at: str) -> Limit:
+    """The :class:`~qpik.solvers.FrameVelocityLimit` of ``{"frame"?, "max_linear_speed"}``."""
+    if not isinstance(value, dict):
+        raise InvalidInput(at, '{"frame"?, "max_linear_speed"}', type(value).__name__)
+    check_fields(value, *_names(FRAME_VELOCITY_LIMIT_FIELDS), at)
+    frame = frame_name(robot, value.get("frame"), f"{at}.frame")
+    speed = check_numbers(value["max_linear_speed"], f"{at}.max_linear_speed")
+    return _limit(lambda: FrameVelocityLimit(robot, frame, max_linear_speed=speed), at)
 
 
 def _names(fields: Fields) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -596,6 +625,10 @@ LIMITS_FIELDS = Fields(
             default=True,
         ),
         Field("acceleration", passed_on(ACCELERATION_LIMIT_FIELDS.object_schema(request=False))),
+        Field(
+            "frame_velocity",
+            passed_on(FRAME_VELOCITY_LIMIT_FIELDS.object_schema(request=False)),
+        ),
     )
 )
 
