@@ -16,9 +16,9 @@ given, and the kinds that take it say so).
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from qpik.robots import Robot
@@ -237,6 +237,31 @@ def check_fields(
         # A key that cannot be read as a path step (empty, spaces, dots...) is quoted.
         at = f"{prefix}{name}" if name.isidentifier() else f"{field}[{json.dumps(name)}]"
         raise InvalidInput(at, f"no such field; known fields are {sorted(allowed)}")
+
+
+_Entry = TypeVar("_Entry")
+
+
+def of_type(types: Mapping[str, _Entry], value: Any, at: str, noun: str) -> _Entry:
+    """Return what ``types`` holds for the ``type`` of the object ``value`` (a task, an obstacle).
+
+    Args:
+        types: By the protocol's ``type``, what the caller builds such an object with.
+        value: The object.
+        at: Where it is in the request (``tasks[2]``).
+        noun: What it is in words, with its article (``"a task"``).
+
+    Raises:
+        InvalidInput: ``value`` is not an object (named ``<at>``), or its ``type`` is
+            not one of ``types`` (``<at>.type``).
+    """
+    if not isinstance(value, dict):
+        raise InvalidInput(at, f'{noun} object {{"type", ...}}', type(value).__name__)
+    kind = value.get("type")
+    entry = types.get(kind) if isinstance(kind, str) else None
+    if entry is None:
+        raise InvalidInput(f"{at}.type", f"one of {list(types)}", repr(kind))
+    return entry
 
 
 # -- kinds -----------------------------------------------------------------------------------

@@ -30,7 +30,18 @@ from qpik.robots import Box, Capsule, Cylinder, HalfSpace, Obstacle, Robot, Sphe
 from qpik.robots.errors import InvalidInput
 
 from ..codec import pose_from_json
-from .fields import Field, Fields, Kind, Schema, number_schema, optional, passed_on, ref, string
+from .fields import (
+    Field,
+    Fields,
+    Kind,
+    Schema,
+    number_schema,
+    of_type,
+    optional,
+    passed_on,
+    ref,
+    string,
+)
 
 #: Most obstacles one request may hold.
 MAX_OBSTACLES = 256
@@ -138,13 +149,7 @@ def parse_obstacle(robot: Robot, value: Any, at: str) -> Obstacle:
         InvalidInput: Not an obstacle object, an unknown ``type``, a missing or
             unknown field, or a value its class refuses, named ``<at>.<field>``.
     """
-    if not isinstance(value, dict):
-        raise InvalidInput(at, 'an obstacle object {"type", ...}', type(value).__name__)
-    kind = value.get("type")
-    entry = OBSTACLE_TYPES.get(kind) if isinstance(kind, str) else None
-    if entry is None:
-        raise InvalidInput(f"{at}.type", f"one of {list(OBSTACLE_TYPES)}", repr(kind))
-    cls, fields = entry
+    cls, fields = of_type(OBSTACLE_TYPES, value, at, "an obstacle")
     values = fields.read(robot, value, at)
     del values["type"]
     try:

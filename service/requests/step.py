@@ -55,6 +55,7 @@ from .fields import (
     choice,
     frame_name,
     number_schema,
+    of_type,
     optional,
     passed_on,
     ref,
@@ -446,12 +447,7 @@ def parse_task(robot: Robot, task: Any, at: str = "task", cache: TaskCache | Non
         InvalidInput: Not a task object, an unknown ``type``, or a bad field, named
             ``<at>.<field>``.
     """
-    if not isinstance(task, dict):
-        raise InvalidInput(at, 'a task object {"type", ...}', type(task).__name__)
-    kind = task.get("type")
-    build = TASK_TYPES.get(kind) if isinstance(kind, str) else None
-    if build is None:
-        raise InvalidInput(f"{at}.type", f"one of {list(TASK_TYPES)}", repr(kind))
+    build = of_type(TASK_TYPES, task, at, "a task")
     for key in _NUMERIC_FIELDS[task["type"]]:
         if key in task:
             check_numbers(task[key], f"{at}.{key}")
