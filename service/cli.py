@@ -15,6 +15,7 @@
     qpik distances ROBOT --q Q1 ... [--obstacles JSON|FILE|-] [--no-self-collision]
                    [--max-distance M]
     qpik ik ROBOT --target X Y Z [W QX QY QZ] | --target JSON [--seed Q1 ...] [--method qp]
+            [--obstacles JSON|FILE|-] [--self-collision] [--minimum-distance M]
     qpik step ROBOT --request FILE|-
 
 The query commands take ``--connect`` (repeatable), ``--config``, ``--prefix``
@@ -207,12 +208,7 @@ def _parser() -> argparse.ArgumentParser:
     statics.add_argument("--reference", choices=("local", "world", "world_aligned"))
     distances = query("distances", "signed distances between the links, and to obstacles, at q")
     distances.add_argument("--q", type=float, nargs="+", required=True, metavar="Q")
-    distances.add_argument(
-        "--obstacles",
-        metavar="JSON|FILE|-",
-        help='the obstacles: a JSON list (\'[{"type": "sphere", ...}]\'), '
-        "a file holding one, or - for stdin (default: none)",
-    )
+    _obstacles_argument(distances)
     distances.add_argument(
         "--no-self-collision",
         dest="self_collision",
@@ -235,9 +231,29 @@ def _parser() -> argparse.ArgumentParser:
     ik.add_argument("--method", choices=("qp", "pinv", "dls"))
     ik.add_argument("--solver")
     ik.add_argument("--timeout-ms", type=float)
+    _obstacles_argument(ik)
+    ik.add_argument(
+        "--self-collision",
+        action="store_true",
+        default=None,
+        help="the solution also keeps its links apart",
+    )
+    ik.add_argument(
+        "--minimum-distance", type=float, metavar="M", help="the gap kept [m] (default: 0.005)"
+    )
     step = query("step", "one differential-IK step, request body from a file or stdin", STEP_EPILOG)
     step.add_argument("--request", required=True, metavar="FILE|-")
     return parser
+
+
+def _obstacles_argument(parser: argparse.ArgumentParser) -> None:
+    """``--obstacles``: a JSON list, a file holding one, or ``-`` for stdin."""
+    parser.add_argument(
+        "--obstacles",
+        metavar="JSON|FILE|-",
+        help='the obstacles: a JSON list (\'[{"type": "sphere", ...}]\'), '
+        "a file holding one, or - for stdin (default: none)",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -316,6 +332,11 @@ def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
                 "method": args.method,
                 "solver": args.solver,
                 "timeout_ms": args.timeout_ms,
+                "obstacles": None if args.obstacles is None else _obstacles(args.obstacles),
+                "self_collision": args.self_collision,
+                "collision": None
+                if args.minimum_distance is None
+                else {"minimum_distance": args.minimum_distance},
             }
         )
     text = sys.stdin.read() if args.request == "-" else Path(args.request).read_text()

@@ -34,7 +34,7 @@ from qpik.solvers import (
     solve_ik,
 )
 from referencing import Registry, Resource
-from service_helpers import client_fixture, only_reply, session_fixture, worker_fixture
+from service_helpers import client_fixture, only_reply, run_cli, session_fixture, worker_fixture
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 PANDA = load("panda")
@@ -325,3 +325,19 @@ def test_the_client_gets_the_librarys_collision_report(client, session):
     assert client.ik("panda", TIP, seed=Q, timeout_ms=100.0).min_distance is None
     batch = client.ik_many("panda", [TIP, TIP], seed=Q, obstacles=[BALL], timeout_ms=400.0)
     assert all(r.success and r.min_distance is not None for r in batch)
+
+
+def test_cli_ik_with_obstacles(worker):
+    x, y, z = TIP[:3, 3]
+    scene = json.dumps([obstacle_to_json(BALL)])
+    command = ["ik", "panda", "--target", str(x), str(y), str(z), "--seed", *map(str, Q)]
+    command += ["--obstacles", scene, "--minimum-distance", "0.01", "--timeout-ms", "300"]
+    result = run_cli(*command, "--connect", worker.endpoint)
+    assert result.returncode == 0, result.stderr
+    reply = json.loads(result.stdout)
+    assert reply["success"] is True and reply["min_distance"] >= 0.01 - 2e-6
+    result = run_cli(*command, "--method", "dls", "--connect", worker.endpoint)
+    assert result.returncode == 1
+    assert result.stderr.startswith(
+        "qpik ik: invalid_request: obstacles: expected no collision avoidance with method 'dls'"
+    )
