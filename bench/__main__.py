@@ -1,7 +1,7 @@
 """``python -m bench SUITE [--robots panda,ur5,...] [--quick] [--out DIR]``.
 
-Suites: ``step``, ``ik``, ``agreement``, ``service``, ``scale``, or ``all`` (each in
-turn); ``soak`` (100,000 queries, the worker's memory) runs only when named.
+Suites: ``step``, ``collision``, ``ik``, ``agreement``, ``service``, ``scale``, or ``all``
+(each in turn); ``soak`` (100,000 queries, the worker's memory) runs only when named.
 Every suite is a module ``bench/<suite>.py`` with ``run(robots, quick, out) -> rows``
 that measures, then writes ``DIR/SUITE.json`` and ``DIR/SUITE.png`` and rewrites
 ``DIR/report.md`` through

@@ -14,6 +14,15 @@ positions with gain 0.95, joint velocities) and default damping ``lambda``:
   (0.1 m/s and 0.1 rad/s along a random direction), so that the manipulability
   ``w = prod sigma_i`` goes to zero.
 
+On the robot of the collision suite (:mod:`bench.collision`), a third set:
+
+* **collision**: that suite's sweep through its obstacles, qpik with the
+  :class:`~qpik.solvers.CollisionLimit` following it from the start (frame and
+  posture tasks, the suite's limits and damping); at each tick, whether the QP's
+  step and the pseudo-inverse's (from the same ``q``) leave two bodies
+  overlapping at ``q + dq`` (``StepResult.collision``,
+  ``comparison.pinv.collision``).
+
 Three answers at each: the QP (:class:`qpik.solvers.DiffIK`), the
 pseudo-inverse qpik sets beside it (:attr:`StepResult.comparison`: the damped
 ``J^T (J J^T + lambda I)^-1 e``, same damping, no limits), and the undamped
@@ -37,7 +46,7 @@ from qpik.solvers import DiffIK, FrameTask
 from qpik.solvers.comparison import limit_violations
 from scipy.optimize import minimize
 
-from . import common, report
+from . import collision, common, report
 from .common import Row
 
 SUITE = "agreement"
@@ -199,7 +208,7 @@ def twist_target(robot: Robot, q: np.ndarray, direction: np.ndarray) -> np.ndarr
 
 
 def measure(
-    name: str, random_count: int, paths: int, points: int, seed: int
+    name: str, random_count: int, paths: int, points: int, seed: int, sweep_ticks: int
 ) -> tuple[list[Row], dict[str, Any]]:
     """Sample one robot; return its rows and the series behind the plot."""
     robot = load(name)
@@ -217,6 +226,8 @@ def measure(
         for q in singular_path(robot, q_s, points, rng):
             singular_samples.append(Sample(robot, ik, q, twist_target(robot, q, direction)))
     rows = random_rows(name, random_samples) + singular_rows(name, singular_samples)
+    if name == collision.ROBOT:
+        rows += collision_rows(name, sweep_ticks)
     series = {
         "velocity_difference": _rounded(s.velocity_difference for s in random_samples),
         "singular": {
@@ -348,6 +359,47 @@ def singular_rows(robot: str, samples: Sequence[Sample]) -> list[Row]:
     return rows
 
 
+def collision_rows(name: str, ticks: int) -> list[Row]:
+    """Rows of the collision sweep: how often each step would leave two bodies overlapping.
+
+    The QP follows the sweep under its collision limit; at each of its steps the
+    pseudo-inverse step from the same ``q`` is checked at ``q + dq_pinv`` by
+    the limit's own distances. Steps without a solution are left out.
+    """
+    robot = load(name)
+    limit = collision.collision_limit(robot, collision.scene())
+    loop = collision.Loop(collision.qpik_system(robot, limit, compare=True), keep=True)
+    for target in common.progress(collision.sweep(robot, ticks), desc=f"agreement {name} sweep"):
+        loop(target)
+    checks = []
+    for result in loop.results:
+        if result is None:
+            continue
+        after, comparison = result.collision, result.comparison
+        assert after is not None and comparison is not None  # a collision limit, compared
+        pinv = comparison.pinv.collision
+        assert pinv is not None
+        checks.append((after, pinv))
+    rows = []
+    for system, index in ((QP, 0), (PINV, 1)):
+        found = [check[index] for check in checks]
+        overlapping = [bool(c.penetrating) for c in found]
+        rows += [
+            common.row(
+                SUITE, system, name, "collision_rate", 100.0 * float(np.mean(overlapping)), "%"
+            ),
+            common.row(
+                SUITE,
+                system,
+                name,
+                "collision_min_distance",
+                min(c.min_distance for c in found),
+                "m",
+            ),
+        ]
+    return rows
+
+
 def _rounded(values: Iterable[float]) -> list[float]:
     """Return the values to 4 significant digits (what a plot shows; keeps the JSON small)."""
     return [float(f"{v:.4g}") for v in values]
@@ -414,8 +466,11 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
     points = QUICK_PATH_POINTS if quick else PATH_POINTS
     rows: list[Row] = []
     series: dict[str, Any] = {}
+    sweep_ticks = collision.QUICK_TICKS if quick else collision.TICKS
     for offset, name in enumerate(robots):
-        robot_rows, series[name] = measure(name, random_count, paths, points, seed + offset)
+        robot_rows, series[name] = measure(
+            name, random_count, paths, points, seed + offset, sweep_ticks
+        )
         rows += robot_rows
     meta = common.meta(
         SUITE,
@@ -432,6 +487,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "path_t": list(PATH_T),
             "damping": "qpik default",
             "limits": "qpik default (configuration gain 0.95, velocity)",
+            "collision_sweep": f"{collision.ROBOT}, {sweep_ticks} ticks of bench.collision's",
             "rng_seed": seed,
         },
         notes=[
@@ -440,6 +496,8 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "limit was active.",
             "A violation is a joint position beyond its range after the step, or a joint speed "
             "above its limit, by more than 1e-6.",
+            "collision_rate: the share of the collision sweep's steps after which two bodies "
+            "overlap (negative signed distance); the pseudo-inverse is taken from the QP's q.",
         ],
     )
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot, figsize=(14.0, 4.5))

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure  # noqa: E402  (after choosing the backend)
 from .common import ROW_KEYS, Row  # noqa: E402
 
 #: Suites in the order ``report.md`` lists them.
-SUITES = ("step", "ik", "agreement", "service", "scale")
+SUITES = ("step", "collision", "ik", "agreement", "service", "scale")
 
 #: Draws a suite's figure from its rows and series.
 Plot = Callable[[Figure, Sequence[Row], Mapping[str, Any]], None]

@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 import pink
 import pinocchio as pin
@@ -229,12 +230,26 @@ def closed_form_step(robot: Robot) -> Callable[[Case], np.ndarray]:
 
 
 class MinkStep:
-    """``mink.solve_ik`` on the robot's MuJoCo model: the same tasks, limits and damping."""
+    """``mink.solve_ik`` on the robot's MuJoCo model: the same tasks, limits and damping.
 
-    def __init__(self, robot: Robot, solver: str) -> None:
+    Args:
+        robot: The robot whose chain the model holds.
+        solver: A qpsolvers name, optionally followed by a :data:`QPSOLVERS_OPTIONS` label.
+        model: The MuJoCo model (default: ``qpik.robots.mujoco_model(robot)``).
+        limits: mink limits added to the position and velocity limits.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        solver: str,
+        model: mujoco.MjModel | None = None,
+        limits: Sequence[mink.Limit] = (),
+    ) -> None:
         self.solver, _, variant = solver.partition(" ")
         self.options = QPSOLVERS_OPTIONS.get(variant, {})
-        model = mujoco_model(robot)
+        if model is None:
+            model = mujoco_model(robot)
         self.configuration = mink.Configuration(model)
         self.frame = mink.FrameTask(
             robot.tip_frame, "site", position_cost=1.0, orientation_cost=1.0
@@ -246,6 +261,7 @@ class MinkStep:
             mink.VelocityLimit(
                 model, dict(zip(robot.joint_names, robot.velocity_limit, strict=True))
             ),
+            *limits,
         ]
         self.configuration.update(robot.middle())
         self.transform_world_base = self.configuration.get_transform_frame_to_world(

@@ -15,8 +15,10 @@ value per robot; a ratio to the suite's reference, measured in the same run,
 follows in brackets where the suite has one. The step suite's headline ratio
 divides by the fastest configuration of each peer (mink, pink) in the same run,
 named in the cell: :func:`bench.step.ratio_rows` derives those rows, here too
-for a results file written before the suite recorded them. A figure missing
-from the folder is left blank.
+for a results file written before the suite recorded them. The collision suite's
+divides qpik's collision step by mink's faster configuration with its collision
+limit (:func:`bench.collision.ratio_rows`, derived the same way). A figure
+missing from the folder is left blank; the collision figures are the Panda's only.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import common, ik, report, service, step
+from . import collision, common, ik, report, service, step
 from .common import Row
 from .ik import PUBLISHED, PUBLISHED_SOURCE
 
@@ -150,6 +152,32 @@ def pair(first: str, second: str) -> Callable[[str], Cell]:
     return for_system
 
 
+def millimetres(name: str) -> Callable[[str], Cell]:
+    """A cell showing a metric given in metres, in millimetres."""
+
+    def for_system(system: str) -> Cell:
+        def cell(results: Results, robot: str) -> str:
+            value = results.value(system, robot, name)
+            return "" if value is None else f"{value * 1e3:.2f}"
+
+        return cell
+
+    return for_system
+
+
+def split_cell(system: str) -> Cell:
+    """The medians of a collision step's parts: distances / damper rows / QP solve / rest."""
+
+    def cell(results: Results, robot: str) -> str:
+        parts = [
+            results.value(system, robot, f"{part}_time_median")
+            for part in ("distances", "damper_rows", "qp_solve", "rest")
+        ]
+        return "" if parts[0] is None else " / ".join(number(part) for part in parts)
+
+    return cell
+
+
 def ik_cell(system: str) -> Cell:
     """Success rate, then mean / median time, and the mean's ratio to qpik QP."""
 
@@ -191,6 +219,7 @@ def goals() -> list[Goal]:
         return lambda results, robot: results.value(system, robot, "added_over_echo_median")
 
     overhead = f"service overhead over a bare zenoh echo < {service.GOAL_ADDED_US:g} us (median)"
+    floor = collision.MINIMUM_DISTANCE - collision.GOAL_MARGIN
     return [
         Goal(
             f"plain step ({step.REFERENCE}, alone) >= {step.GOAL_SPEEDUP:g}x faster than "
@@ -215,7 +244,42 @@ def goals() -> list[Goal]:
             )
             for kind, system in (("fk", service.FK), ("step", service.STEP))
         ),
+        Goal(
+            f"collision step ({collision.QPIK}, alone) >= {collision.GOAL_SPEEDUP:g}x faster "
+            "than mink's fastest collision configuration in the same run",
+            collision_speedup,
+            collision_speedup_shown,
+            lambda figure: figure >= collision.GOAL_SPEEDUP,
+        ),
+        Goal(
+            f"smallest distance over the collision sweep ({collision.QPIK}) >= d_min - "
+            f"{collision.GOAL_MARGIN * 1e3:g} mm = {floor * 1e3:g} mm",
+            lambda results, robot: results.value(collision.QPIK, robot, "min_distance"),
+            lambda results, robot, figure: f"{figure * 1e3:.2f} mm",
+            lambda figure: figure >= floor,
+        ),
     ]
+
+
+def collision_speedup(results: Results, robot: str) -> float | None:
+    """How many times faster qpik's collision step is than mink's fastest, alone (median)."""
+    factor = results.value(collision.QPIK, robot, collision.HEADLINE)
+    return None if not factor else 1 / factor
+
+
+def collision_speedup_shown(results: Results, robot: str, figure: float) -> str:
+    """The speed-up and the two times it divides, naming mink's configuration."""
+    alone = "step_time_alone_median"
+    ours = number(results.value(collision.QPIK, robot, alone))
+    theirs = [
+        (value, system)
+        for system in collision.MINK_SYSTEMS
+        if (value := results.value(system, robot, alone)) is not None
+    ]
+    if not theirs:
+        return f"{figure:.2f}x: {ours} us vs ? us"
+    value, system = min(theirs)
+    return f"{figure:.2f}x: {ours} us vs {system} {number(value)} us"
 
 
 def verdict(figures: Mapping[str, float | None], goal: Goal) -> str:
@@ -245,6 +309,10 @@ def lines() -> list[Line]:
     added = metric("added_over_echo_median")
     rate = metric("targets_per_second", "qpik service, 1 worker")
     fastest = f"x the fastest {' and '.join(step.PEERS)} configurations of the run"
+    collision_alone = metric("step_time_alone_median", "fastest mink")
+    free_alone = metric("step_time_alone_median", collision.MINK_FREE)
+    closest = millimetres("min_distance")
+    overlapping = metric("collision_rate")
     return [
         *(
             Line("step", f"median step time, each system alone [us] ({fastest})", s, alone(s))
@@ -273,10 +341,47 @@ def lines() -> list[Line]:
             "qpik daqp",
             together_secondary("qpik daqp"),
         ),
+        *(
+            Line(
+                "collision",
+                "median step time, each system alone [us] (x mink's fastest with collision)",
+                s,
+                collision_alone(s),
+            )
+            for s in (collision.QPIK, *collision.MINK_SYSTEMS)
+        ),
+        *(
+            Line(
+                "collision",
+                "median step time without collision, alone [us] (x mink's)",
+                s,
+                free_alone(s),
+            )
+            for s in (collision.QPIK_FREE, collision.MINK_FREE)
+        ),
+        Line(
+            "collision",
+            "qpik's step, median [us]: distance query / damper rows / QP solve / rest",
+            collision.QPIK,
+            split_cell(collision.QPIK),
+        ),
+        *(
+            Line("collision", "smallest distance over the sweep [mm]", s, closest(s))
+            for s in collision.SYSTEMS
+        ),
         *(Line("ik", ik_what, s, ik_cell(s)) for s in ik_systems),
         *(
             Line("agreement", "random steps breaking a limit [%]", s, violations(s))
             for s in ("qpik QP", "pinv (damped, as compared)", "pinv (undamped, numpy)")
+        ),
+        *(
+            Line(
+                "agreement",
+                "collision sweep: steps that would make bodies overlap [%]",
+                s,
+                overlapping(s),
+            )
+            for s in ("qpik QP", "pinv (damped, as compared)")
         ),
         *(
             Line(
@@ -324,13 +429,15 @@ def results_of(folder: Path) -> Results:
         rows[suite] = list(report.load(path)["results"])
         for row in rows[suite]:
             values[(row["system"], row["robot"], row["metric"])] = row["value"]
-    if step.SUITE in rows:
+    for suite, ratios in ((step.SUITE, step.ratio_rows), (collision.SUITE, collision.ratio_rows)):
+        if suite not in rows:
+            continue
         # A file written before the suite recorded a ratio gets it from its own rows.
-        for row in step.ratio_rows(rows[step.SUITE]):
+        for row in ratios(rows[suite]):
             key = (row["system"], row["robot"], row["metric"])
             if key not in values:
                 values[key] = row["value"]
-                rows[step.SUITE].append(row)
+                rows[suite].append(row)
     for system, robot, name, value, _unit in PUBLISHED:
         values.setdefault((system, robot, name), value)
     return Results(values, rows)

@@ -20,7 +20,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 # The bench contract, spelled out here rather than imported from bench/: the suites in
 # report order, the keys of a result row, and packages whose versions every meta must give.
-SUITES = ("step", "ik", "agreement", "service", "scale")
+SUITES = ("step", "collision", "ik", "agreement", "service", "scale")
 ROW_KEYS = ("suite", "system", "robot", "metric", "value", "unit")
 COMPARED = ("qpik", "mink", "pin-pink", "pin", "mujoco", "qpsolvers", "eclipse-zenoh")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -117,10 +117,14 @@ def test_the_summary_of_a_quick_run_has_every_goal_and_a_line_of_every_suite(qui
     out, _ = quick_run
     goals, figures = tables(summary(out))
     assert goals[0] == ["goal", "panda", "ur5", "met"]
-    assert len(goals) == 2 + 4
-    for goal in goals[2:]:
+    assert len(goals) == 2 + 6
+    for goal in goals[2:6]:
         assert goal[1] and goal[2], goal  # a quick run measures every goal's figure
         assert goal[3] in ("yes", "**no**", "**no** (panda)", "**no** (ur5)"), goal
+    for goal in goals[6:]:  # the collision scene is the Panda's
+        assert goal[0].startswith(("collision step", "smallest distance")), goal
+        assert goal[1] and not goal[2], goal
+        assert goal[3] in ("yes (not measured on ur5)", "**no** (panda)"), goal
     assert figures[0] == ["suite", "what", "system", "panda", "ur5"]
     assert {line[0] for line in figures[2:]} == set(SUITES)
 
@@ -157,6 +161,16 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
             )
         ],
     }
+    # Collision, on the Panda only: mink is faster with the gain scaled by dt, so the
+    # headline divides by that configuration; the smallest distance is 0.1 mm under d_min - 1 mm.
+    files["collision"] = [
+        result("collision", system, "panda", alone, value, "us")
+        for system, value in (
+            ("qpik daqp, collision", 150.0),
+            ("mink daqp, collision", 1000.0),
+            ("mink daqp, collision, gain x dt", 900.0),
+        )
+    ] + [result("collision", "qpik daqp, collision", "panda", "min_distance", 0.0039, "m")]
     for suite, rows in files.items():
         (tmp_path / f"{suite}.json").write_text(json.dumps({"results": rows, "meta": {}}))
     goals, figures = tables(summary(tmp_path))
@@ -165,7 +179,15 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
         ["99.95 %", "99.85 %", "**no** (ur5)"],
         ["+50 us", "+60 us", "yes"],
         ["+99 us", "+100 us", "**no** (ur5)"],
+        [
+            "6.00x: 150 us vs mink daqp, collision, gain x dt 900 us",
+            "",
+            "yes (not measured on ur5)",
+        ],
+        ["3.90 mm", "", "**no** (panda)"],
     ]
+    assert goals[6][0].startswith("collision step (qpik daqp, collision, alone) >= 5x faster")
+    assert goals[7][0].endswith(">= d_min - 1 mm = 4 mm")
     assert goals[2][0].startswith("plain step (qpik daqp, alone) >= 3x faster than mink's fastest")
     headline = [line for line in figures if line[0] == "step" and line[2] == "qpik daqp"][0]
     assert "fastest mink and pink" in headline[1]
