@@ -671,9 +671,17 @@ def plot(figure: Figure, rows: Sequence[Row], series: Any) -> None:
     left.set_ylabel("median step time, alone [us]")
     left.set_title("one step, with and without collision avoidance", fontsize=9)
     left.legend(fontsize=6)
-    for name, values in series.items():
-        if isinstance(values, dict) and "min_distance_m" in values:
-            right.plot(np.asarray(values["min_distance_m"]) * 1e3, label=name, lw=1.0)
+    for k, name in enumerate(SYSTEMS):
+        if name in series:  # qpik's line thicker and on top: mink's scaled one follows it closely
+            distance = np.asarray(series[name]["min_distance_m"]) * 1e3
+            wide = name == QPIK
+            right.plot(
+                distance,
+                label=name,
+                color=f"C{k}",
+                lw=2.0 if wide else 1.0,
+                zorder=3 if wide else 2,
+            )
     right.axhline(MINIMUM_DISTANCE * 1e3, color="black", ls=":", lw=1.0, label="d_min")
     right.axhline(0.0, color="grey", lw=0.8)
     right.set_xlabel("tick")
