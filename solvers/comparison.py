@@ -21,7 +21,7 @@ from qpik.robots import Robot
 
 from . import closed_form
 from .lazy_property import lazy_property
-from .levels import EvaluatedTask, residual_norm
+from .levels import AnswerErrors, EvaluatedTask
 from .limits.collision_limit import CollisionCheck, CollisionLimit
 from .problem import ActiveLimit
 
@@ -108,8 +108,13 @@ class PseudoInverseAnswer:
         members: Sequence[Sequence[int]] | None = None,
         top_singular_values: np.ndarray | None = None,
         collision_limit: CollisionLimit | None = None,
+        answer_errors: AnswerErrors | None = None,
     ) -> None:
         self._robot = robot
+        if answer_errors is None:
+            answer_errors = AnswerErrors(evaluated, dq.shape[0])
+        self._answer_errors = answer_errors
+        self._column = answer_errors.add(dq)
         self._collision_limit = collision_limit
         self._evaluated = evaluated
         self._members = members  # per level, its tasks' indices in ``evaluated``; None: one
@@ -124,8 +129,7 @@ class PseudoInverseAnswer:
     @lazy_property
     def task_errors(self) -> tuple[float, ...]:
         """Per task (order given), ``||e - J dq||`` over the rows with non-zero cost."""
-        dq = self.dq
-        return tuple([item.predicted_error(dq) for item in self._evaluated])
+        return self._answer_errors.predicted_errors(self._column)
 
     @lazy_property
     def limit_violations(self) -> tuple[LimitViolation, ...]:
@@ -141,11 +145,10 @@ class PseudoInverseAnswer:
     @lazy_property
     def residuals(self) -> tuple[float, ...]:
         """Per priority level, ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over its tasks."""
-        dq = self.dq
-        evaluated = self._evaluated
         members = self._members
-        levels = [range(len(evaluated))] if members is None else members
-        return tuple([residual_norm(evaluated, level, dq) for level in levels])
+        levels = [range(len(self._evaluated))] if members is None else members
+        errors, column = self._answer_errors, self._column
+        return tuple([errors.residual_norm(level, column) for level in levels])
 
 
 class Comparison:
@@ -240,6 +243,7 @@ def compare_with_pseudo_inverse(
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
     collision_limit: CollisionLimit | None = None,
+    answer_errors: AnswerErrors | None = None,
 ) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
@@ -258,12 +262,22 @@ def compare_with_pseudo_inverse(
             None: every task is in the one level.
         collision_limit: The step's collision limit, whose distances the
             answer's ``collision`` reports (None: the step has none).
+        answer_errors: The step's :class:`~qpik.solvers.levels.AnswerErrors`, to
+            which the pseudo-inverse's answer is added (None: its own).
     """
     dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
     spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
-        robot, result.evaluated, dq, velocity, result.q + dq, members, spectrum, collision_limit
+        robot,
+        result.evaluated,
+        dq,
+        velocity,
+        result.q + dq,
+        members,
+        spectrum,
+        collision_limit,
+        answer_errors,
     )
     difference = result.velocity - velocity
     return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)

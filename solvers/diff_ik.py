@@ -34,7 +34,7 @@ from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
 from .errors import NoSolution
 from .kinematics import Kinematics
-from .levels import EvaluatedTask, Level
+from .levels import AnswerErrors, EvaluatedTask, Level
 from .limits import (
     Bounds,
     BoxLimit,
@@ -228,6 +228,8 @@ class DiffIK:
             if scale != 1.0:
                 logger.info("step shortened to %g of the QP's answer by the true distances", scale)
                 dq = dq * scale
+        answer_errors = AnswerErrors(evaluated, self._dof)
+        answer_errors.add(dq)
         # A start in collision is reported like one outside the position limits:
         # its rows let the overlapping pairs separate, never close further.
         colliding = collision is not None and any([pair.distance < 0.0 for pair in collision.pairs])
@@ -254,6 +256,7 @@ class DiffIK:
             inequalities=inequalities,
             collision_rows=collision,
             collision_scale=scale,
+            answer_errors=answer_errors,
         )
         if relaxed or outside:
             logger.info(
@@ -269,6 +272,7 @@ class DiffIK:
                 self.robot,
                 [level.members for level in levels],
                 None if collision is None else collision.limit,
+                answer_errors,
             )
         if chain is not None and chain.has_svd(0):
             result.primary_singular_values = chain.svd(0).s

@@ -32,13 +32,6 @@ class EvaluatedTask(NamedTuple):
         """Mask of the error coordinates with non-zero cost."""
         return self.task.weights(self.error.shape[0]) > 0.0
 
-    def predicted_error(self, dq: np.ndarray) -> float:
-        """Return ``||e - J dq||`` over the rows with non-zero cost."""
-        rest = self.error - self.jacobian @ dq
-        if not self.task.weighs_every_row:
-            rest = rest[self.rows()]
-        return math.sqrt(float(rest @ rest))
-
     def residual(self) -> Residual:
         """Return the task's QP residual ``(A, b)`` (cost ``1/2 ||A dq - b||^2``)."""
         return self.task.compute_qp_residual(self.error, self.jacobian)
@@ -80,12 +73,62 @@ class LevelSolve(NamedTuple):
     solve_time_us: float
 
 
-def residual_norm(
-    evaluated: Sequence[EvaluatedTask], members: Iterable[int], dq: np.ndarray
-) -> float:
-    """Return ``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over the tasks ``members``."""
-    squared = 0.0
-    for k in members:
-        item = evaluated[k]
-        squared += item.task.qp_residual_squared(item.error, item.jacobian, dq)
-    return math.sqrt(squared)
+class AnswerErrors:
+    """Each task's predicted error and QP residual for several answers to one step, at once.
+
+    A step's reports need, per task and per answer ``dq`` (the QP's, and the
+    pseudo-inverse's when compared): ``||e - J dq||`` over the rows with
+    non-zero cost and ``||W (J dq - alpha e)||^2`` (:meth:`Task.qp_residual_squared
+    <qpik.solvers.tasks.Task.qp_residual_squared>`). One product ``J [0 dq_qp dq_pinv]``
+    per task serves the error before, the errors after and the residuals, where
+    one product per report and answer made five: it saves about 25 us of a step's
+    reports on the Panda. A test holds it equal to the plain computation.
+
+    Column 0 is ``dq = 0``, whose predicted error is ``||e||`` itself: the
+    report's error before the step comes with the same product.
+
+    Attributes:
+        answers: The answers ``dq`` (n,), in column order: ``0``, then each
+            :meth:`add` ed (all before the first reading).
+    """
+
+    def __init__(self, evaluated: Sequence[EvaluatedTask], dof: int) -> None:
+        self._evaluated = evaluated
+        self.answers: list[np.ndarray] = [np.zeros(dof)]
+        self._errors: list[list[float]] | None = None
+        self._residuals: list[list[float]] | None = None
+
+    def add(self, dq: np.ndarray) -> int:
+        """Add an answer ``dq`` (n,); return its column."""
+        self.answers.append(dq)
+        return len(self.answers) - 1
+
+    def _compute(self) -> tuple[list[list[float]], list[list[float]]]:
+        D = np.array(self.answers).T  # (n, m)
+        sums = []  # per task (2, m): squared error after, squared residual
+        for task, error, jacobian in self._evaluated:
+            JD = jacobian @ D
+            column = error[:, None]
+            rest = column - JD
+            weights = task.report_weights(error.shape[0])
+            if task.gain == 1.0:  # W (J dq - e) = -W r: one product gives both sums
+                sums.append(weights @ (rest * rest))
+            else:
+                sums.append(
+                    np.array([weights[0] @ (rest * rest), task.qp_residual_squared(column, JD)])
+                )
+        stacked = np.array(sums)  # (tasks, 2, m)
+        errors = np.sqrt(stacked[:, 0]).tolist()
+        residuals = stacked[:, 1].tolist()
+        self._errors, self._residuals = errors, residuals
+        return errors, residuals
+
+    def predicted_errors(self, answer: int) -> tuple[float, ...]:
+        """Per task (order given), ``||e - J dq||`` over the rows with non-zero cost."""
+        errors = self._errors if self._errors is not None else self._compute()[0]
+        return tuple([row[answer] for row in errors])
+
+    def residual_norm(self, members: Iterable[int], answer: int) -> float:
+        """``sqrt(sum_k ||W_k (J_k dq - alpha_k e_k)||^2)`` over the tasks ``members``."""
+        residuals = self._residuals if self._residuals is not None else self._compute()[1]
+        return math.sqrt(sum([residuals[k][answer] for k in members]))

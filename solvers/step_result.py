@@ -11,7 +11,7 @@ import numpy as np
 from . import linalg
 from .comparison import Comparison
 from .lazy_property import lazy_property
-from .levels import EvaluatedTask, LevelSolve, residual_norm
+from .levels import AnswerErrors, EvaluatedTask, LevelSolve
 from .limits.collision_limit import CollisionReport, CollisionRows
 from .problem import ActiveLimit, BoxBounds, RelaxedLimit
 
@@ -164,6 +164,9 @@ class StepResult:
 
         evaluated: Each task's error and Jacobian at ``q`` (order given).
         level_solves: Each QP solved, with the indices of its level's tasks.
+        answer_errors: The tasks' errors after this step's answers (its own in
+            column :attr:`ANSWER`; the comparison adds its own), computed at once on
+            first reading.
         primary_singular_values: The singular values of the priority-0 level's
             stacked weighted Jacobian ``A_0``, when the step computed its SVD
             (None otherwise); the singularity report reuses them.
@@ -197,6 +200,17 @@ class StepResult:
     collision_scale: float = field(default=1.0, repr=False)
     primary_singular_values: np.ndarray | None = field(default=None, repr=False)
     comparison: Comparison | None = None
+    answer_errors: AnswerErrors | None = field(default=None, repr=False)
+
+    #: The column of the step's own answer in ``answer_errors`` (0 is ``dq = 0``).
+    ANSWER = 1
+
+    def _errors(self) -> AnswerErrors:
+        errors = self.answer_errors
+        if errors is None:
+            errors = self.answer_errors = AnswerErrors(self.evaluated, self.dq.shape[0])
+            errors.add(self.dq)
+        return errors
 
     @lazy_property
     def active_limits(self) -> tuple[ActiveLimit, ...]:
@@ -228,36 +242,37 @@ class StepResult:
     def tasks(self) -> tuple[TaskReport, ...]:
         """Per task (in the order given): error before and predicted error after.
 
-        ``||e||`` and :meth:`EvaluatedTask.predicted_error` over the same rows,
-        inlined so that one mask per task serves both.
+        ``||e||`` and ``||e - J dq||`` over the rows with non-zero cost
+        (:class:`~qpik.solvers.levels.AnswerErrors`: the error before is the answer ``0``'s).
         """
-        dq = self.dq
-        reports = []
-        for task, error, jacobian in self.evaluated:
-            rest = error - jacobian @ dq
-            if not task.weighs_every_row:
-                rows = task.weights(error.shape[0]) > 0.0
-                error, rest = error[rows], rest[rows]
-            reports.append(
+        errors = self._errors()
+        before = errors.predicted_errors(0)
+        after = errors.predicted_errors(self.ANSWER)
+        return tuple(
+            [
                 TaskReport(
-                    name=task.name,
-                    kind=task.kind,
-                    priority=task.priority,
-                    error_before=math.sqrt(error @ error),
-                    error_after=math.sqrt(rest @ rest),
+                    name=item.task.name,
+                    kind=item.task.kind,
+                    priority=item.task.priority,
+                    error_before=error_before,
+                    error_after=error_after,
                 )
-            )
-        return tuple(reports)
+                for item, error_before, error_after in zip(
+                    self.evaluated, before, after, strict=True
+                )
+            ]
+        )
 
     @lazy_property
     def levels(self) -> tuple[LevelReport, ...]:
         """One report per QP solved (per priority level in strict mode)."""
+        errors = self._errors()
         reports = []
         for level in self.level_solves:
             reports.append(
                 LevelReport(
                     priority=level.priority,
-                    residual=residual_norm(self.evaluated, level.members, self.dq),
+                    residual=errors.residual_norm(level.members, self.ANSWER),
                     freedom=level.freedom,
                     status=level.status,
                     iterations=level.iterations,

@@ -14,7 +14,7 @@ from qpik.solvers import (
     RelativeFrameTask,
 )
 from qpik.solvers.kinematics import Kinematics
-from qpik.solvers.levels import EvaluatedTask
+from qpik.solvers.levels import AnswerErrors, EvaluatedTask
 from qpik.solvers.step_workspace import StepWorkspace
 from qpik.solvers.tasks import Task
 
@@ -53,10 +53,34 @@ def test_every_task_writes_the_residual_it_computes_and_its_norm(robot, rng):
         task.write_qp_residual(error, jacobian, A_out, b_out)
         np.testing.assert_array_equal(A_out, A)
         np.testing.assert_array_equal(b_out, b)
-        dq = rng.normal(size=robot.dof)
-        assert task.qp_residual_squared(error, jacobian, dq) == pytest.approx(
-            float(np.sum((A @ dq - b) ** 2)), rel=1e-12, abs=1e-15
+        D = rng.normal(size=(robot.dof, 3))
+        squared = task.qp_residual_squared(error[:, None], jacobian @ D)
+        for column in range(3):
+            assert squared[column] == pytest.approx(
+                float(np.sum((A @ D[:, column] - b) ** 2)), rel=1e-12, abs=1e-15
+            )
+
+
+def test_answer_errors_are_the_plain_norms(robot, rng):
+    """The fused products equal ||e - J dq|| (rows with cost) and sqrt(sum ||A dq - b||^2)."""
+    tasks = every_kind(robot, rng)
+    kinematics = Kinematics(robot, interior(robot, rng))
+    evaluated = tuple(EvaluatedTask(t, *t.compute_error_and_jacobian(kinematics)) for t in tasks)
+    errors = AnswerErrors(evaluated, robot.dof)
+    answers = [rng.normal(size=robot.dof) for _ in range(2)]
+    columns = [errors.add(dq) for dq in answers]
+    for column, dq in zip([0, *columns], [np.zeros(robot.dof), *answers], strict=True):
+        plain = []
+        for item in evaluated:
+            rows = item.task.weights(item.error.shape[0]) > 0.0
+            rest = (item.error - item.jacobian @ dq)[rows]
+            plain.append(float(np.sqrt(rest @ rest)))
+        np.testing.assert_allclose(errors.predicted_errors(column), plain, rtol=1e-12, atol=1e-15)
+        members = [0, 2, 3]
+        residual = np.sqrt(
+            sum(np.sum((A @ dq - b) ** 2) for A, b in (evaluated[k].residual() for k in members))
         )
+        assert errors.residual_norm(members, column) == pytest.approx(residual, rel=1e-12)
 
 
 def test_the_stack_holds_each_task_in_priority_order_and_fills_the_qp(robot, rng):

@@ -93,6 +93,7 @@ class Task(abc.ABC):
         self._weighs_every_row = bool(np.all(cost > 0.0))
         # W = I and alpha = 1: the residual is the error and Jacobian themselves.
         self._unit_residual = self._gain == 1.0 and bool(np.all(cost == 1.0))
+        self._report_weights: dict[int, np.ndarray] = {}
         first = float(cost) if cost.ndim == 0 else float(cost[0]) if cost.size else 0.0
         self._uniform_cost: float | None = (
             first if first > 0.0 and (cost.ndim == 0 or bool(np.all(cost == first))) else None
@@ -151,12 +152,28 @@ class Task(abc.ABC):
         """Return ``(A, b) = (W J, alpha W e)`` for an error and Jacobian of this task."""
         return Residual(self._jacobian_scale * jacobian, self._error_scale * error)
 
-    def qp_residual_squared(self, error: np.ndarray, jacobian: np.ndarray, dq: np.ndarray) -> float:
-        """Return ``||A dq - b||^2 = ||W (J dq - alpha e)||^2`` without forming ``A``."""
-        rest = jacobian @ dq
-        rest -= self._gain * error
-        rest *= self._cost
-        return float(rest @ rest)
+    def report_weights(self, dimension: int) -> np.ndarray:
+        """Return ``[m; w^2]`` (2, k): the mask of rows with cost, and the squared costs.
+
+        With ``r = e - J dq`` per row, ``m^T r^2`` is the squared predicted error
+        and, for gain 1, ``w^2^T r^2`` the squared QP residual. Made once per size.
+        """
+        weights = self._report_weights.get(dimension)
+        if weights is None:
+            cost = self.weights(dimension)
+            weights = np.array([(cost > 0.0).astype(float), cost * cost])
+            self._report_weights[dimension] = weights
+        return weights
+
+    def qp_residual_squared(self, error: np.ndarray, JD: np.ndarray) -> np.ndarray:
+        """Per column of ``JD = J [dq_1 ... dq_m]`` (k, m), ``||W (J dq_j - alpha e)||^2`` (m,).
+
+        ``error`` is ``e`` as a column (k, 1).
+        """
+        rest = JD - self._gain * error
+        cost = self._cost
+        rest *= cost if cost.ndim == 0 else cost[:, None]
+        return np.einsum("ij,ij->j", rest, rest)
 
     def write_qp_residual(
         self, error: np.ndarray, jacobian: np.ndarray, A_out: np.ndarray, b_out: np.ndarray
