@@ -527,28 +527,6 @@ def time_mink_limit(
     return np.array(seconds)
 
 
-def run_alone(
-    targets: Sequence[np.ndarray], loops: dict[str, Loop], rounds: int
-) -> dict[str, np.ndarray]:
-    """Time each system alone over the whole sweep from the start, systems in turn [s].
-
-    Each tick's time is its median over the rounds (order rotated every round).
-    """
-    names = list(loops)
-    samples: dict[str, list[np.ndarray]] = {name: [] for name in names}
-    for k in range(rounds):
-        for name in names[k % len(names) :] + names[: k % len(names)]:
-            loop = loops[name]
-            loop.reset()
-            seconds = np.empty(len(targets))
-            for i, target in enumerate(targets):
-                start = time.perf_counter_ns()
-                loop(target)
-                seconds[i] = (time.perf_counter_ns() - start) * 1e-9
-            samples[name].append(seconds)
-    return {name: np.median(np.array(runs), axis=0) for name, runs in samples.items()}
-
-
 # -- the suite -------------------------------------------------------------------------------
 
 
@@ -587,7 +565,7 @@ def measure(ticks: int, warmup: int, rounds: int, seed: int) -> tuple[list[Row],
         loop.reset()
     timed = common.interleave(targets, loops, desc="collision")
     runs = {name: (loop.history, loop.failures, loop.results) for name, loop in loops.items()}
-    alone = run_alone(targets, loops, rounds)
+    alone = common.alone(targets, loops, rounds, reset=lambda name: loops[name].reset())
     rows: list[Row] = []
     series: dict[str, Any] = {}
     for name, (seconds, _) in timed.items():

@@ -239,6 +239,42 @@ def interleave(
     return {name: (np.asarray(seconds[name]), results[name]) for name in names}
 
 
+def alone(
+    cases: Sequence[C],
+    systems: Mapping[str, Callable[[C], object]],
+    rounds: int,
+    *,
+    reset: Callable[[str], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Time each system alone over every case in a row, as a loop that calls only it [s].
+
+    :func:`interleave` shares the caches between systems; here each system
+    runs all the cases in turn, systems one after another (order rotated every
+    round), and each case's time is its median over the ``rounds``.
+
+    Args:
+        cases: The inputs, in order; every system gets the same ones.
+        systems: Name -> callable taking one case.
+        rounds: How many times each system runs over the cases.
+        reset: Called with a system's name before each of its runs (to put a
+            system that keeps state back at its start), untimed.
+    """
+    names = list(systems)
+    samples: dict[str, list[np.ndarray]] = {name: [] for name in names}
+    for k in range(rounds):
+        for name in names[k % len(names) :] + names[: k % len(names)]:
+            if reset is not None:
+                reset(name)
+            call = systems[name]
+            seconds = np.empty(len(cases))
+            for i, case in enumerate(cases):
+                start = time.perf_counter_ns()
+                call(case)
+                seconds[i] = (time.perf_counter_ns() - start) * 1e-9
+            samples[name].append(seconds)
+    return {name: np.median(np.array(runs), axis=0) for name, runs in samples.items()}
+
+
 def repeat(
     systems: Mapping[str, Callable[[], object]],
     repetitions: int,

@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,6 +77,8 @@ CASES = 3000
 QUICK_CASES = 100
 WARMUP = 200
 QUICK_WARMUP = 20
+#: Rounds of the "alone" timing, each system over the whole trajectory per round.
+ALONE_ROUNDS = 3
 
 DT = 0.01  # [s]
 DAMPING = 1e-6  # the QP's lambda: 1/2 lambda ||dq||^2 (mink's and pink's ``damping``)
@@ -389,29 +390,6 @@ def agreement_rows(
     return rows
 
 
-def run_alone(
-    ticks: Sequence[Case], found: dict[str, Callable[[Case], np.ndarray]], rounds: int = 3
-) -> dict[str, np.ndarray]:
-    """Time each system alone over every tick, as a control loop calls only its solver.
-
-    The interleaved timing shares the caches between systems; here each system
-    runs the whole trajectory in a row, systems in turn (order rotated every
-    round), and each tick's time is its median over the rounds.
-    """
-    names = list(found)
-    samples: dict[str, list[np.ndarray]] = {system: [] for system in names}
-    for k in range(rounds):
-        for system in names[k % len(names) :] + names[: k % len(names)]:
-            call = found[system]
-            seconds = np.empty(len(ticks))
-            for i, case in enumerate(ticks):
-                start = time.perf_counter_ns()
-                call(case)
-                seconds[i] = (time.perf_counter_ns() - start) * 1e-9
-            samples[system].append(seconds)
-    return {system: np.median(np.array(runs), axis=0) for system, runs in samples.items()}
-
-
 def measure(name: str, count: int, warmup: int, quick: bool, seed: int) -> tuple[list[Row], dict]:
     """Time every system on the same cases of one robot; return rows and plot series."""
     robot = load(name)
@@ -421,7 +399,7 @@ def measure(name: str, count: int, warmup: int, quick: bool, seed: int) -> tuple
         for system in found.values():
             system(case)
     timed = common.interleave(ticks[warmup:], found, desc=f"step {name}")
-    alone = run_alone(ticks[warmup:], found)
+    alone = common.alone(ticks[warmup:], found, ALONE_ROUNDS)
     rows: list[Row] = []
     series: dict[str, Any] = {}
     for system, (seconds, _) in timed.items():
