@@ -33,6 +33,7 @@ from referencing import Registry, Resource
 from service_helpers import client_fixture, only_reply, run_cli, session_fixture, worker_fixture
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
+PANDA = load("panda")
 
 
 def validate(schema: str, body: dict) -> None:
@@ -100,13 +101,13 @@ def assert_same_pairs(
 def test_each_obstacle_reads_back_as_the_librarys(obstacle):
     wire = obstacle_to_json(obstacle)
     assert json.loads(json.dumps(wire)) == wire  # plain JSON
-    assert parse_obstacle(None, wire, "obstacles[0]") == obstacle
+    assert parse_obstacle(PANDA, wire, "obstacles[0]") == obstacle
     validate("distances.request", {"q": [0.0] * 7, "obstacles": [wire]})
 
 
 def test_a_quaternion_pose_reads_as_its_matrix():
     wire = {"type": "capsule", "pose": POSE, "radius": 0.1, "length": 0.0, "name": "c"}
-    capsule = parse_obstacle(None, wire, "o")
+    capsule = parse_obstacle(PANDA, wire, "o")
     np.testing.assert_allclose(np.array(capsule.pose), turned(0.1, 0.2, 0.3, 0.5), atol=1e-15)
     assert capsule == Capsule(capsule.pose, 0.1, 0.0, name="c")
 
@@ -210,23 +211,28 @@ def test_a_quaternion_pose_reads_as_its_matrix():
             "obstacles[1].name",
             "obstacles[1].name: expected a name that obstacles[0] does not have, got 'ball'",
         ),
+        (
+            {**SPHERE, "name": "panda_link3"},
+            "obstacles[1].name",
+            "obstacles[1].name: expected a name that no frame of the robot has, got panda_link3",
+        ),
     ],
 )
 def test_a_bad_obstacle_is_refused_naming_its_field(entry, field, message):
     value = [{**SPHERE, "name": "ball"}, entry]
     for parse in (parse_obstacles, ObstacleCache().parse):
         with pytest.raises(InvalidInput) as info:
-            parse(None, value)
+            parse(PANDA, value)
         assert info.value.field == field
         assert str(info.value).startswith(message), str(info.value)
 
 
 def test_the_list_itself_is_checked():
     with pytest.raises(InvalidInput, match=r"^obstacles: expected a list of at most 256 obstacle"):
-        parse_obstacles(None, {"type": "sphere"})
+        parse_obstacles(PANDA, {"type": "sphere"})
     with pytest.raises(InvalidInput, match=r"^obstacles: .*got list of length 257"):
-        parse_obstacles(None, [SPHERE] * (MAX_OBSTACLES + 1))
-    assert parse_obstacles(None, []) == ()
+        parse_obstacles(PANDA, [SPHERE] * (MAX_OBSTACLES + 1))
+    assert parse_obstacles(PANDA, []) == ()
 
 
 def obstacle_bounds() -> list[tuple[str, str, str, float]]:
@@ -277,10 +283,10 @@ def test_the_schema_and_the_obstacle_draw_a_bound_at_the_same_place(kind, name, 
         body = {"q": [0.0] * 7, "obstacles": [entry]}
         assert schema_accepts("distances.request", body) is accepted, body
         if accepted:
-            parse_obstacles(None, [entry])
+            parse_obstacles(PANDA, [entry])
         else:
             with pytest.raises(InvalidInput) as info:
-                parse_obstacles(None, [entry])
+                parse_obstacles(PANDA, [entry])
             assert info.value.field == f"obstacles[0].{name}"
 
 
@@ -290,26 +296,26 @@ def test_the_schema_and_the_obstacle_draw_a_bound_at_the_same_place(kind, name, 
 def test_the_cache_reads_a_repeated_scene_once_and_keys_on_values_and_types():
     cache = ObstacleCache(capacity=2)
     scene = [obstacle_to_json(o) for o in SCENE]
-    first = cache.parse(None, scene)
+    first = cache.parse(PANDA, scene)
     assert first == SCENE
     # The same values in another key order, decoded anew: one entry, the same tuple.
     again = json.loads(json.dumps([dict(reversed(list(o.items()))) for o in scene]))
-    assert cache.parse(None, again) is first
+    assert cache.parse(PANDA, again) is first
     assert len(cache) == 1
     # 1 and 1.0 are two keys that read alike.
     ints = [{"type": "halfspace", "normal": [0, 0, 1], "offset": 0}]
     floats = [{"type": "halfspace", "normal": [0.0, 0.0, 1.0], "offset": 0.0}]
-    assert cache.parse(None, ints) == cache.parse(None, floats)
+    assert cache.parse(PANDA, ints) == cache.parse(PANDA, floats)
     assert len(cache) == 2
     # The least recently used goes: the scene, not the floats just read.
-    assert cache.parse(None, [SPHERE]) == (Sphere((0.5, 0.0, 0.5), 0.1),)
+    assert cache.parse(PANDA, [SPHERE]) == (Sphere((0.5, 0.0, 0.5), 0.1),)
     assert len(cache) == 2
-    assert cache.parse(None, scene) is not first
+    assert cache.parse(PANDA, scene) is not first
     # A refused list is not kept: refused again, with the same error.
     bad = [{**SPHERE, "radius": 0}]
     for _ in range(2):
         with pytest.raises(InvalidInput, match=r"^obstacles\[0\]\.radius"):
-            cache.parse(None, bad)
+            cache.parse(PANDA, bad)
     assert len(cache) == 2
 
 

@@ -163,8 +163,8 @@ def parse_obstacles(robot: Robot, value: Any, at: str = "obstacles") -> tuple[Ob
 
     Raises:
         InvalidInput: Not a list, too long, a malformed entry (named
-            ``obstacles[i].<field>``), or a second obstacle with one ``name``:
-            the replies name pairs by it.
+            ``obstacles[i].<field>``), or a ``name`` that a second obstacle or a
+            frame of the robot has: the replies name pairs by it.
     """
     if not isinstance(value, list) or len(value) > MAX_OBSTACLES:
         raise InvalidInput(
@@ -177,6 +177,10 @@ def parse_obstacles(robot: Robot, value: Any, at: str = "obstacles") -> tuple[Ob
     for index, obstacle in enumerate(obstacles):
         if obstacle.name is None:
             continue
+        if obstacle.name in robot.frames:  # CollisionLimit's rule, for every endpoint alike
+            raise InvalidInput(
+                f"{at}[{index}].name", "a name that no frame of the robot has", obstacle.name
+            )
         if obstacle.name in names:
             raise InvalidInput(
                 f"{at}[{index}].name",
