@@ -237,33 +237,32 @@ class CollisionLimit(RowLimit):
     def damper_rows(
         self, kinematics: Kinematics, pairs: Sequence[PairDistance], dt: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``G, h``: per pair ``g^T dq <= h``, ``g = (J_a - J_b)^T n`` (module docstring)."""
-        G = np.zeros((len(pairs), self.dof))
-        h = np.empty(len(pairs))
-        gain, d_min = self.gain, self.minimum_distance
-        deepest = -self.recovery_speed * dt
-        for row, pair in enumerate(pairs):
-            G[row] = self.normal_rate(kinematics, pair.a, pair.point_a, pair.normal)
-            if pair.b not in self._obstacle_labels:  # a link: its point moves too
-                G[row] -= self.normal_rate(kinematics, pair.b, pair.point_b, pair.normal)
-            h[row] = max(gain * (pair.distance - d_min), deepest)
-        return G, h
+        """Return ``G, h``: per pair ``g^T dq <= h``, ``g = (J_a - J_b)^T n`` (module docstring).
 
-    @staticmethod
-    def normal_rate(
-        kinematics: Kinematics, link: str, point: np.ndarray, normal: np.ndarray
-    ) -> np.ndarray:
-        """Return ``n^T J_p`` (dof,): the rate of ``point`` (on ``link``) along ``normal``.
-
-        ``n^T J_p = [n; (p - o) x n]^T [J_v; J_w]`` with ``o`` the link frame's
-        origin and ``J`` its world-aligned Jacobian (base axes).
+        ``n^T J_p = [n; (p - o) x n]^T [J_v; J_w]`` for a point ``p`` on a link
+        whose frame origin is ``o`` and world-aligned Jacobian ``J`` (base axes):
+        every row's 6-vector at once, times its link's Jacobian in one batched
+        product (a numpy call per row costs more than the arithmetic).
         """
-        pose, jacobian = kinematics.frame(link, field="link")
-        lever = point - pose[:3, 3]
-        wrench = np.empty(6)
-        wrench[:3] = normal
-        wrench[3:] = np.cross(lever, normal)
-        return wrench @ jacobian
+        slots: dict[str, int] = {}
+        a = [slots.setdefault(pair.a, len(slots)) for pair in pairs]
+        labels = self._obstacle_labels
+        moving = [row for row, pair in enumerate(pairs) if pair.b not in labels]
+        b = [slots.setdefault(pairs[row].b, len(slots)) for row in moving]
+        frames = [kinematics.frame(name, field="link") for name in slots]
+        origins = np.array([pose[:3, 3] for pose, _ in frames])
+        jacobians = np.array([jacobian for _, jacobian in frames])  # (links, 6, n)
+        normals = np.array([pair.normal for pair in pairs])
+        points_a = np.array([pair.point_a for pair in pairs])
+        G = _normal_rates(points_a - origins[a], normals, jacobians[a])
+        if moving:
+            points_b = np.array([pairs[row].point_b for row in moving])
+            G[moving] -= _normal_rates(points_b - origins[b], normals[moving], jacobians[b])
+        distances = np.array([pair.distance for pair in pairs])
+        h = np.maximum(
+            self.gain * (distances - self.minimum_distance), -self.recovery_speed * dt
+        )
+        return G, h
 
     @staticmethod
     def held(rows: CollisionRows) -> CollisionRows | None:
@@ -331,6 +330,14 @@ class CollisionLimit(RowLimit):
             binding=binding,
             step_scale=step_scale,
         )
+
+
+def _normal_rates(levers: np.ndarray, normals: np.ndarray, jacobians: np.ndarray) -> np.ndarray:
+    """Return per row ``[n; r x n]^T J`` (m, n); levers ``r``, normals (m, 3); ``J`` (m, 6, n)."""
+    wrenches = np.empty((normals.shape[0], 6))
+    wrenches[:, :3] = normals
+    wrenches[:, 3:] = np.cross(levers, normals)  # one call for every row
+    return np.einsum("ij,ijk->ik", wrenches, jacobians)
 
 
 def _summary(pairs: Sequence[PairDistance]) -> CollisionCheck:
