@@ -332,11 +332,19 @@ class CollisionLimit(RowLimit):
         )
 
 
+_NEXT, _AFTER = [1, 2, 0], [2, 0, 1]  # (r x n)_i = r_{i+1} n_{i+2} - r_{i+2} n_{i+1}
+
+
 def _normal_rates(levers: np.ndarray, normals: np.ndarray, jacobians: np.ndarray) -> np.ndarray:
     """Return per row ``[n; r x n]^T J`` (m, n); levers ``r``, normals (m, 3); ``J`` (m, 6, n)."""
     wrenches = np.empty((normals.shape[0], 6))
     wrenches[:, :3] = normals
-    wrenches[:, 3:] = np.cross(levers, normals)  # one call for every row
+    # r x n by its components: np.cross's axis handling costs twice the arithmetic here
+    np.subtract(
+        levers[:, _NEXT] * normals[:, _AFTER],
+        levers[:, _AFTER] * normals[:, _NEXT],
+        out=wrenches[:, 3:],
+    )
     return np.einsum("ij,ijk->ik", wrenches, jacobians)
 
 
