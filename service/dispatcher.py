@@ -77,6 +77,8 @@ class Dispatcher:
         tag: Prefix of the request ids this dispatcher makes up (the worker
             passes its zenoh id), for requests that bring no ``"id"``.
         max_payload: Largest request payload read [bytes].
+        extra: Handlers of endpoints beyond :data:`HANDLERS`, by endpoint (a worker's
+            ``servo``, which needs its zenoh session).
 
     Raises:
         InvalidInput: Two robots with one name, or a name that cannot be a key chunk.
@@ -89,6 +91,7 @@ class Dispatcher:
         debug_fault: bool = False,
         tag: str = "",
         max_payload: int = protocol.MAX_PAYLOAD_BYTES,
+        extra: dict[str, Handler] | None = None,
     ) -> None:
         self._served: dict[str, ServedRobot] = {}
         for robot in robots:
@@ -96,7 +99,7 @@ class Dispatcher:
             if robot.name in self._served:
                 raise InvalidInput("robot", "distinct robot names", f"{robot.name!r} twice")
             self._served[robot.name] = ServedRobot(robot)
-        self._handlers = dict(HANDLERS)
+        self._handlers = {**HANDLERS, **(extra or {})}
         if debug_fault:
             self._handlers[protocol.FAULT_ENDPOINT] = handlers.fault
         self._tag = tag

@@ -13,7 +13,10 @@ from qpik.robots.errors import InvalidInput, QpikError, UnknownFrame, UnknownRob
 from qpik.solvers.errors import DeadlineExceeded, NoSolution, UnknownSolver
 
 #: Endpoints under ``<prefix>/<robot>/``, in the order of the protocol document.
-ROBOT_ENDPOINTS = ("info", "fk", "jacobian", "statics", "distances", "step", "ik")
+ROBOT_ENDPOINTS = ("info", "fk", "jacobian", "statics", "distances", "step", "ik", "servo")
+
+#: The endpoint that opens a servo session (:mod:`qpik.service.servo`).
+SERVO_ENDPOINT = "servo"
 
 #: Endpoint under ``<prefix>/`` itself.
 ROBOTS_ENDPOINT = "robots"

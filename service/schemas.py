@@ -27,6 +27,8 @@ from .protocol import ERROR_CLASSES, ROBOT_ENDPOINTS, ROBOTS_ENDPOINT
 from .requests import REQUEST_FIELDS
 from .requests.fields import COMMON_ID, ID_SCHEMA, TIMEOUT_MS, Schema
 from .requests.fields import ref as _ref
+from .requests.servo import CLOSE_FIELDS, COMMAND_FIELDS, STATE_FIELDS
+from .servo import STATUSES, ServoKeys
 
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -376,6 +378,67 @@ SCHEMAS: dict[str, Schema] = {
 }
 
 
+_KEYS = tuple(f.name for f in dataclasses.fields(ServoKeys))
+
+#: The messages of a servo session after its open request, in the document's order: the
+#: reply, what the client publishes (a command of the session's kind, a close request, its
+#: measured state), and what the worker publishes (setpoints and statuses).
+SERVO_MESSAGES: dict[str, Schema] = {
+    "servo.reply": _object(
+        {
+            "session": _STRING,
+            "keys": _plain_object({name: _STRING for name in _KEYS}, _KEYS),
+            "rate_hz": _NUMBER,
+            "frame": _STRING,
+        },
+        ("session", "keys", "rate_hz", "frame"),
+    ),
+    **{
+        f"servo.{kind}": fields.object_schema(request=False)
+        for kind, fields in COMMAND_FIELDS.items()
+    },
+    "servo.close": CLOSE_FIELDS.object_schema(request=False),
+    "servo.state": STATE_FIELDS.object_schema(request=False),
+    "servo.setpoint": _plain_object(
+        {
+            "tick": {"description": "The deadline's index: t_0 + tick / rate_hz.", **_INTEGER},
+            "command_seq": {
+                "description": "The seq of the command used; null before the first.",
+                "type": ["integer", "null"],
+            },
+            "q": _ref("vector"),
+            "velocity": _ref("vector"),
+            "status": {"enum": [s for s in STATUSES if s != "closed"]},
+            "stamp": {"description": "Wall-clock time of the setpoint [s since 1970].", **_NUMBER},
+            "future": {
+                "description": "The next horizon - 1 setpoints, if the command stays.",
+                "type": "array",
+                "items": _plain_object(
+                    {"q": _ref("vector"), "velocity": _ref("vector")}, ("q", "velocity")
+                ),
+            },
+        },
+        ("tick", "command_seq", "q", "velocity", "status", "stamp"),
+    ),
+    "servo.status": _plain_object(
+        {
+            "status": {"enum": list(STATUSES)},
+            "tick": _INTEGER,
+            "command_seq": {"type": ["integer", "null"]},
+            "key": {
+                "description": "Where a refused message came (error).",
+                "enum": ["command", "state"],
+            },
+            "message": {"description": "Why it was refused (error).", **_STRING},
+            "field": {"description": "The field at fault (error).", **_STRING},
+            "reason": {"description": "Why the session ended (closed).", **_STRING},
+        },
+        ("status", "tick", "command_seq"),
+    ),
+}
+SCHEMAS.update(SERVO_MESSAGES)
+
+
 def _shared_definitions() -> dict[str, Schema]:
     """The named kinds of every declared request (``reference``, ...), by name."""
     found: dict[str, Schema] = {}
@@ -395,7 +458,8 @@ _ORDER = [
     f"{endpoint}.{message}"
     for endpoint in (ROBOTS_ENDPOINT, *ROBOT_ENDPOINTS)
     for message in ("request", "reply")
-] + ["error"]
+]
+_ORDER = [*_ORDER, *(name for name in SERVO_MESSAGES if name not in _ORDER), "error"]
 SCHEMAS = dict(sorted(SCHEMAS.items(), key=lambda item: _ORDER.index(item[0])))
 
 

@@ -64,6 +64,7 @@ from . import protocol
 from .config import DEFAULT_PREFIX, listen_endpoints
 from .dispatcher import Dispatcher, Reply
 from .executor import DRAIN_TIMEOUT, MAX_QUEUED, Executor, Job
+from .servo import ServoSessions
 from .session import close_at_exit, closed, open_session, serve
 
 logger = logging.getLogger(__name__)
@@ -122,6 +123,7 @@ class Worker:
         self._tokens: list[Any] = []
         self._entities: list[Any] = []
         self._executors: dict[str, Executor] = {}
+        self._servo: ServoSessions | None = None
         self.zid = ""
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -156,11 +158,13 @@ class Worker:
 
     def _declare_all(self, session: zenoh.Session) -> None:
         self.zid = str(session.zid())
+        self._servo = ServoSessions(session, self.prefix)
         self._dispatcher = Dispatcher(
             self._robots,
             debug_fault=self._debug_fault,
             tag=self.zid[:8],
             max_payload=self._max_payload,
+            extra={protocol.SERVO_ENDPOINT: self._servo.handle},
         )
         dispatcher = self._dispatcher
         dispatcher.warm_up()
@@ -216,6 +220,9 @@ class Worker:
                 logger.debug("undeclare failed: %s", exc)
         self._tokens.clear()
         self._entities.clear()
+        if self._servo is not None:  # no open request arrives any more: end the sessions
+            self._servo.close()
+            self._servo = None
         deadline = time.monotonic() + DRAIN_TIMEOUT
         for name, executor in self._executors.items():
             if not executor.close(max(0.0, deadline - time.monotonic())):

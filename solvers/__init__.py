@@ -17,6 +17,7 @@ from .iterative_ik import iterative_ik
 from .limits import (
     AccelerationLimit,
     BoxLimit,
+    BrakingLimit,
     CollisionCheck,
     CollisionLimit,
     CollisionReport,
@@ -53,6 +54,7 @@ __all__ = [
     "ActiveRows",
     "AdaptiveDamping",
     "BoxLimit",
+    "BrakingLimit",
     "ClosedFormResult",
     "CollisionCheck",
     "CollisionLimit",

@@ -13,21 +13,26 @@ import dataclasses
 import inspect
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 from jsonschema import Draft202012Validator
 from qpik.robots import load
 from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
+from qpik.service.protocol import SERVO_ENDPOINT
 from qpik.service.replies import IkReply, ik_to_json
 from qpik.service.requests import REQUEST_FIELDS
 from qpik.service.requests.ik import DEFAULT_TIMEOUT_MS, DEFAULT_TOLERANCE
 from qpik.service.schemas import COMMON, SCHEMAS
+from qpik.service.servo import ServoSessions
 from qpik.solvers import IKSolution, solve_ik
 from referencing import Registry, Resource
+from service_helpers import session_config
 
 REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 PANDA = load("panda")
@@ -44,12 +49,17 @@ VALID: dict[str, dict[str, Any]] = {
     "distances": {"q": Q, "obstacles": [{"type": "sphere", "center": [0.5, 0, 0.5], "radius": 1}]},
     "step": {"q": Q, "dt": 0.01, "tasks": [{"type": "posture", "target": Q}], "compare": False},
     "ik": {"target": POSE, "timeout_ms": 50.0},
+    "servo": {"q": Q},
 }
 
 
 @pytest.fixture(scope="module")
-def dispatcher() -> Dispatcher:
-    return Dispatcher([load("panda")])
+def dispatcher() -> Iterator[Dispatcher]:
+    # servo opens sessions on a zenoh session of its own (on loopback, listening nowhere).
+    with zenoh.open(session_config([])) as session:
+        sessions = ServoSessions(session, "qpik")
+        yield Dispatcher([load("panda")], extra={SERVO_ENDPOINT: sessions.handle})
+        sessions.close()
 
 
 def answer(dispatcher: Dispatcher, endpoint: str, body: dict[str, Any]) -> tuple[bool, dict]:

@@ -13,6 +13,7 @@ from .fk import FK_FIELDS, FkRequest, parse_fk
 from .ik import IK_FIELDS, IkRequest, default_timeout_ms, parse_ik
 from .info import EMPTY_FIELDS, parse_empty
 from .jacobian import JACOBIAN_FIELDS, JacobianRequest, parse_jacobian
+from .servo import SERVO_FIELDS, ServoRequest, parse_servo
 from .statics import STATICS_FIELDS, StaticsRequest, parse_statics
 from .step import STEP_FIELDS, StepRequest, parse_step
 
@@ -26,6 +27,7 @@ REQUEST_FIELDS: dict[str, Fields] = {
     "distances": DISTANCES_FIELDS,
     "step": STEP_FIELDS,
     "ik": IK_FIELDS,
+    "servo": SERVO_FIELDS,
 }
 
 
@@ -52,6 +54,7 @@ __all__ = [
     "JacobianRequest",
     "Kind",
     "REQUEST_FIELDS",
+    "ServoRequest",
     "StaticsRequest",
     "StepRequest",
     "deadline_ms",
@@ -61,6 +64,7 @@ __all__ = [
     "parse_fk",
     "parse_ik",
     "parse_jacobian",
+    "parse_servo",
     "parse_statics",
     "parse_step",
 ]

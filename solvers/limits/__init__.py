@@ -1,6 +1,7 @@
 """Limits on the joint displacement of one step: box bounds and general rows."""
 
 from .acceleration_limit import AccelerationLimit
+from .braking_limit import BrakingLimit
 from .collision_limit import CollisionCheck, CollisionLimit, CollisionReport, CollisionRows
 from .configuration_limit import ConfigurationLimit
 from .frame_velocity_limit import FrameVelocityLimit
@@ -11,6 +12,7 @@ __all__ = [
     "AccelerationLimit",
     "Bounds",
     "BoxLimit",
+    "BrakingLimit",
     "CollisionCheck",
     "CollisionLimit",
     "CollisionReport",
