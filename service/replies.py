@@ -368,7 +368,8 @@ class IkReply:
         restarts: Random restarts used.
         status: Why the solver stopped (``"converged"``, ``"timeout"``, ``"collision"``, ...).
         min_distance: The smallest distance between the bodies at ``q`` [m] when
-            collisions were asked about; None otherwise.
+            collisions were asked about; None otherwise, and when no pair is within
+            0.1 m (the collision limit's detection distance).
     """
 
     success: bool

@@ -76,7 +76,7 @@ _IK_FIELD_TYPES: dict[str, Schema] = {
     "int": _INTEGER,
     "float": _NUMBER,
     "float | None": {
-        "description": "Null when not asked for.",
+        "description": "Null when collisions were not asked about, or no pair is within 0.1 m.",
         "type": ["number", "null"],
     },
     "Status": {"description": f"One of {list(get_args(Status))}.", **_STRING},

@@ -35,7 +35,8 @@ class IKSolution:
         time_ms: Wall time [ms].
         status: Why it stopped (:data:`Status`).
         min_distance: When collisions were asked about, the smallest signed
-            distance between the bodies at ``q`` [m], over every pair; None otherwise.
+            distance between the bodies at ``q`` [m], ``inf`` when no pair is within
+            0.1 m (the collision limit's detection distance); None otherwise.
     """
 
     success: bool

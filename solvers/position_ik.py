@@ -67,7 +67,7 @@ from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
 from .ik_solution import IKSolution, Status
 from .ik_target import as_ik_target, as_tolerance
-from .limits.collision_limit import MINIMUM_DISTANCE
+from .limits.collision_limit import DETECTION_DISTANCE, MINIMUM_DISTANCE
 from .tasks.frame_task import rotation_error_and_jacobian
 
 logger = logging.getLogger(__name__)
@@ -165,7 +165,8 @@ def solve_ik(
         InvalidInput: A malformed argument.
         UnknownFrame: No such frame.
         UnknownSolver: No such solver.
-        ModelError: Collisions are asked about and the robot has no collision geometry.
+        ModelError: Collisions are asked about and the robot has no collision geometry
+            (raised when it is first needed).
     """
     start = time.perf_counter()
     frame_id = robot.frame_id(robot.tip_frame if frame is None else frame, field="frame")
@@ -187,6 +188,7 @@ def solve_ik(
         orientation_tolerance * orientation_tolerance,
         start + budget,
     )
+    min_distance = None if clearance is None else clearance.min_distance(best_q)
     return IKSolution(
         success=status == "converged",
         q=np.array(best_q, dtype=float),
@@ -196,7 +198,7 @@ def solve_ik(
         orientation_error=orientation,
         time_ms=(time.perf_counter() - start) * 1e3,
         status=status,
-        min_distance=None if clearance is None else clearance.min_distance(best_q),
+        min_distance=min_distance,
     )
 
 
@@ -492,8 +494,14 @@ class _Clearance:
         return all([pair.distance >= d_min for pair in pairs])
 
     def min_distance(self, q: np.ndarray) -> float:
-        """The smallest signed distance at ``q`` over every pair [m] (``inf``: no pair)."""
-        pairs = self.robot.unchecked_distances(q, self.obstacles, self.self_collision, math.inf)
+        """The smallest signed distance at ``q`` [m] (``inf``: none within 0.1 m).
+
+        Cut off at ``DETECTION_DISTANCE``, as a step's collision report: a third of
+        the cost of every pair on the UR5.
+        """
+        pairs = self.robot.unchecked_distances(
+            q, self.obstacles, self.self_collision, DETECTION_DISTANCE
+        )
         return min([pair.distance for pair in pairs], default=math.inf)
 
 
@@ -512,9 +520,7 @@ def _clearance(
     d_min = as_scalar(minimum_distance, "minimum_distance")
     if not checked and not self_collision:
         return None
-    clearance = _Clearance(robot, checked, bool(self_collision), d_min)
-    robot.unchecked_distances(robot.middle(), checked, bool(self_collision), 0.0)  # builds it
-    return clearance
+    return _Clearance(robot, checked, bool(self_collision), d_min)
 
 
 def _check_rng(rng: Any) -> None:

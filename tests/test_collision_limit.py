@@ -335,7 +335,8 @@ def test_ik_success_is_collision_free(name: str) -> None:
         solution = solve_ik(
             robot, robot.fk(q), obstacles=scene, self_collision=True, timeout_ms=50.0, rng=targets
         )
-        assert solution.min_distance == pytest.approx(min_distance(robot, solution.q, scene))
+        nearest = min_distance(robot, solution.q, scene)
+        assert solution.min_distance == (pytest.approx(nearest) if nearest <= 0.1 else math.inf)
         if solution.success:
             successes += 1
             assert solution.status == "converged"
