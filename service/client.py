@@ -35,7 +35,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
@@ -59,6 +59,7 @@ from .requests.fields import MAX_TIMEOUT_MS, request_timeout_ms
 from .requests.ik import DEFAULT_TIMEOUT_MS as IK_TIMEOUT_MS_PER_TARGET
 from .requests.ik import MAX_TARGETS
 from .requests.obstacles import obstacle_to_json
+from .servo_client import Servo, ServoStatus, Setpoint
 from .session import close_at_exit, closed, open_session
 
 logger = logging.getLogger(__name__)
@@ -628,6 +629,43 @@ class Client:
         spread_batch = SpreadBatch(self, directory, robot, body, poses, budget_ms, size, depth)
         replies = spread_batch.run()
         return [IkReply.from_json(reply) for reply in replies]
+
+    def servo(
+        self,
+        robot: str,
+        q: Any,
+        command: str = "twist",
+        rate_hz: float | None = None,
+        *,
+        frame: str | None = None,
+        on_setpoint: Callable[[Setpoint], None] | None = None,
+        on_status: Callable[[ServoStatus], None] | None = None,
+        **options: Any,
+    ) -> Servo:
+        """Open a servo session on a worker serving ``robot``; use it as a context manager.
+
+        Args:
+            robot: The robot's name.
+            q: The measured start configuration [rad or m].
+            command: ``"twist"``, ``"pose"`` or ``"joint_velocity"``.
+            rate_hz: Setpoints per second [Hz] (default 100, at most 1000).
+            frame: The frame twists and poses move (default: the tip).
+            on_setpoint: Called with each :class:`~qpik.service.servo_client.Setpoint`.
+            on_status: Called with each :class:`~qpik.service.servo_client.ServoStatus`.
+            **options: The request's other fields as the protocol names them
+                (``command_timeout_ms``, ``limits``, ``acceleration_limit``,
+                ``obstacles``, ``self_collision``, ``collision``, ``singularity``,
+                ``horizon``); the library's obstacles are sent as wire objects.
+
+        Raises:
+            InvalidInput: A field the worker refused, named.
+            DeadlineExceeded: No worker replied within the timeout.
+        """
+        if "obstacles" in options:
+            options["obstacles"] = _obstacles(options["obstacles"]) or []
+        body = _without_none({"q": q, "command": command, "rate_hz": rate_hz, "frame": frame})
+        reply = self.request(f"{robot}/servo", {**body, **options})
+        return Servo(self._session, reply, command, on_setpoint, on_status)
 
     def _pool(self) -> ThreadPoolExecutor:
         """The threads that wait for the chunks of spread batches (made on first use)."""
