@@ -17,6 +17,8 @@
     qpik ik ROBOT --target X Y Z [W QX QY QZ] | --target JSON [--seed Q1 ...] [--method qp]
             [--obstacles JSON|FILE|-] [--self-collision] [--minimum-distance M]
     qpik step ROBOT --request FILE|-
+    qpik servo ROBOT (--twist VX VY VZ WX WY WZ | --joint-velocity V1 ...) [--q Q1 ...]
+               [--duration 2] [--rate 100] [--tool-axes]
 
 The query commands take ``--connect`` (repeatable), ``--config``, ``--prefix``
 and ``--timeout``. Each prints the reply body as JSON on stdout and exits 0;
@@ -34,10 +36,12 @@ import re
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from qpik.robots import Robot, available, load, load_mjcf, load_urdf
 from qpik.robots.errors import InvalidInput, QpikError
 
@@ -243,6 +247,16 @@ def _parser() -> argparse.ArgumentParser:
     )
     step = query("step", "one differential-IK step, request body from a file or stdin", STEP_EPILOG)
     step.add_argument("--request", required=True, metavar="FILE|-")
+    servo = query(
+        "servo", "stream one command to a servo session, print its setpoints as JSON lines"
+    )
+    command = servo.add_mutually_exclusive_group(required=True)
+    command.add_argument("--twist", type=float, nargs=6, metavar="V", help="[m/s] then [rad/s]")
+    command.add_argument("--joint-velocity", type=float, nargs="+", metavar="V", help="[rad/s]")
+    servo.add_argument("--q", type=float, nargs="+", metavar="Q", help="start (default: middle)")
+    servo.add_argument("--duration", type=float, default=2.0, help="[s] (default: 2)")
+    servo.add_argument("--rate", type=float, help="setpoints per second [Hz] (default: 100)")
+    servo.add_argument("--tool-axes", action="store_true", help="the twist in the tool's axes")
     return parser
 
 
@@ -263,6 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _serve(args)
     if args.command == "router":
         return _router(args)
+    if args.command == "servo":
+        return _servo(args)
     try:
         path, body = _request(args)
     except QpikError as exc:
@@ -476,3 +492,50 @@ def _serve(args: argparse.Namespace) -> int:
     finally:
         worker.close()
     return 0
+
+
+def _servo(args: argparse.Namespace) -> int:
+    """``qpik servo``: open a session, re-send the command, print each setpoint as a JSON line."""
+    from .client import Client  # the client opens a session: only when querying
+    from .servo_client import RESEND_PERIOD
+
+    try:
+        with Client(
+            connect=args.connect, config=args.config, timeout=args.timeout, prefix=args.prefix
+        ) as client:
+            q = args.q
+            if q is None:
+                lower, upper, _ = Client.joint_limits(client.info(args.robot))
+                q = np.where(np.isfinite(lower + upper), (lower + upper) / 2, 0.0)
+            kind = "twist" if args.twist is not None else "joint_velocity"
+            with client.servo(args.robot, q, kind, args.rate) as servo:
+                if args.twist is not None:
+                    frame = "tool" if args.tool_axes else "base"
+
+                    def send() -> None:
+                        servo.send_twist(args.twist[:3], args.twist[3:], frame)
+                else:
+
+                    def send() -> None:
+                        servo.send_joint_velocity(args.joint_velocity)
+
+                send()
+                sent = start = time.monotonic()
+                for setpoint in servo.setpoints(timeout=max(args.timeout, 1.0)):
+                    print(json.dumps(setpoint.to_json()), flush=True)
+                    now = time.monotonic()
+                    if now - start >= args.duration:
+                        break
+                    if now - sent >= RESEND_PERIOD:
+                        send()
+                        sent = now
+    except QpikError as exc:
+        return _fail(args.command, exc)
+    except BrokenPipeError:  # e.g. piped into `head`: the reader has what it wanted
+        sys.stderr.close()
+        return 0
+    # The session refused the command (every re-sent copy alike): say so once, and fail.
+    refusals = dict.fromkeys(s.message for s in servo.statuses if s.status == "error")
+    for message in refusals:
+        print(f"qpik servo: invalid_request: {message}", file=sys.stderr)
+    return 1 if refusals else 0

@@ -39,6 +39,10 @@ from .session import serve
 
 logger = logging.getLogger(__name__)
 
+#: How often a client streaming one command re-sends it [s]: well within the default
+#: command timeout (100 ms), so that the watchdog does not fire while the command stands.
+RESEND_PERIOD = 0.02
+
 #: Most setpoints :meth:`Servo.setpoints` keeps unread; older ones go first.
 SETPOINT_BUFFER = 4096
 
@@ -68,6 +72,20 @@ class Setpoint:
     stamp: float
     future: tuple[tuple[np.ndarray, np.ndarray], ...]
     received: float
+
+    def to_json(self) -> dict[str, Any]:
+        """The setpoint's wire form (``future`` only when it has one)."""
+        body: dict[str, Any] = {
+            "tick": self.tick,
+            "command_seq": self.command_seq,
+            "q": self.q.tolist(),
+            "velocity": self.velocity.tolist(),
+            "status": self.status,
+            "stamp": self.stamp,
+        }
+        if self.future:
+            body["future"] = [{"q": q.tolist(), "velocity": v.tolist()} for q, v in self.future]
+        return body
 
     @classmethod
     def from_json(cls, body: dict[str, Any], received: float) -> Setpoint:

@@ -29,6 +29,7 @@ from service_helpers import (
     client_fixture,
     free_port,
     only_reply,
+    run_cli,
     session_config,
     session_fixture,
     worker_fixture,
@@ -411,3 +412,25 @@ def test_a_bad_command_is_refused_by_field_and_the_session_goes_on(client, sessi
     assert "NaN" in errors[0].message or "finite" in errors[0].message
     assert after[-1].command_seq == 2 and after[-1].velocity[2] != 0.0
     assert not any(s.status == "closed" for s in servo.statuses[:-1])
+
+
+def test_the_command_line_prints_setpoints_as_json_lines(worker):
+    q = [str(x) for x in START["panda"]]
+    done = run_cli(
+        "servo", "panda", "--connect", worker.endpoint, "--twist", "0.05", "0", "0", "0", "0",
+        "0", "--duration", "1", "--rate", "200", "--q", *q,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    setpoints = [json.loads(line) for line in done.stdout.splitlines()]
+    assert len(setpoints) > 50
+    for body in setpoints[-3:]:
+        validate("servo.setpoint", body)
+    assert setpoints[-1]["status"] == "ok" and setpoints[-1]["velocity"] != [0.0] * 7
+    refused = run_cli(
+        "servo", "panda", "--connect", worker.endpoint, "--joint-velocity", "0.1",
+        "--duration", "0.3",
+    )  # fmt: skip
+    assert refused.returncode == 1
+    assert refused.stderr.strip().splitlines() == [
+        "qpik servo: invalid_request: velocity: expected 7 finite floats, got list of length 1"
+    ]
