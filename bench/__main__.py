@@ -1,7 +1,8 @@
 """``python -m bench SUITE [--robots panda,ur5,...] [--quick] [--out DIR]``.
 
 Suites: ``step``, ``collision``, ``ik``, ``agreement``, ``service``, ``scale``, or ``all``
-(each in turn); ``soak`` (100,000 queries, the worker's memory) runs only when named.
+(each in turn); ``soak`` (100,000 queries, the worker's memory) and ``servo`` (servo
+sessions' latency and clock) run only when named.
 Every suite is a module ``bench/<suite>.py`` with ``run(robots, quick, out) -> rows``
 that measures, then writes ``DIR/SUITE.json`` and ``DIR/SUITE.png`` and rewrites
 ``DIR/report.md`` through
@@ -26,8 +27,8 @@ from .common import DEFAULT_ROBOTS
 
 logger = logging.getLogger("bench")
 
-#: Suites that ``all`` leaves out: reliability runs, not speed benchmarks.
-EXTRA_SUITES = ("soak",)
+#: Suites that ``all`` leaves out: reliability runs, and ``servo``'s minute of real-time clocks.
+EXTRA_SUITES = ("soak", "servo")
 
 #: Where results go when ``--out`` is not given (the README links the report there).
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
