@@ -341,10 +341,6 @@ class ServoSession:
         Returns whether one of them was refused (each refusal is published).
         """
         refused = False
-        for sample in _drain(self._client):
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self.close("the client's liveliness token is gone")
-                return refused
         for sample in _drain(self._states):
             try:
                 self.q = parse_state(self.robot, sample.payload.to_bytes())
@@ -364,6 +360,10 @@ class ServoSession:
                 return refused
             self._command = command
             self._command_time = now
+        # Last: a client that closes sends its close request before it drops its token.
+        for sample in _drain(self._client):
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.close("the client's liveliness token is gone")
         return refused
 
     # -- the step ----------------------------------------------------------------------------

@@ -434,3 +434,30 @@ def test_the_command_line_prints_setpoints_as_json_lines(worker):
     assert refused.stderr.strip().splitlines() == [
         "qpik servo: invalid_request: velocity: expected 7 finite floats, got list of length 1"
     ]
+
+
+def test_the_measured_state_reseeds_and_the_horizon_predicts(client, ur5):
+    wanted = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2])
+    with client.servo(
+        "ur5",
+        START["ur5"],
+        command="joint_velocity",
+        rate_hz=100,
+        command_timeout_ms=TIMEOUT_MS,
+        horizon=4,
+    ) as servo:
+        sender = Sender(servo)
+        sender.set(lambda: servo.send_joint_velocity(wanted))
+        before = collect(servo, 0.5)
+        measured = before[-1].q + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])  # the arm lagged
+        servo.send_state(measured)
+        after = collect(servo, 0.5)
+        sender.stop()
+    assert all(len(s.future) == 3 for s in before + after)
+    # The first setpoint after the state is one step from it: no jump back to the old path.
+    first = next(s for s in after if abs(s.q[0] - measured[0]) < 1e-9)
+    np.testing.assert_allclose(first.q, measured + first.velocity * 0.01, atol=1e-12)
+    # A setpoint's first future one is the next setpoint, the command having stayed.
+    for a, b in consecutive(before[-20:], 0.01):
+        np.testing.assert_allclose(a.future[0][0], b.q, atol=1e-9)
+        np.testing.assert_allclose(a.future[0][1], b.velocity, atol=1e-6)
