@@ -178,7 +178,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 14) -> list[R
             for offset, rate in enumerate(LATENCY_RATES):
                 waits = latency(client, rate, commands, seed + offset)
                 system = f"servo {rate:g} Hz"
-                series[f"latency {system}"] = (waits * 1e3).tolist()
+                series[f"latency {system}"] = np.round(waits * 1e3, 3).tolist()
                 rows += _percentiles(system, "command_to_setpoint", waits * 1e3, "ms")
                 rows.append(common.row(SUITE, system, ROBOT, "period", 1e3 / rate, "ms"))
                 rows.append(
@@ -191,14 +191,15 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 14) -> list[R
                         "periods",
                     )
                 )
-            series["round trip qpik step"] = (trips * 1e3).tolist()
+            series["round trip qpik step"] = np.round(trips * 1e3, 3).tolist()
             rows += _percentiles("qpik step (request/reply)", "round_trip", trips * 1e3, "ms")
             for sessions in SESSIONS:
                 for rate in common.progress(RATES, desc=f"clock, {sessions} session(s)"):
                     measured = clock(client, rate, sessions, seconds)
                     system = f"{sessions} x {rate:g} Hz"
                     periods = measured["periods"] * 1e3
-                    series[f"period {system}"] = periods.tolist()
+                    # To the microsecond: the stamps' own resolution is about that.
+                    series[f"period {system}"] = np.round(periods, 3).tolist()
                     rows += _percentiles(system, "period", periods, "ms")
                     rows.append(
                         common.row(
@@ -250,7 +251,8 @@ def plot(figure: Any, rows: Sequence[Row], series: Mapping[str, Any]) -> None:
     left, right = figure.subplots(1, 2)
     names = [name for name in series if name.startswith(("latency", "round trip"))]
     left.boxplot([series[name] for name in names], whis=(1, 99), showfliers=False)
-    left.set_xticks(range(1, len(names) + 1), [name.split(" ", 1)[1] for name in names])
+    labels = [name.removeprefix("latency ").replace("round trip ", "") for name in names]
+    left.set_xticks(range(1, len(names) + 1), labels)
     left.set_ylabel("ms (whiskers: p1, p99)")
     left.set_title("command to setpoint, and a step's round trip")
     runs = [name for name in series if name.startswith("period")]
