@@ -12,12 +12,15 @@ serves distances only (it is never stepped); their poses are set per call.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
+from .broad_phase import GeometryBounds, ObstacleBounds
+from .closest_pairs import closest_per_group
 from .collision_pairs import self_collision_pairs
 from .errors import ModelError
 from .obstacles import (
@@ -28,6 +31,7 @@ from .obstacles import (
     Obstacle,
     Sphere,
     obstacle_label,
+    plane_pose,
     pose_matrix,
 )
 from .pair_distance import PairDistance
@@ -51,7 +55,7 @@ class _Scene(NamedTuple):
     model: mujoco.MjModel
     data: mujoco.MjData
     geoms: list[int]
-    mocaps: list[int]
+    mocaps: np.ndarray
 
 
 def mujoco_shape(obstacle: Obstacle) -> Shape:
@@ -70,19 +74,29 @@ def mujoco_shape(obstacle: Obstacle) -> Shape:
 def geom_pose_base(obstacle: Obstacle) -> np.ndarray:
     """Return the pose [m] of the obstacle's geom in the base frame.
 
-    A MuJoCo plane's solid side is its frame's ``z <= 0``: a half-space's
-    plane frame has its origin at ``offset * normal`` and its z along ``normal``.
+    A MuJoCo plane's solid side is its frame's ``z <= 0``: a half-space's geom
+    frame is :func:`~qpik.robots.obstacles.plane_pose`.
     """
-    if not isinstance(obstacle, HalfSpace):
-        return pose_matrix(obstacle)
-    z = np.array(obstacle.normal)
-    helper = np.eye(3)[int(np.argmin(np.abs(z)))]
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    pose = np.eye(4)
-    pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
-    pose[:3, 3] = obstacle.offset * z
-    return pose
+    return plane_pose(obstacle) if isinstance(obstacle, HalfSpace) else pose_matrix(obstacle)
+
+
+def _bounding_radius(model: mujoco.MjModel, g: int) -> float:
+    """Return the radius [m] of a ball about the geom's origin that holds it (``inf``: none)."""
+    unbounded = (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_HFIELD)
+    kind = mujoco.mjtGeom(int(model.geom_type[g]))
+    return math.inf if kind in unbounded else float(model.geom_rbound[g])
+
+
+def _inscribed_radius(model: mujoco.MjModel, g: int) -> float:
+    """Return the radius [m] of a ball about the geom's origin that it holds (``-inf``: none)."""
+    size, kind = model.geom_size[g], mujoco.mjtGeom(int(model.geom_type[g]))
+    if kind in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE):
+        return float(size[0])
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return float(min(size[0], size[1]))
+    if kind in (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
+        return float(min(size))
+    return -math.inf
 
 
 def _collides(model: mujoco.MjModel, g1: int, g2: int) -> bool:
@@ -146,6 +160,17 @@ class MujocoCollision:
                 self.pairs.append((a, b, geom_pairs))
         self._scenes: dict[tuple[Shape, ...], _Scene] = {}
         self._fromto = np.zeros(6)
+        position = {g: k for k, g in enumerate(self.geoms)}
+        self.bounds = GeometryBounds(
+            [_bounding_radius(model, g) for g in self.geoms],
+            [_inscribed_radius(model, g) for g in self.geoms],
+            self.links,
+            [[(position[g1], position[g2]) for g1, g2 in pairs] for _, _, pairs in self.pairs],
+        )
+        self._geom_array = np.array(self.geoms, dtype=int)
+        self._pair_geoms = [pair for _, _, pairs in self.pairs for pair in pairs]
+        self._bounds_key: tuple[Obstacle, ...] | None = None
+        self._place(())
 
     def _scene(self, shapes: tuple[Shape, ...]) -> _Scene:
         """Return the model with one mocap geom per obstacle shape, compiled once per shapes."""
@@ -174,7 +199,7 @@ class MujocoCollision:
                 model,
                 mujoco.MjData(model),
                 [int(model.geom(name).id) for name in names],
-                [int(model.body_mocapid[model.body(name).id]) for name in names],
+                np.array([model.body_mocapid[model.body(name).id] for name in names], dtype=int),
             )
             self._scenes = {shapes: scene}  # only the last set
         return self._scenes[shapes]
@@ -199,48 +224,80 @@ class MujocoCollision:
             scene = self._scene(tuple(mujoco_shape(o) for o in obstacles))
             model, data, obstacle_geoms = scene.model, scene.data, scene.geoms
             data.qpos[:] = qpos
-            for mocap, obstacle in zip(scene.mocaps, obstacles, strict=True):
-                pose = self._transform_world_base @ geom_pose_base(obstacle)
-                data.mocap_pos[mocap] = pose[:3, 3]
-                mujoco.mju_mat2Quat(data.mocap_quat[mocap], pose[:3, :3].flatten())
+            if obstacles != self._bounds_key:  # the poses and bounds of a new scene, once
+                self._place(obstacles)
+            data.mocap_pos[scene.mocaps] = self._mocap_pos
+            data.mocap_quat[scene.mocaps] = self._mocap_quat
             mujoco.mj_kinematics(model, data)
         # mj_geomDistance returns the cut-off itself for a pair beyond it: a cut-off
         # past max_distance keeps such pairs out of the "<= max_distance" test
         cutoff = max_distance + CUTOFF_MARGIN if np.isfinite(max_distance) else FAR
         found: list[PairDistance] = []
-        if self_collision:
-            for a, b, geom_pairs in self.pairs:
-                if per_geometry:
-                    for g1, g2 in geom_pairs:
-                        result = self._distance(model, data, g1, g2, cutoff)
-                        if result[0] <= max_distance:
-                            found.append(self._pair(a, b, result))
-                    continue
-                best = min(
-                    (self._distance(model, data, g1, g2, cutoff) for g1, g2 in geom_pairs),
-                    key=lambda result: result[0],
+        centres = data.geom_xpos.take(self._geom_array, axis=0).T
+        closest_only = not per_geometry
+        if self_collision and self.pairs:
+            found.extend(
+                self._pair(*self.pairs[group][:2], result)
+                for group, result in closest_per_group(
+                    self.bounds.self_candidates(centres, max_distance, closest_only),
+                    lambda k: self._measure(model, data, *self._pair_geoms[k], cutoff),
+                    max_distance,
+                    per_geometry,
                 )
-                if best[0] <= max_distance:
-                    found.append(self._pair(a, b, best))
-        for k, (obstacle, obstacle_geom) in enumerate(zip(obstacles, obstacle_geoms, strict=True)):
-            label = obstacle_label(obstacle, k)
-            best_by_link: dict[str, tuple[float, np.ndarray]] = {}
-            for g, link in zip(self.geoms, self.links, strict=True):
-                result = self._distance(model, data, g, obstacle_geom, cutoff)
-                if result[0] > max_distance:
-                    continue
-                if per_geometry:
-                    found.append(self._pair(link, label, result))
-                    continue
-                held = best_by_link.get(link)
-                if held is None or result[0] < held[0]:
-                    best_by_link[link] = result
-            found.extend(self._pair(link, label, r) for link, r in best_by_link.items())
+            )
+        if not obstacles:
+            return found
+        candidates = self.bounds.obstacle_candidates(
+            centres, self._obstacle_bounds, max_distance, closest_only
+        )
+        found.extend(
+            self._pair(self.links[g], obstacle_label(obstacles[index], index), result)
+            for (index, _), (result, g) in closest_per_group(
+                candidates,
+                lambda item: self._measure_obstacle(model, data, obstacle_geoms, item, cutoff),
+                max_distance,
+                per_geometry,
+            )
+        )
         return found
+
+    def _measure_obstacle(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        obstacle_geoms: list[int],
+        item: tuple[int, int],
+        cutoff: float,
+    ) -> tuple[float, tuple[tuple[float, np.ndarray], int]]:
+        """Return the distance [m] and ((distance, fromto), geom) of an (obstacle, geom) pair."""
+        index, g = item
+        result = self._distance(model, data, self.geoms[g], obstacle_geoms[index], cutoff)
+        return result[0], (result, g)
+
+    def _place(self, obstacles: tuple[Obstacle, ...]) -> None:
+        """Compute the obstacles' mocap poses in MuJoCo's world and their bounds."""
+        self._mocap_pos = np.empty((len(obstacles), 3))
+        self._mocap_quat = np.empty((len(obstacles), 4))
+        for k, obstacle in enumerate(obstacles):
+            pose = self._transform_world_base @ geom_pose_base(obstacle)
+            self._mocap_pos[k] = pose[:3, 3]
+            mujoco.mju_mat2Quat(self._mocap_quat[k], pose[:3, :3].flatten())
+        self._obstacle_bounds = ObstacleBounds(
+            obstacles, self._transform_world_base, self.bounds.radius
+        )
+        self._bounds_key = obstacles
+
+    def _measure(
+        self, model: mujoco.MjModel, data: mujoco.MjData, g1: int, g2: int, cutoff: float
+    ) -> tuple[float, tuple[float, np.ndarray]]:
+        """Return the distance [m] and ``(distance, fromto)`` of a geom pair."""
+        result = self._distance(model, data, g1, g2, cutoff)
+        return result[0], result
 
     def _distance(
         self, model: mujoco.MjModel, data: mujoco.MjData, g1: int, g2: int, cutoff: float
     ) -> tuple[float, np.ndarray]:
+        """Return ``mj_geomDistance``'s distance [m] and a copy of its ``fromto`` (world)."""
         distance = mujoco.mj_geomDistance(model, data, g1, g2, cutoff, self._fromto)
         return float(distance), self._fromto.copy()
 

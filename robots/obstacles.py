@@ -189,6 +189,22 @@ def pose_matrix(obstacle: Obstacle) -> np.ndarray:
     return pose
 
 
+def plane_pose(half_space: HalfSpace) -> np.ndarray:
+    """Return a 4x4 frame [m] on a half-space's plane: origin ``offset * normal``, z ``normal``.
+
+    The solid side is the frame's ``z <= 0``; x and y are any unit vectors
+    that complete a right-handed frame.
+    """
+    z = np.array(half_space.normal)
+    helper = np.eye(3)[int(np.argmin(np.abs(z)))]
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    pose[:3, 3] = half_space.offset * z
+    return pose
+
+
 def obstacle_label(obstacle: Obstacle, index: int) -> str:
     """Return the obstacle's name, or ``obstacles[index]`` for an unnamed one."""
     return obstacle.name if obstacle.name is not None else f"obstacles[{index}]"

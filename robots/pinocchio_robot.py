@@ -127,7 +127,9 @@ class PinocchioRobot(Robot):
                     field="robot",
                 )
             shared = self.collision.get(self.model, self.locked_joints, self.name)
-            self._collision_workspace = PinocchioCollision(shared, self.transform_world_base)
+            self._collision_workspace = PinocchioCollision(
+                shared, self.transform_world_base, self.data
+            )
         return self._collision_workspace.distances(
             self.model, self.data, q, obstacles, self_collision, max_distance, per_geometry
         )

@@ -14,6 +14,7 @@ copies); each robot owns its :class:`PinocchioCollision` workspace.
 
 from __future__ import annotations
 
+import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
@@ -23,6 +24,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from .broad_phase import GeometryBounds, ObstacleBounds
+from .closest_pairs import closest_per_group
 from .coal_obstacles import CoalObstacles
 from .collision_pairs import LinkPair, self_collision_pairs, srdf_disabled_pairs
 from .errors import ModelError
@@ -117,12 +120,16 @@ class UrdfCollisionModel:
             cannot be read, or the source's joints are not the robot's.
 
     Attributes:
-        geometry_model: Pinocchio's geometry model on the robot's joints, its
-            collision pairs the geometry pairs of ``link_pairs``.
+        geometry_model: Pinocchio's geometry model on the robot's joints.
         geometry_links: The link of each geometry, in geometry order: links in
             :func:`tree_order`, each link's geometries in the URDF's order.
         link_pairs: The link pairs checked for self-collision.
         pair_groups: For each link pair, the indices of its geometry pairs.
+        geometry_pairs: The geometry pairs ``(i, j)`` checked for
+            self-collision, link pair by link pair.
+        centre_joints: ``(G,)`` the joint that moves each geometry.
+        centres_in_joint: ``(G, 3)`` each geometry's ball centre in its joint's frame [m].
+        bounds: The geometries' balls and pairs, for the broad phase.
     """
 
     def __init__(
@@ -154,14 +161,33 @@ class UrdfCollisionModel:
             link_joints, list(model.parents), disabled
         )
         self.pair_groups: list[list[int]] = []
+        self.geometry_pairs: list[tuple[int, int]] = []
         for a, b in self.link_pairs:
             group = []
             for i, link_i in enumerate(self.geometry_links):
                 for j, link_j in enumerate(self.geometry_links):
                     if link_i == a and link_j == b:
-                        group.append(len(self.geometry_model.collisionPairs))
-                        self.geometry_model.addCollisionPair(pin.CollisionPair(i, j))
+                        group.append(len(self.geometry_pairs))
+                        self.geometry_pairs.append((i, j))
             self.pair_groups.append(group)
+        balls = [_balls(g) for g in self.geometry_model.geometryObjects]
+        self.centre_joints = np.array(
+            [g.parentJoint for g in self.geometry_model.geometryObjects], dtype=int
+        )
+        self.centres_in_joint = np.array(
+            [
+                g.placement.act(centre)
+                for g, (centre, _, _) in zip(
+                    self.geometry_model.geometryObjects, balls, strict=True
+                )
+            ]
+        ).reshape(-1, 3)
+        self.bounds = GeometryBounds(
+            [radius for _, radius, _ in balls],
+            [inner for _, _, inner in balls],
+            self.geometry_links,
+            [[self.geometry_pairs[k] for k in group] for group in self.pair_groups],
+        )
 
 
 def tree_order(urdf: str) -> dict[str, int]:
@@ -298,6 +324,52 @@ def split_capsules(urdf: str) -> tuple[str, list[_Capsule]]:
     return ET.tostring(root, encoding="unicode"), capsules
 
 
+def _centre_map(joints: np.ndarray, centres_in_joint: np.ndarray, joint_count: int) -> np.ndarray:
+    """Return ``M`` such that ``M @ f`` are the ``(3, G)`` world centres, flattened.
+
+    ``f`` is the joints' rotations ``R_j`` (3 rows each), then their
+    translations ``t_j`` (one row each), flattened row by row; a geometry's
+    centre ``c`` in its joint's frame lies at ``R_j c + t_j``.
+    """
+    count = len(joints)
+    lift = np.zeros((3 * count, 12 * joint_count))
+    for g, (j, centre) in enumerate(zip(joints, centres_in_joint, strict=True)):
+        for a in range(3):
+            row = a * count + g
+            lift[row, 9 * j + 3 * a : 9 * j + 3 * a + 3] = centre
+            lift[row, 9 * joint_count + 3 * j + a] = 1.0
+    return lift
+
+
+def _balls(geometry: pin.GeometryObject) -> tuple[np.ndarray, float, float]:
+    """Return a geometry's ball centre (its own frame) [m], bounding and inscribed radii [m].
+
+    A primitive's balls are about its centre; a hull's bounding ball is about
+    the middle of its vertices' box, and it has no inscribed ball (``-inf``).
+    """
+    shape = geometry.geometry
+    origin = np.zeros(3)
+    if isinstance(shape, coal.Sphere):
+        return origin, shape.radius, shape.radius
+    if isinstance(shape, coal.Capsule):
+        return origin, shape.radius + shape.halfLength, shape.radius
+    if isinstance(shape, coal.Cylinder):
+        return (
+            origin,
+            math.hypot(shape.radius, shape.halfLength),
+            min(shape.radius, shape.halfLength),
+        )
+    if isinstance(shape, coal.Box):
+        half = np.asarray(shape.halfSide)
+        return origin, float(np.linalg.norm(half)), float(half.min())
+    if isinstance(shape, coal.ConvexBase):
+        points = np.asarray(shape.points())
+        centre = (points.min(axis=0) + points.max(axis=0)) / 2
+        return centre, float(np.linalg.norm(points - centre, axis=1).max()), -math.inf
+    shape.computeLocalAABB()
+    return np.asarray(shape.aabb_center), float(shape.aabb_radius), -math.inf
+
+
 def _to_convex(geometry: pin.GeometryObject) -> None:
     """Replace a mesh by its convex hull (qhull, through coal); primitives are kept.
 
@@ -317,22 +389,52 @@ def _to_convex(geometry: pin.GeometryObject) -> None:
 class PinocchioCollision:
     """One robot's workspace for distances: geometry placements and cached obstacles.
 
+    Each call bounds every pair first (:mod:`~qpik.robots.broad_phase`: one
+    ball per geometry, a few numpy operations) and calls coal only on the
+    pairs whose bounds allow them within ``max_distance`` (and, for the
+    closest pair of each link pair, below the least upper bound of its link
+    pair): on the panda in a tabletop scene most of its 252 self-collision and
+    195 obstacle geometry pairs are never handed to coal.
+
     Attributes:
         model: The shared collision model.
-        data: This robot's ``pinocchio.GeometryData`` (placements, results).
+        data: This robot's ``pinocchio.GeometryData`` (placements).
     """
 
-    def __init__(self, model: UrdfCollisionModel, transform_world_base: np.ndarray) -> None:
+    def __init__(
+        self, model: UrdfCollisionModel, transform_world_base: np.ndarray, robot_data: pin.Data
+    ) -> None:
         self.model = model
         self.data = pin.GeometryData(model.geometry_model)
         self.obstacles = CoalObstacles(transform_world_base)
         transform_base_world = pin.SE3(transform_world_base).inverse()
+        self._transform_world_base = np.array(transform_world_base, dtype=float)
         self._rotation_base_world = transform_base_world.rotation.copy()
         self._position_base_world = transform_base_world.translation.copy()
         self._base_is_world = transform_base_world.isIdentity()
         self._request = coal.DistanceRequest()
         self._shapes = [g.geometry for g in model.geometry_model.geometryObjects]
+        # tolist() hands out views of the placements, which each kinematics pass
+        # updates in place: indexing a list saves 1.3 us per pybind access
+        self._placements = self.data.oMg.tolist()
+        joints = robot_data.oMi.tolist()
+        self._joint_frames = [j.rotation for j in joints] + [j.translation[None] for j in joints]
+        self._lift = _centre_map(model.centre_joints, model.centres_in_joint, len(joints))
+        first, second = (
+            zip(*model.geometry_pairs, strict=True) if model.geometry_pairs else ((), ())
+        )
+        self._first, self._second = list(first), list(second)
+        self._pair_results = [coal.DistanceResult() for _ in model.geometry_pairs]
         self._results = [coal.DistanceResult() for _ in self._shapes]
+        self._bounds_key: tuple[Obstacle, ...] | None = None
+        self._bounds = ObstacleBounds((), self._transform_world_base, model.bounds.radius)
+        self._placed: list[tuple[coal.CollisionGeometry, pin.SE3]] = []
+
+    def _centres(self) -> np.ndarray:
+        """Return the ``(3, G)`` centres of the geometries' balls in Pinocchio's world [m]."""
+        # the joints' rotations and translations as one vector: the centres are linear in it
+        frames = np.concatenate(self._joint_frames).reshape(-1)
+        return (self._lift @ frames).reshape(3, -1)
 
     def distances(
         self,
@@ -350,44 +452,66 @@ class PinocchioCollision:
         ``per_geometry`` each of its geometry pairs within ``max_distance``.
         Links first, in geometry order; then each link against each obstacle.
         """
-        geometry_model = self.model.geometry_model
-        pin.updateGeometryPlacements(robot_model, robot_data, geometry_model, self.data, q)
+        model = self.model
+        pin.updateGeometryPlacements(robot_model, robot_data, model.geometry_model, self.data, q)
+        centres = self._centres()
+        closest_only = not per_geometry
         found: list[PairDistance] = []
-        if self_collision and self.model.link_pairs:
-            pin.computeDistances(geometry_model, self.data)
-            results = self.data.distanceResults
-            for (a, b), group in zip(self.model.link_pairs, self.model.pair_groups, strict=True):
-                if per_geometry:
-                    found.extend(
-                        self._pair(a, b, results[k])
-                        for k in group
-                        if results[k].min_distance <= max_distance
-                    )
-                    continue
-                best = min((results[k] for k in group), key=lambda r: r.min_distance)
-                if best.min_distance <= max_distance:
-                    found.append(self._pair(a, b, best))
-        placed = self.obstacles.placed(obstacles)
-        oMg = self.data.oMg
-        links, shapes, results = self.model.geometry_links, self._shapes, self._results
-        for index, (obstacle, (shape, pose)) in enumerate(zip(obstacles, placed, strict=True)):
-            label = obstacle_label(obstacle, index)
-            # one result per geometry, so each link's pair is built once, from its best
-            closest: dict[str, int] = {}
-            for g, link in enumerate(links):
-                result = results[g]
-                result.clear()
-                distance = coal.distance(shapes[g], oMg[g], shape, pose, self._request, result)
-                if distance > max_distance:
-                    continue
-                if per_geometry:
-                    found.append(self._pair(link, label, result))
-                    continue
-                held = closest.get(link)
-                if held is None or distance < results[held].min_distance:
-                    closest[link] = g
-            found.extend(self._pair(link, label, results[g]) for link, g in closest.items())
+        if self_collision and self._first:
+            found.extend(
+                self._pair(*model.link_pairs[group], result)
+                for group, result in closest_per_group(
+                    model.bounds.self_candidates(centres, max_distance, closest_only),
+                    self._measure_pair,
+                    max_distance,
+                    per_geometry,
+                )
+            )
+        if not obstacles:
+            return found
+        self._placed = self.obstacles.placed(obstacles)
+        if obstacles != self._bounds_key:
+            self._bounds = ObstacleBounds(
+                obstacles, self._transform_world_base, model.bounds.radius
+            )
+            self._bounds_key = obstacles
+        candidates = model.bounds.obstacle_candidates(
+            centres, self._bounds, max_distance, closest_only
+        )
+        found.extend(
+            self._pair(model.geometry_links[g], obstacle_label(obstacles[index], index), result)
+            for (index, _), (result, g) in closest_per_group(
+                candidates,
+                self._measure_obstacle,
+                max_distance,
+                per_geometry,
+            )
+        )
         return found
+
+    def _measure_pair(self, k: int) -> tuple[float, coal.DistanceResult]:
+        """Return coal's distance [m] and result for self-collision geometry pair ``k``."""
+        i, j = self._first[k], self._second[k]
+        result = self._pair_results[k]
+        result.clear()
+        shapes, placements = self._shapes, self._placements
+        distance = coal.distance(
+            shapes[i], placements[i], shapes[j], placements[j], self._request, result
+        )
+        return distance, result
+
+    def _measure_obstacle(
+        self, item: tuple[int, int]
+    ) -> tuple[float, tuple[coal.DistanceResult, int]]:
+        """Return coal's distance [m] and (result, geometry) for an (obstacle, geometry) pair."""
+        index, g = item
+        shape, pose = self._placed[index]
+        result = self._results[g]  # one per geometry: an obstacle's closest is built first
+        result.clear()
+        distance = coal.distance(
+            self._shapes[g], self._placements[g], shape, pose, self._request, result
+        )
+        return distance, (result, g)
 
     def _pair(self, a: str, b: str, result: coal.DistanceResult) -> PairDistance:
         """Return a coal result (Pinocchio's world) as a pair distance in the base frame."""

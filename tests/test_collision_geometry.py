@@ -10,6 +10,7 @@ import math
 import xml.etree.ElementTree as ET
 
 import coal
+import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -28,6 +29,7 @@ from qpik.robots import (
     mujoco_model,
 )
 from qpik.robots.catalog import CATALOG, robots_folder
+from qpik.robots.mujoco_collision import CUTOFF_MARGIN, FAR, mujoco_shape
 
 
 def translation(x: float, y: float, z: float) -> np.ndarray:
@@ -739,3 +741,153 @@ def test_per_geometry_minimum_over_a_link_pair_is_the_link_pairs_answer(backend,
             np.testing.assert_allclose(min(grouped[(pair.a, pair.b)]), pair.distance, atol=1e-6)
         if max_distance == np.inf:  # every geometry pair: the panda's links are 3 to 6 spheres
             assert len(rows) > 4 * len(per_link)
+
+
+# -- the broad phase: the same answers as every pair measured ----------------------------------
+
+
+def brute_force_pinocchio(robot, obstacles, max_distance, per_geometry, q):
+    """Every geometry pair through coal (a fresh request each), reduced as distances() says."""
+    shared = robot.collision.get(robot.model, robot.locked_joints, robot.name)
+    geometry = shared.geometry_model
+    data, geometry_data = robot.model.createData(), pin.GeometryData(geometry)
+    pin.updateGeometryPlacements(robot.model, data, geometry, geometry_data, q)
+    placements = geometry_data.oMg
+    to_base = pin.SE3(robot.transform_world_base).inverse()
+
+    def measure(shape_a, pose_a, shape_b, pose_b):
+        result = coal.DistanceResult()
+        coal.distance(shape_a, pose_a, shape_b, pose_b, coal.DistanceRequest(), result)
+        points = (to_base.act(result.getNearestPoint1()), to_base.act(result.getNearestPoint2()))
+        return result.min_distance, *points
+
+    shapes = [g.geometry for g in geometry.geometryObjects]
+    found = []
+    for (a, b), group in zip(shared.link_pairs, shared.pair_groups, strict=True):
+        pairs = [shared.geometry_pairs[k] for k in group]
+        results = [measure(shapes[i], placements[i], shapes[j], placements[j]) for i, j in pairs]
+        found += reduce_pairs(a, b, results, max_distance, per_geometry)
+    world_base = pin.SE3(robot.transform_world_base)
+    for index, obstacle in enumerate(obstacles):
+        shape, pose = coal_obstacle(obstacle)
+        label = obstacle.name or f"obstacles[{index}]"
+        for link in dict.fromkeys(shared.geometry_links):
+            results = [
+                measure(shapes[g], placements[g], shape, world_base * pose)
+                for g, owner in enumerate(shared.geometry_links)
+                if owner == link
+            ]
+            found += reduce_pairs(link, label, results, max_distance, per_geometry)
+    return found
+
+
+def brute_force_mujoco(robot, obstacles, max_distance, per_geometry, q):
+    """Every geom pair through mj_geomDistance, on the scene of the robot's last call at q."""
+    workspace = robot._collision
+    if obstacles:
+        scene = workspace._scene(tuple(mujoco_shape(o) for o in obstacles))
+        model, data, obstacle_geoms = scene.model, scene.data, scene.geoms
+    else:
+        model, data, obstacle_geoms = robot.mj_model, robot.configuration.data, []
+    np.testing.assert_array_equal(data.qpos, q)
+    cutoff = max_distance + CUTOFF_MARGIN if np.isfinite(max_distance) else FAR
+    to_base = workspace._transform_base_world
+
+    def measure(g1, g2):
+        fromto = np.zeros(6)
+        distance = mujoco.mj_geomDistance(model, data, g1, g2, cutoff, fromto)
+        R, t = to_base[:3, :3], to_base[:3, 3]
+        return distance, R @ fromto[:3] + t, R @ fromto[3:] + t
+
+    found = []
+    for a, b, geom_pairs in workspace.pairs:
+        results = [measure(g1, g2) for g1, g2 in geom_pairs]
+        found += reduce_pairs(a, b, results, max_distance, per_geometry)
+    for index, (obstacle, obstacle_geom) in enumerate(zip(obstacles, obstacle_geoms, strict=True)):
+        label = obstacle.name or f"obstacles[{index}]"
+        for link in dict.fromkeys(workspace.links):
+            geoms = [
+                g
+                for g, owner in zip(workspace.geoms, workspace.links, strict=True)
+                if owner == link
+            ]
+            results = [measure(g, obstacle_geom) for g in geoms]
+            found += reduce_pairs(link, label, results, max_distance, per_geometry)
+    return found
+
+
+def reduce_pairs(a, b, results, max_distance, per_geometry):
+    """(a, b, distance, point_a, point_b) of each result within reach, or of the first closest."""
+    kept = [r for r in results if r[0] <= max_distance]
+    if not per_geometry and kept:
+        kept = [min(kept, key=lambda r: r[0])]
+    return [(a, b, *r) for r in kept]
+
+
+BRUTE_FORCE = {"pinocchio": brute_force_pinocchio, "mujoco": brute_force_mujoco}
+
+
+@pytest.mark.parametrize("backend", ["pinocchio", "mujoco"])
+@pytest.mark.parametrize("name", ["panda", "ur5", "z1", "talos_left_arm"])
+@pytest.mark.parametrize("per_geometry", [False, True])
+def test_the_broad_phase_leaves_the_answers_of_every_pair_measured(backend, name, per_geometry):
+    """Bitwise the same distances as every pair through coal or MuJoCo, whatever is pruned."""
+    robot = load(name, backend=backend)
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        q = robot.random(rng)
+        obstacles = tuple(scene(rng))
+        for max_distance in (np.inf, 0.1, 0.02, 0.0, -0.01):
+            found = robot.unchecked_distances(
+                q, obstacles, True, max_distance, per_geometry=per_geometry
+            )
+            expected = BRUTE_FORCE[backend](robot, obstacles, max_distance, per_geometry, q)
+            assert [(d.a, d.b) for d in found] == [e[:2] for e in expected], max_distance
+            for pair, (_, _, distance, point_a, point_b) in zip(found, expected, strict=True):
+                assert pair.distance == distance, (pair.a, pair.b, max_distance)
+                np.testing.assert_allclose(pair.point_a, point_a, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(pair.point_b, point_b, rtol=0, atol=1e-12)
+
+
+def test_both_backends_bound_the_same_primitives_alike():
+    """The balls that prune pairs: the panda's spheres and cylinders, read by each backend."""
+    pinocchio_robot, mujoco_robot = load("panda"), load("panda", backend="mujoco")
+    q = pinocchio_robot.neutral()
+    pinocchio_robot.distances(q)
+    mujoco_robot.distances(q)
+    ours, theirs = pinocchio_robot._collision_workspace.model.bounds, mujoco_robot._collision.bounds
+    np.testing.assert_allclose(theirs.radius, ours.radius, atol=1e-12)
+    np.testing.assert_allclose(theirs.inner_radius, ours.inner_radius, atol=1e-12)
+    assert np.all(np.isfinite(ours.inner_radius))  # spheres and cylinders: every ball known
+
+
+def test_a_deep_small_sphere_beats_a_shallow_big_one_inside_a_box():
+    """Inside an obstacle a ball's centre has no cheap lower bound: it must not be pruned.
+
+    Nine small spheres deep in a box and one big sphere near its face: the big
+    one's upper bound (-0.3) is below what a small one's would be if its centre's
+    distance to the box's outside (0) stood for its lower bound.
+    """
+    small = [
+        f'<collision><origin xyz="{x} 0 0"/><geometry><sphere radius="0.02"/></geometry>'
+        "</collision>"
+        for x in np.linspace(-0.4, 0.4, 9)
+    ]
+    big = (
+        '<collision><origin xyz="0.69 0 0"/><geometry><sphere radius="0.3"/></geometry></collision>'
+    )
+    urdf = (
+        '<robot name="cluster">'
+        + link("base")
+        + '<link name="cluster">'
+        + "".join(small)
+        + big
+        + "</link>"
+        + joint("slide", "base", "cluster", "prismatic", "1 0 0")
+        + "</robot>"
+    )
+    robot = load_urdf(urdf, "cluster")
+    box = Box(np.eye(4), [2.0, 2.0, 2.0], name="box")
+    (pair,) = robot.distances([0.0], [box], self_collision=False, max_distance=0.1)
+    # the sphere at the centre: 1 from every face, less its radius
+    np.testing.assert_allclose(pair.distance, -1.02, atol=1e-9)
