@@ -66,6 +66,7 @@ from qpik.solvers import (
     PostureTask,
     StepResult,
 )
+from qpik.solvers.linalg import singular_values
 
 from .codec import encode
 from .requests.collision import build_collision_limit
@@ -190,6 +191,7 @@ class ServoSession:
         self.v = np.zeros(robot.dof)
         self._frame_task = FrameTask(request.frame, robot.fk(self.q, request.frame))
         self._posture_task = PostureTask(self.q)
+        self._last_condition: tuple[np.ndarray | None, float] = (None, math.inf)
         self._command: Command | None = None
         self._command_time = -math.inf
         self._opened = time.perf_counter()
@@ -450,11 +452,18 @@ class ServoSession:
 
     def _condition(self, q: np.ndarray) -> float:
         """Condition number of the commanded frame's Jacobian at ``q`` (``inf`` if singular)."""
+        # A tick starts where the last one ended (unless a state came): its condition number
+        # is the one computed at the last tick's end, which saves a Jacobian and an SVD.
+        last_q, last = self._last_condition
+        if last_q is not None and np.array_equal(q, last_q):
+            return last
         _, J = self.robot.unchecked_jacobian_and_pose(
             q, self._frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-        s = np.linalg.svd(J, compute_uv=False)
-        return math.inf if s[-1] <= s[0] * 1e-12 else float(s[0] / s[-1])
+        s = singular_values(J)
+        kappa = math.inf if s[-1] <= s[0] * 1e-12 else float(s[0] / s[-1])
+        self._last_condition = (q, kappa)
+        return kappa
 
     def _future(self, command: Command | None) -> list[dict[str, Any]]:
         """The next ``horizon - 1`` setpoints if the command stays (from the tick's setpoint)."""

@@ -10,6 +10,8 @@ generously; what is timed is compared with what the machine itself measured.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import threading
 import time
 
@@ -28,6 +30,7 @@ from referencing import Registry, Resource
 from service_helpers import (
     client_fixture,
     free_port,
+    kill,
     only_reply,
     run_cli,
     session_config,
@@ -134,6 +137,21 @@ def test_braking_limit_stops_every_joint_inside_its_range(panda):
     at_limit = np.where(push > 0, panda.upper, panda.lower)
     np.testing.assert_allclose(q, at_limit, atol=1e-6)
     np.testing.assert_allclose(v, 0.0, atol=1e-6)
+
+
+def test_braking_limit_is_its_formula(panda, rng):
+    """The bounds are ``a dt^2 (sqrt(1 + 2 D / (a dt^2)) - 1)``, ``D`` itself for ``a = inf``."""
+    a = np.array([8.0, 8.0, 3.0, np.inf, 8.0, 1.0, 20.0])
+    limit = BrakingLimit(panda, a, margin=0.01)
+    for dt in (0.01, 0.002, 0.01):
+        q = panda.random(rng)
+        lower, upper = limit.compute_bounds(q, dt, None)
+        for bound, room in ((upper, panda.upper - 0.01 - q), (-lower, q - panda.lower - 0.01)):
+            room = np.maximum(room, 0.0)
+            with np.errstate(invalid="ignore"):
+                plain = a * dt**2 * (np.sqrt(1.0 + 2.0 * room / (a * dt**2)) - 1.0)
+            plain[np.isinf(a)] = room[np.isinf(a)]
+            np.testing.assert_allclose(bound, plain, rtol=1e-12, atol=1e-15)
 
 
 # -- commands ---------------------------------------------------------------------------------
@@ -461,3 +479,52 @@ def test_the_measured_state_reseeds_and_the_horizon_predicts(client, ur5):
     for a, b in consecutive(before[-20:], 0.01):
         np.testing.assert_allclose(a.future[0][0], b.q, atol=1e-9)
         np.testing.assert_allclose(a.future[0][1], b.velocity, atol=1e-6)
+
+
+#: A client process that opens a session, prints its keys, and streams until it is killed.
+STREAMING_CLIENT = """
+import json, sys, time
+from qpik.service import Client
+client = Client(connect=sys.argv[1])
+servo = client.servo("panda", json.loads(sys.argv[2]), command_timeout_ms=100)
+print(json.dumps(servo.keys), flush=True)
+while True:
+    servo.send_twist([0.01, 0.0, 0.0])
+    time.sleep(0.02)
+"""
+
+
+def test_a_killed_client_process_has_its_session_closed(worker, session):
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            STREAMING_CLIENT,
+            worker.endpoint,
+            json.dumps(START["panda"].tolist()),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    statuses: list[dict] = []
+    try:
+        assert process.stdout is not None
+        keys = json.loads(process.stdout.readline())
+        watcher = session.declare_subscriber(
+            keys["status"], lambda sample: statuses.append(json.loads(sample.payload.to_bytes()))
+        )
+        time.sleep(0.5)  # streaming
+        process.kill()
+        killed = time.perf_counter()
+        deadline = killed + 10.0
+        while time.perf_counter() < deadline and not any(s["status"] == "closed" for s in statuses):
+            time.sleep(0.005)
+        took = time.perf_counter() - killed
+        watcher.undeclare()
+    finally:
+        kill(process)
+    closed = [s for s in statuses if s["status"] == "closed"]
+    assert closed and closed[0]["reason"] == "the client's liveliness token is gone", statuses
+    # The socket closes with the process, so zenoh drops the token at once: no lease to wait
+    # for. Generously bounded: the command timeout plus a second for a loaded machine.
+    assert took < 0.1 + 1.0, took

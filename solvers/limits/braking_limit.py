@@ -54,7 +54,8 @@ class BrakingLimit(BoxLimit):
         self.margin = as_scalar(margin, "margin", minimum=0.0)
         self.lower = robot.lower + self.margin
         self.upper = robot.upper - self.margin
-        self._braked = np.isfinite(self.acceleration_limit)
+        self._unbounded = bool(np.any(np.isinf(self.lower)) or np.any(np.isinf(self.upper)))
+        self._last: tuple[float, np.ndarray] | None = None
 
     def compute_bounds(
         self, q: np.ndarray, dt: float, velocity_previous: np.ndarray | None
@@ -65,8 +66,16 @@ class BrakingLimit(BoxLimit):
         return Bounds(-self._reach(room_down, dt), self._reach(room_up, dt))
 
     def _reach(self, room: np.ndarray, dt: float) -> np.ndarray:
-        """``a dt^2 (sqrt(1 + 2 D / (a dt^2)) - 1)``; ``D`` itself where ``a`` is infinite."""
-        scale = np.where(self._braked, self.acceleration_limit, 1.0) * (dt * dt)
-        with np.errstate(invalid="ignore"):  # an unlimited joint: inf room, inf reach
-            reach = scale * (np.sqrt(1.0 + 2.0 * room / scale) - 1.0)
-        return np.where(self._braked, reach, room)
+        """``a dt^2 (sqrt(1 + 2 D / (a dt^2)) - 1)``, as ``2 D / (sqrt(1 + k D) + 1)``.
+
+        The same number (``k = 2 / (a dt^2)``), written so that an infinite ``a``
+        (``k = 0``) gives ``D`` itself without a special case.
+        """
+        last = self._last
+        if last is None or last[0] != dt:  # a control loop keeps its dt: k is made once
+            last = (dt, 2.0 / (self.acceleration_limit * (dt * dt)))
+            self._last = last
+        reach = 2.0 * room / (np.sqrt(1.0 + last[1] * room) + 1.0)
+        if self._unbounded:  # an unlimited joint: infinite room, infinite reach (not inf / inf)
+            reach[np.isinf(room)] = np.inf
+        return reach
