@@ -706,7 +706,9 @@ def test_step_equals_the_library_and_matches_its_schema(dispatcher, panda, rng):
     ],
 )
 def test_bad_ik_requests(dispatcher, change, code, field, message):
-    ok, reply = call(dispatcher, "panda", "ik", change)
+    # A budget that a loaded machine does not spend before the request starts (the default,
+    # 5 ms, it may), so that the error is the one under test rather than a timeout.
+    ok, reply = call(dispatcher, "panda", "ik", {"timeout_ms": 1000.0, **change})
     assert not ok
     validate("error", reply)
     assert reply["error"]["code"] == code
