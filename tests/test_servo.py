@@ -10,6 +10,7 @@ generously; what is timed is compared with what the machine itself measured.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -32,6 +33,7 @@ from service_helpers import (
     free_port,
     kill,
     only_reply,
+    rss_bytes,
     run_cli,
     session_config,
     session_fixture,
@@ -374,7 +376,8 @@ def test_a_client_that_vanishes_has_its_session_closed(worker, session, panda):
     assert took < 0.1 + 1.0, took  # the command timeout plus the liveliness delay, generously
 
 
-def test_sessions_opened_and_abandoned_leave_no_thread_behind():
+def test_sessions_opened_and_abandoned_leave_no_thread_or_memory_behind():
+    """Two rounds of 100 sessions, half closed, half dropped: nothing stays, nothing grows."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = session_config([])
     config.insert_json5("listen/endpoints", json.dumps([endpoint]))
@@ -382,24 +385,31 @@ def test_sessions_opened_and_abandoned_leave_no_thread_behind():
         q = START["panda"]
         with client.servo("panda", q, rate_hz=50):
             pass  # the first opens the client's queriers
-        before = {t.ident for t in threading.enumerate()}
-        servos = [client.servo("panda", q, rate_hz=20) for _ in range(60)]
-        assert len(worker._servo) == 60
-        for index, servo in enumerate(servos):
-            if index % 2:
-                servo.close()  # a close request
-            else:
-                for entity in servo._entities[:1]:  # the token alone: the client "vanished"
-                    entity.undeclare()
-        deadline = time.monotonic() + 10.0
-        while len(worker._servo) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert len(worker._servo) == 0
-        for servo in servos:
-            servo.close()
         time.sleep(0.2)
-        left = [t.name for t in threading.enumerate() if t.ident not in before]
-        assert not left, left
+        before = {t.ident for t in threading.enumerate()}
+        resident = []
+        for _ in range(2):
+            servos = [client.servo("panda", q, rate_hz=20) for _ in range(100)]
+            assert len(worker._servo) == 100
+            for index, servo in enumerate(servos):
+                if index % 2:
+                    servo.close()  # a close request
+                else:  # the client vanishes: its token goes, no close request
+                    servo._entities[0].undeclare()
+            deadline = time.monotonic() + 20.0
+            while len(worker._servo) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(worker._servo) == 0
+            for servo in servos:
+                servo.close()
+            del servos
+            time.sleep(0.3)
+            left = [t.name for t in threading.enumerate() if t.ident not in before]
+            assert not left, left
+            resident.append(rss_bytes(os.getpid()))
+    # A leaked session holds a robot, its solver and its zenoh entities (about a megabyte):
+    # 100 of them would show.
+    assert resident[1] - resident[0] < 30e6, resident
 
 
 def test_a_bad_command_is_refused_by_field_and_the_session_goes_on(client, session, panda):
