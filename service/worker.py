@@ -11,7 +11,10 @@ Keys, for a worker with prefix ``qpik`` and zenoh id ``<zid>`` serving ``panda``
   worker serves: ``unknown_robot``, or ``invalid_request`` for an unknown
   endpoint of a served robot;
 * the liveliness tokens ``qpik/@workers/<zid>`` while the worker lives, and
-  ``qpik/@workers/<zid>/panda`` for each robot it serves.
+  ``qpik/@workers/<zid>/panda`` for each robot it serves;
+* ``qpik/panda/servo/<session>/...``, the keys of each servo session a ``servo``
+  request opened (:mod:`qpik.service.servo`), which the worker runs until it
+  ends, and closes when the worker closes.
 
 Why the wildcard steals nothing: with the default query target
 ``BEST_MATCHING``, zenoh sends a query to one session holding a *complete*
