@@ -1,6 +1,8 @@
 """Robot models and the kinematics of velocity: Jacobians, spatial algebra, statics."""
 
 from .catalog import BACKENDS, available, load
+from .collision_pairs import CollisionPairCounts
+from .collision_shape import CollisionShape
 from .errors import (
     InvalidInput,
     MissingTipFrame,
@@ -24,6 +26,8 @@ __all__ = [
     "BACKENDS",
     "Box",
     "Capsule",
+    "CollisionPairCounts",
+    "CollisionShape",
     "Cylinder",
     "HalfSpace",
     "InvalidInput",

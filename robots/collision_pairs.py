@@ -13,10 +13,52 @@ from __future__ import annotations
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 from .errors import ModelError
 
 LinkPair = tuple[str, str]
+
+
+class CollisionPairCounts(NamedTuple):
+    """How a robot's pairs of links with collision geometry divide.
+
+    ``checked + adjacent + disabled`` is every pair of such links.
+
+    Attributes:
+        checked: The pairs checked for self-collision.
+        adjacent: The pairs left out as adjacent.
+        disabled: The pairs that are not adjacent but are left out: by the
+            SRDF's ``disable_collisions`` (MuJoCo: by the model's
+            ``<exclude>``, or because no geom pair of theirs passes
+            ``contype``/``conaffinity``).
+    """
+
+    checked: int
+    adjacent: int
+    disabled: int
+
+
+def pair_counts(
+    link_joints: Mapping[str, int],
+    parents: Sequence[int],
+    checked: Sequence[LinkPair],
+) -> CollisionPairCounts:
+    """Return how the pairs of ``link_joints``' links divide, given the ``checked`` ones.
+
+    Args:
+        link_joints: Each link that has collision geometry, and the joint that moves it.
+        parents: Each joint's parent joint id.
+        checked: The link pairs that are checked.
+    """
+    links = list(link_joints)
+    adjacent_count = sum(
+        adjacent(link_joints[a], link_joints[b], parents)
+        for i, a in enumerate(links)
+        for b in links[i + 1 :]
+    )
+    total = len(links) * (len(links) - 1) // 2
+    return CollisionPairCounts(len(checked), adjacent_count, total - adjacent_count - len(checked))
 
 
 def adjacent(joint_a: int, joint_b: int, parents: Sequence[int]) -> bool:

@@ -21,7 +21,8 @@ import numpy as np
 
 from .broad_phase import GeometryBounds, ObstacleBounds
 from .closest_pairs import closest_per_group
-from .collision_pairs import self_collision_pairs
+from .collision_pairs import pair_counts, self_collision_pairs
+from .collision_shape import CollisionShape
 from .errors import ModelError
 from .obstacles import (
     Box,
@@ -78,6 +79,38 @@ def geom_pose_base(obstacle: Obstacle) -> np.ndarray:
     frame is :func:`~qpik.robots.obstacles.plane_pose`.
     """
     return plane_pose(obstacle) if isinstance(obstacle, HalfSpace) else pose_matrix(obstacle)
+
+
+def _shape(model: mujoco.MjModel, g: int, link: str) -> CollisionShape:
+    """Return a geom as a :class:`CollisionShape`: URDF's sizes, full lengths [m]."""
+    size, kind = model.geom_size[g], mujoco.mjtGeom(int(model.geom_type[g]))
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return CollisionShape(link, "sphere", (float(size[0]),))
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return CollisionShape(link, "box", tuple(float(2 * s) for s in size))
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return CollisionShape(link, "capsule", (float(size[0]), float(2 * size[1])))
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return CollisionShape(link, "cylinder", (float(size[0]), float(2 * size[1])))
+    if kind == mujoco.mjtGeom.mjGEOM_MESH:  # collided as its hull
+        return CollisionShape(link, "convex", _mesh_extent(model, int(model.geom_dataid[g])))
+    extent = tuple(float(2 * h) for h in model.geom_aabb[g, 3:])
+    return CollisionShape(
+        link, "convex" if kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID else "mesh", extent
+    )
+
+
+def _mesh_extent(model: mujoco.MjModel, mesh: int) -> tuple[float, ...]:
+    """Return the full edge lengths [m] of a mesh's bounding box in the frame it was given in.
+
+    MuJoCo moves a mesh's vertices to its inertial frame (``R^T (v - t)``) and
+    the geom with them; ``R v + t`` takes them back.
+    """
+    start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+    rotation = np.zeros(9)
+    mujoco.mju_quat2Mat(rotation, model.mesh_quat[mesh])
+    given = model.mesh_vert[start : start + count] @ rotation.reshape(3, 3).T + model.mesh_pos[mesh]
+    return tuple(float(e) for e in given.max(axis=0) - given.min(axis=0))
 
 
 def _bounding_radius(model: mujoco.MjModel, g: int) -> float:
@@ -158,6 +191,10 @@ class MujocoCollision:
             ]
             if geom_pairs:
                 self.pairs.append((a, b, geom_pairs))
+        self.pair_counts = pair_counts(welds, weld_parents, [(a, b) for a, b, _ in self.pairs])
+        self.shapes = [
+            _shape(model, g, link) for g, link in zip(self.geoms, self.links, strict=True)
+        ]
         self._scenes: dict[tuple[Shape, ...], _Scene] = {}
         self._fromto = np.zeros(6)
         position = {g: k for k, g in enumerate(self.geoms)}

@@ -37,6 +37,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from .collision_pairs import CollisionPairCounts
+from .collision_shape import CollisionShape
 from .errors import InvalidInput, ModelError, UnknownFrame
 from .jacobian import JointAxes
 from .mujoco_collision import MujocoCollision
@@ -235,6 +237,31 @@ class MujocoRobot(Robot):
         per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the pair distances from ``mj_geomDistance`` on the colliding geoms."""
+        collision = self._workspace()
+        self._update(q)
+        return collision.distances(
+            self.configuration.data.qpos,
+            self.configuration.data,
+            obstacles,
+            self_collision,
+            max_distance,
+            per_geometry,
+        )
+
+    def collision_shapes(self) -> list[CollisionShape]:
+        """Return each colliding geom's link, kind and size (see :class:`CollisionShape`)."""
+        return list(self._workspace().shapes)
+
+    def collision_pair_counts(self) -> CollisionPairCounts:
+        """Return how many body pairs are checked, adjacent and disabled."""
+        return self._workspace().pair_counts
+
+    def _workspace(self) -> MujocoCollision:
+        """Return this robot's collision workspace, built the first time.
+
+        Raises:
+            ModelError: The model has no colliding geom.
+        """
         if self._collision is None:
             self._collision = MujocoCollision(
                 self.mj_model, self._spec_reader(), self._transform_base_world(), self.name
@@ -245,15 +272,7 @@ class MujocoRobot(Robot):
                 "(contype or conaffinity non-zero)",
                 field="robot",
             )
-        self._update(q)
-        return self._collision.distances(
-            self.configuration.data.qpos,
-            self.configuration.data,
-            obstacles,
-            self_collision,
-            max_distance,
-            per_geometry,
-        )
+        return self._collision
 
     def _spec_reader(self) -> Callable[[], mujoco.MjSpec] | None:
         """Return how to re-read the model as a spec, or None when it came compiled."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .collision_pairs import CollisionPairCounts
+from .collision_shape import CollisionShape
 from .errors import ModelError
 from .jacobian import JointAxes
 from .obstacles import Obstacle
@@ -120,6 +122,24 @@ class PinocchioRobot(Robot):
         per_geometry: bool = False,
     ) -> list[PairDistance]:
         """Return the pair distances from coal on the URDF's collision geometry."""
+        return self._workspace().distances(
+            self.model, self.data, q, obstacles, self_collision, max_distance, per_geometry
+        )
+
+    def collision_shapes(self) -> list[CollisionShape]:
+        """Return each collision geometry's link, kind and size (see :class:`CollisionShape`)."""
+        return list(self._workspace().model.shapes)
+
+    def collision_pair_counts(self) -> CollisionPairCounts:
+        """Return how many link pairs are checked, adjacent and disabled."""
+        return self._workspace().model.pair_counts
+
+    def _workspace(self) -> PinocchioCollision:
+        """Return this robot's collision workspace, building the shared model the first time.
+
+        Raises:
+            ModelError: The robot has no collision geometry, or it cannot be built.
+        """
         if self._collision_workspace is None:
             if self.collision is None:
                 raise ModelError(
@@ -130,9 +150,7 @@ class PinocchioRobot(Robot):
             self._collision_workspace = PinocchioCollision(
                 shared, self.transform_world_base, self.data
             )
-        return self._collision_workspace.distances(
-            self.model, self.data, q, obstacles, self_collision, max_distance, per_geometry
-        )
+        return self._collision_workspace
 
     def unchecked_joint_axes(self, q: np.ndarray) -> JointAxes:
         """Return the joint axes: each joint's motion-subspace axis rotated by its placement."""

@@ -15,6 +15,8 @@ from typing import Literal, cast
 import numpy as np
 import pinocchio as pin
 
+from .collision_pairs import CollisionPairCounts
+from .collision_shape import CollisionShape
 from .errors import InvalidInput, ModelError, UnknownFrame
 from .jacobian import JointAxes, geometric_jacobian
 from .obstacles import OBSTACLE_TYPES, Obstacle
@@ -140,7 +142,29 @@ class Robot(abc.ABC):
         Raises:
             ModelError: The backend or the model has no collision geometry.
         """
-        raise ModelError(
+        raise self._no_collision()
+
+    def collision_shapes(self) -> list[CollisionShape]:
+        """Return the link, kind and size [m] of each collision geometry, in model order.
+
+        The geometry that :meth:`distances` measures; see :class:`CollisionShape`.
+        Builds the collision model on the first call, as :meth:`distances` does.
+
+        Raises:
+            ModelError: The backend or the model has no collision geometry.
+        """
+        raise self._no_collision()
+
+    def collision_pair_counts(self) -> CollisionPairCounts:
+        """Return how many link pairs are checked for self-collision, adjacent and disabled.
+
+        Raises:
+            ModelError: The backend or the model has no collision geometry.
+        """
+        raise self._no_collision()
+
+    def _no_collision(self) -> ModelError:
+        return ModelError(
             f"robot {self.name!r}: the {self.backend} backend computes no collision distances",
             field="backend",
         )

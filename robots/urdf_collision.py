@@ -27,7 +27,8 @@ import pinocchio as pin
 from .broad_phase import GeometryBounds, ObstacleBounds
 from .closest_pairs import closest_per_group
 from .coal_obstacles import CoalObstacles
-from .collision_pairs import LinkPair, self_collision_pairs, srdf_disabled_pairs
+from .collision_pairs import LinkPair, pair_counts, self_collision_pairs, srdf_disabled_pairs
+from .collision_shape import CollisionShape
 from .errors import ModelError
 from .example_robot_data import package_folder
 from .obstacles import Obstacle, obstacle_label
@@ -130,6 +131,8 @@ class UrdfCollisionModel:
         centre_joints: ``(G,)`` the joint that moves each geometry.
         centres_in_joint: ``(G, 3)`` each geometry's ball centre in its joint's frame [m].
         bounds: The geometries' balls and pairs, for the broad phase.
+        shapes: Each geometry's link, kind and size.
+        pair_counts: How the link pairs divide: checked, adjacent, disabled.
     """
 
     def __init__(
@@ -160,6 +163,13 @@ class UrdfCollisionModel:
         self.link_pairs: list[LinkPair] = self_collision_pairs(
             link_joints, list(model.parents), disabled
         )
+        self.pair_counts = pair_counts(link_joints, list(model.parents), self.link_pairs)
+        self.shapes = [
+            _shape(link, g.geometry)
+            for link, g in zip(
+                self.geometry_links, self.geometry_model.geometryObjects, strict=True
+            )
+        ]
         self.pair_groups: list[list[int]] = []
         self.geometry_pairs: list[tuple[int, int]] = []
         for a, b in self.link_pairs:
@@ -339,6 +349,27 @@ def _centre_map(joints: np.ndarray, centres_in_joint: np.ndarray, joint_count: i
             lift[row, 9 * j + 3 * a : 9 * j + 3 * a + 3] = centre
             lift[row, 9 * joint_count + 3 * j + a] = 1.0
     return lift
+
+
+def _shape(link: str, shape: coal.CollisionGeometry) -> CollisionShape:
+    """Return a coal shape as a :class:`CollisionShape` (URDF sizes, full lengths) [m]."""
+    if isinstance(shape, coal.Sphere):
+        return CollisionShape(link, "sphere", (float(shape.radius),))
+    if isinstance(shape, coal.Box):
+        return CollisionShape(link, "box", tuple(float(2 * h) for h in shape.halfSide))
+    if isinstance(shape, coal.Capsule):
+        return CollisionShape(link, "capsule", (float(shape.radius), float(2 * shape.halfLength)))
+    if isinstance(shape, coal.Cylinder):
+        return CollisionShape(link, "cylinder", (float(shape.radius), float(2 * shape.halfLength)))
+    if isinstance(shape, coal.ConvexBase):
+        points = np.asarray(shape.points())
+        return CollisionShape(link, "convex", _extent(points))
+    return CollisionShape(link, "mesh", _extent(np.array([np.array(v) for v in shape.vertices()])))
+
+
+def _extent(points: np.ndarray) -> tuple[float, ...]:
+    """Return the full edge lengths [m] of the points' axis-aligned bounding box."""
+    return tuple(float(e) for e in points.max(axis=0) - points.min(axis=0))
 
 
 def _balls(geometry: pin.GeometryObject) -> tuple[np.ndarray, float, float]:

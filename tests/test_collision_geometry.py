@@ -891,3 +891,82 @@ def test_a_deep_small_sphere_beats_a_shallow_big_one_inside_a_box():
     (pair,) = robot.distances([0.0], [box], self_collision=False, max_distance=0.1)
     # the sphere at the centre: 1 from every face, less its radius
     np.testing.assert_allclose(pair.distance, -1.02, atol=1e-9)
+
+
+# -- what the collision model is made of -------------------------------------------------------
+
+
+def urdf_shapes(name: str) -> list[tuple[str, str, tuple[float, ...]]]:
+    """Each collision element of the package's collision URDF: link, kind, URDF size [m]."""
+    spec = CATALOG[name]
+    root = ET.parse(robots_folder() / (spec.collision_urdf or spec.urdf)).getroot()
+    shapes = []
+    for element in root.iter("link"):
+        for collision in element.findall("collision"):
+            shape = collision.find("geometry")[0]
+            if shape.tag == "mesh":
+                shapes.append((element.get("name"), "convex", ()))
+            elif shape.tag == "sphere":
+                shapes.append((element.get("name"), "sphere", (float(shape.get("radius")),)))
+            elif shape.tag == "box":
+                size = tuple(float(x) for x in shape.get("size").split())
+                shapes.append((element.get("name"), "box", size))
+            else:
+                size = (float(shape.get("radius")), float(shape.get("length")))
+                shapes.append((element.get("name"), shape.tag, size))
+    return shapes
+
+
+def test_collision_shapes_are_the_urdfs_on_both_backends(both_backends):
+    pinocchio_robot, mujoco_robot = both_backends
+    ours, theirs = pinocchio_robot.collision_shapes(), mujoco_robot.collision_shapes()
+    expected = urdf_shapes(pinocchio_robot.name)
+    assert sorted((s.link, s.kind) for s in ours) == sorted((e[0], e[1]) for e in expected)
+    primitives = sorted(e for e in expected if e[1] != "convex")
+    found = sorted((s.link, s.kind, s.size) for s in ours if s.kind != "convex")
+    for (link, kind, size), (_, _, reported) in zip(primitives, found, strict=True):
+        np.testing.assert_allclose(reported, size, rtol=1e-12, err_msg=f"{link} {kind}")
+    # the same shapes in the same order on MuJoCo; a hull's box from MuJoCo's float vertices
+    assert [(s.link, s.kind) for s in theirs] == [(s.link, s.kind) for s in ours]
+    for mine, other in zip(ours, theirs, strict=True):
+        np.testing.assert_allclose(other.size, mine.size, rtol=1e-6, atol=1e-7)
+        assert all(edge > 0 for edge in mine.size)
+
+
+def test_pair_counts_add_up_and_match_the_reported_pairs(both_backends):
+    pinocchio_robot, mujoco_robot = both_backends
+    counts = pinocchio_robot.collision_pair_counts()
+    assert mujoco_robot.collision_pair_counts() == counts
+    links = {s.link for s in pinocchio_robot.collision_shapes()}
+    assert sum(counts) == len(links) * (len(links) - 1) // 2
+    reported = {(d.a, d.b) for d in pinocchio_robot.distances(pinocchio_robot.middle())}
+    assert counts.checked == len(reported)
+    # adjacent: moved by one joint, or by a joint and its parent (read off Pinocchio's model)
+    model = pinocchio_robot.model
+    body = pin.FrameType.BODY
+    moved = {link: model.frames[model.getFrameId(link, body)].parentJoint for link in links}
+
+    def is_adjacent(a, b):
+        parent_a, parent_b = model.parents[moved[a]], model.parents[moved[b]]
+        return (
+            moved[a] == moved[b]
+            or (moved[a] != 0 and parent_a == moved[b])
+            or (moved[b] != 0 and parent_b == moved[a])
+        )
+
+    assert counts.adjacent == sum(is_adjacent(a, b) for a in links for b in links if a < b)
+
+
+def test_panda_pair_counts_name_the_srdfs_disabled_pairs():
+    counts = load("panda").collision_pair_counts()
+    assert counts == (20, 16, 19)  # 11 links with geometry: 55 pairs
+
+
+def test_a_robot_without_collision_geometry_says_so_for_shapes_and_counts():
+    robot = load_mjcf(
+        PRIMITIVES_MJCF.replace("<geom ", '<geom contype="0" conaffinity="0" '), "hand"
+    )
+    for method in (robot.collision_shapes, robot.collision_pair_counts):
+        with pytest.raises(ModelError) as caught:
+            method()
+        assert caught.value.field == "robot" and "no colliding geoms" in str(caught.value)
