@@ -407,6 +407,12 @@ def test_sessions_opened_and_abandoned_leave_no_thread_or_memory_behind():
             left = [t.name for t in threading.enumerate() if t.ident not in before]
             assert not left, left
             resident.append(rss_bytes(os.getpid()))
+        # A worker that closes closes the sessions still open, and says so.
+        last = client.servo("panda", q, rate_hz=20)
+        worker.close()
+        assert last.wait_closed(5.0)
+        assert last.statuses[-1].reason == "the worker is closing"
+        last.close()
     # A leaked session holds a robot, its solver and its zenoh entities (about a megabyte):
     # 100 of them would show.
     assert resident[1] - resident[0] < 30e6, resident
