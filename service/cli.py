@@ -55,6 +55,7 @@ from .config import (
 )
 from .protocol import MAX_PAYLOAD_BYTES
 from .requests.step import TASK_TYPES
+from .servo import SWITCH_INTERVAL
 from .session import EndpointInUse, open_session
 from .worker import Worker
 
@@ -464,6 +465,7 @@ def _router(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     _logging(args.log_level)
+    sys.setswitchinterval(SWITCH_INTERVAL)  # servo sessions' clocks (see its definition)
     try:
         robots = [load_robot(spec) for spec in (args.robot or DEFAULT_ROBOTS)]
         config = build_config(

@@ -92,6 +92,13 @@ COLLISION_HALT_GAP = 1e-3
 #: Below this fraction of the commanded speed, a slow-down for a singularity is a halt.
 HALT_SCALE = 0.05
 
+#: Python's thread switch interval for a process that runs servo sessions [s]
+#: (``sys.setswitchinterval``; ``qpik serve`` sets it). A session's thread that wakes at
+#: its deadline while another thread holds the GIL waits up to this long for it, and the
+#: default, 5 ms, is longer than a period at 500 Hz: with 0.5 ms, four sessions at 500 Hz
+#: on one worker missed a third as many ticks on two loaded cores.
+SWITCH_INTERVAL = 5e-4
+
 #: How long closing a session waits for its thread [s].
 CLOSE_TIMEOUT = 2.0
 
