@@ -159,24 +159,26 @@ def test_braking_limit_is_its_formula(panda, rng):
 # -- commands ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["panda", "ur5"])
-def test_a_constant_twist_moves_the_tool_along_it_at_its_speed(client, name):
+@pytest.mark.parametrize(("name", "axes"), [("panda", "base"), ("ur5", "base"), ("panda", "tool")])
+def test_a_constant_twist_moves_the_tool_along_it_at_its_speed(client, name, axes):
     robot = load(name)
     twist = np.array([0.03, -0.02, 0.03])
     twist *= 0.05 / np.linalg.norm(twist)
+    rotation0 = robot.fk(START[name])[:3, :3]
+    # The orientation stays, so a twist in the tool's axes is a constant one in the base's.
+    expected = twist if axes == "base" else rotation0 @ twist
     with client.servo(name, START[name], rate_hz=100, command_timeout_ms=TIMEOUT_MS) as servo:
         sender = Sender(servo)
-        sender.set(lambda: servo.send_twist(twist))
+        sender.set(lambda: servo.send_twist(twist, frame=axes))
         setpoints = collect(servo, 1.5)
         sender.stop()
     dt = 1.0 / servo.rate_hz
     moving = [s for s in setpoints if s.command_seq is not None][30:]  # after the ramp-up
     pairs = consecutive(moving, dt)
     assert len(pairs) > 40
-    rotation0 = robot.fk(START[name])[:3, :3]
     for a, b in pairs:
         velocity = (robot.fk(b.q)[:3, 3] - robot.fk(a.q)[:3, 3]) / dt
-        np.testing.assert_allclose(velocity, twist, atol=2e-4)
+        np.testing.assert_allclose(velocity, expected, atol=2e-4)
     assert {s.status for s in moving} == {"ok"}
     angle = np.linalg.norm(pin.log3(robot.fk(moving[-1].q)[:3, :3] @ rotation0.T))
     assert angle < 1e-3
