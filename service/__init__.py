@@ -4,6 +4,7 @@ from .client import Client
 from .discovery import WorkerDirectory
 from .dispatcher import Dispatcher, Reply
 from .replies import IkReply, JacobianReply, PinvReply, StepReply
+from .servo_client import Servo, ServoStatus, Setpoint
 from .worker import Worker
 
 __all__ = [
@@ -13,6 +14,9 @@ __all__ = [
     "JacobianReply",
     "PinvReply",
     "Reply",
+    "Servo",
+    "ServoStatus",
+    "Setpoint",
     "StepReply",
     "Worker",
     "WorkerDirectory",
