@@ -170,6 +170,7 @@ class MujocoCollision:
         self._read_spec = read_spec
         self._transform_base_world = transform_base_world
         self._transform_world_base = np.linalg.inv(transform_base_world)
+        self._base_is_world = bool(np.array_equal(transform_base_world, np.eye(4)))
         self.geoms = [
             g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]
         ]
@@ -258,11 +259,11 @@ class MujocoCollision:
         model = self.model
         obstacle_geoms: list[int] = []
         if obstacles:
-            scene = self._scene(tuple(mujoco_shape(o) for o in obstacles))
+            if obstacles != self._bounds_key:  # a new scene: its model, poses and bounds, once
+                self._place(obstacles)
+            scene = self._placed_scene
             model, data, obstacle_geoms = scene.model, scene.data, scene.geoms
             data.qpos[:] = qpos
-            if obstacles != self._bounds_key:  # the poses and bounds of a new scene, once
-                self._place(obstacles)
             data.mocap_pos[scene.mocaps] = self._mocap_pos
             data.mocap_quat[scene.mocaps] = self._mocap_quat
             mujoco.mj_kinematics(model, data)
@@ -312,7 +313,9 @@ class MujocoCollision:
         return result[0], (result, g)
 
     def _place(self, obstacles: tuple[Obstacle, ...]) -> None:
-        """Compute the obstacles' mocap poses in MuJoCo's world and their bounds."""
+        """Find the obstacles' scene; compute their mocap poses in MuJoCo's world, their bounds."""
+        if obstacles:
+            self._placed_scene = self._scene(tuple(mujoco_shape(o) for o in obstacles))
         self._mocap_pos = np.empty((len(obstacles), 3))
         self._mocap_quat = np.empty((len(obstacles), 4))
         for k, obstacle in enumerate(obstacles):
@@ -344,10 +347,11 @@ class MujocoCollision:
         The normal is ``(point_b - point_a) / distance``: from ``a`` to ``b``
         apart, and still the direction that separates them when they overlap.
         """
-        distance, fromto = result
-        R, t = self._transform_base_world[:3, :3], self._transform_base_world[:3, 3]
-        point_a, point_b = R @ fromto[:3] + t, R @ fromto[3:] + t
-        gap = point_b - point_a
-        norm = np.linalg.norm(gap)
-        normal = gap / norm * np.sign(distance) if norm > 0.0 and distance != 0.0 else gap
-        return PairDistance(a, b, distance, point_a, point_b, normal)
+        distance, fromto = result  # fromto is this result's own copy
+        ends = fromto.reshape(2, 3)
+        if not self._base_is_world:  # else the ends are in the base frame: saves 4 us
+            ends = ends @ self._transform_base_world[:3, :3].T + self._transform_base_world[:3, 3]
+        gap = ends[1] - ends[0]
+        norm = math.hypot(*gap.tolist())
+        normal = gap * (math.copysign(1.0, distance) / norm) if norm > 0.0 and distance else gap
+        return PairDistance(a, b, distance, ends[0], ends[1], normal)
