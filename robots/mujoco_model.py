@@ -18,6 +18,7 @@ Pinocchio backend's.
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 
 import coal
@@ -34,7 +35,8 @@ from .urdf_collision import CollisionSource, mesh_folders, resolve_mesh
 PLACEHOLDER_MASS = 1e-3
 PLACEHOLDER_INERTIA = 1e-6
 
-#: Mesh files MuJoCo decodes itself; others (COLLADA) are read through coal's loader.
+#: Mesh files MuJoCo decodes itself (STL only when binary); others (COLLADA, ASCII
+#: STL) are read through coal's loader.
 MUJOCO_MESH_SUFFIXES = (".stl", ".obj", ".msh")
 
 
@@ -196,7 +198,7 @@ def _set_shape(
         path = resolve_mesh(shape.get("filename", ""), folders, robot)
         scale = _floats(shape.get("scale"), (1.0, 1.0, 1.0))
         mesh = spec.add_mesh(name=name)
-        if path.lower().endswith(MUJOCO_MESH_SUFFIXES):
+        if _mujoco_decodes(path):
             mesh.file = path
             mesh.scale = scale
         else:  # the vertices that Pinocchio reads, through the same loader: their hull is the mesh
@@ -204,6 +206,24 @@ def _set_shape(
             mesh.uservert = np.array(loaded.vertices()).reshape(-1)
         geom.type = mujoco.mjtGeom.mjGEOM_MESH
         geom.meshname = name
+
+
+def _mujoco_decodes(path: str) -> bool:
+    """Return whether MuJoCo reads the mesh file: OBJ, MSH, or a binary STL.
+
+    A binary STL is an 80-byte header, a face count ``n`` and ``50 n`` bytes of
+    faces; an ASCII one (``solid ...``), which MuJoCo refuses, is not that size.
+    """
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in MUJOCO_MESH_SUFFIXES:
+        return False
+    if suffix != ".stl":
+        return True
+    with open(path, "rb") as handle:
+        header = handle.read(84)
+    return len(header) == 84 and os.path.getsize(path) == 84 + 50 * int.from_bytes(
+        header[80:], "little"
+    )
 
 
 def mujoco_model(robot: PinocchioRobot) -> mujoco.MjModel:

@@ -7,6 +7,7 @@ directly on the same shapes; obstacles to their validation rules.
 from __future__ import annotations
 
 import math
+import struct
 import xml.etree.ElementTree as ET
 
 import coal
@@ -21,6 +22,7 @@ from qpik.robots import (
     HalfSpace,
     InvalidInput,
     ModelError,
+    MujocoRobot,
     Sphere,
     available,
     load,
@@ -30,6 +32,7 @@ from qpik.robots import (
 )
 from qpik.robots.catalog import CATALOG, robots_folder
 from qpik.robots.mujoco_collision import CUTOFF_MARGIN, FAR, mujoco_shape
+from qpik.robots.mujoco_model import compile_chain, mujoco_spec
 
 
 def translation(x: float, y: float, z: float) -> np.ndarray:
@@ -263,25 +266,68 @@ def test_a_missing_mesh_loads_for_kinematics_and_is_named_when_collision_is_aske
     assert caught.value.field == "package_dirs"
 
 
-def test_package_dirs_resolve_a_users_mesh(tmp_path):
-    mesh_folder = tmp_path / "my_robot" / "meshes"
-    mesh_folder.mkdir(parents=True)
-    # a unit cube as an ASCII STL: its hull is the cube itself
+def write_unit_cube(folder, binary: bool = False) -> None:
+    """A unit cube [0, 1]^3 as an STL, ASCII or binary: its hull is the cube itself."""
+    folder.mkdir(parents=True)
     corners = [(x, y, z) for x in (0, 1) for y in (0, 1) for z in (0, 1)]
     faces = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1)]
     faces += [(2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    if binary:
+        records = [
+            struct.pack("<12fH", 0, 0, 0, *(c for i in face for c in corners[i]), 0)
+            for face in faces
+        ]
+        body = b"cube".ljust(80) + struct.pack("<I", len(faces)) + b"".join(records)
+        (folder / "cube.stl").write_bytes(body)
+        return
     lines = ["solid cube"]
     for face in faces:
         lines += ["facet normal 0 0 0", "outer loop"]
         lines += [f"vertex {' '.join(str(c) for c in corners[i])}" for i in face]
         lines += ["endloop", "endfacet"]
-    (mesh_folder / "cube.stl").write_text("\n".join(lines + ["endsolid cube"]) + "\n")
+    (folder / "cube.stl").write_text("\n".join(lines + ["endsolid cube"]) + "\n")
+
+
+def test_package_dirs_resolve_a_users_mesh(tmp_path):
+    write_unit_cube(tmp_path / "my_robot" / "meshes")
     mesh = '<mesh filename="package://my_robot/meshes/cube.stl"/>'
     robot = load_urdf(one_slider(mesh), "carriage", package_dirs=[tmp_path])
     floor, ceiling = HalfSpace([0, 0, 1], -0.5), HalfSpace([0, 0, -1], -1.25)
     below, above = robot.distances([0.0], [floor, ceiling], self_collision=False)
     # the cube spans z in [0, 1]: 0.5 above the floor z <= -0.5, 0.25 below the ceiling z >= 1.25
     np.testing.assert_allclose([below.distance, above.distance], [0.5, 0.25], atol=1e-6)
+
+
+@pytest.mark.parametrize("binary", [False, True])  # ASCII STL: MuJoCo refuses, coal reads it
+def test_mujoco_model_resolves_a_users_mesh_and_its_scale(tmp_path, binary):
+    write_unit_cube(tmp_path / "my_robot" / "meshes", binary)
+    mesh = '<mesh filename="package://my_robot/meshes/cube.stl" scale="2 1 0.5"/>'
+    robot = load_urdf(one_slider(mesh, xyz="0 0 0.1"), "carriage", package_dirs=[tmp_path])
+    spec = mujoco_spec(robot)
+    on_mujoco = MujocoRobot(
+        compile_chain(spec, robot),
+        name="slider",
+        tip_frame="carriage",
+        spec=spec,
+        geom_frames=False,
+    )
+    floor, ceiling = HalfSpace([0, 0, 1], -0.5), HalfSpace([0, 0, -1], -1.25)
+    for mujoco_robot_or_not in (robot, on_mujoco):
+        below, above = mujoco_robot_or_not.distances([0.3], [floor, ceiling])
+        # scaled, the cube spans z in [0.1, 0.6]: 0.6 above the floor, 0.65 below the ceiling
+        np.testing.assert_allclose([below.distance, above.distance], [0.6, 0.65], atol=1e-6)
+    (shape,) = on_mujoco.collision_shapes()
+    assert shape == robot.collision_shapes()[0]._replace(size=shape.size)
+    np.testing.assert_allclose(shape.size, [2.0, 1.0, 0.5], atol=1e-7)
+
+
+def test_mujoco_model_names_a_missing_mesh():
+    mesh = '<mesh filename="package://no_such_package/meshes/part.stl"/>'
+    robot = load_urdf(one_slider(mesh), "carriage")
+    with pytest.raises(ModelError) as caught:
+        mujoco_model(robot)
+    assert "no_such_package/meshes/part.stl" in str(caught.value)
+    assert caught.value.field == "package_dirs"
 
 
 def test_an_srdf_disables_its_pairs(tmp_path):
