@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from qpik.robots import Robot, analyze
+from qpik.robots.errors import QpikError
 from qpik.robots.robot import Reference
 from qpik.robots.statics import joint_torques
 from qpik.solvers import (
@@ -61,6 +62,25 @@ def robot_info(robot: Robot) -> dict[str, Any]:
         "tip_frame": robot.tip_frame,
         "base_frame": robot.base_frame,
         "backend": robot.backend,
+        "collision": collision_model(robot),
+    }
+
+
+def collision_model(robot: Robot) -> dict[str, Any] | None:
+    """Return ``info.collision``: each collision geometry and the pair counts; None without any.
+
+    From :meth:`Robot.collision_shapes <qpik.robots.Robot.collision_shapes>` and
+    :meth:`Robot.collision_pair_counts <qpik.robots.Robot.collision_pair_counts>`,
+    by their fields' names.
+    """
+    try:
+        shapes = robot.collision_shapes()
+        counts = robot.collision_pair_counts()
+    except QpikError:  # no collision geometry (ModelError): the rest of info stands
+        return None
+    return {
+        "shapes": [{**shape._asdict(), "size": list(shape.size)} for shape in shapes],
+        "pairs": counts._asdict(),
     }
 
 

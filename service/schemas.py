@@ -17,9 +17,9 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import get_args
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
-from qpik.robots import PairDistance
+from qpik.robots import CollisionPairCounts, CollisionShape, PairDistance
 from qpik.solvers import CollisionCheck, CollisionReport, IKSolution
 from qpik.solvers.ik_solution import Status
 
@@ -66,8 +66,34 @@ _INFO_PROPERTIES: dict[str, Schema] = {
     "tip_frame": _STRING,
     "base_frame": _STRING,
     "backend": _STRING,
+    "collision": {"oneOf": [{"type": "null"}, _ref("collision_model")]},
 }
-_INFO_REQUIRED = ("name", "dof", "joints", "frames", "tip_frame", "base_frame", "backend")
+_INFO_REQUIRED = (
+    "name",
+    "dof",
+    "joints",
+    "frames",
+    "tip_frame",
+    "base_frame",
+    "backend",
+    "collision",
+)
+
+
+def _type_schema(annotation: Any) -> Schema:
+    """The JSON Schema of a record field's type: a string, an int, a literal, floats."""
+    if get_origin(annotation) is Literal:
+        return {"enum": list(get_args(annotation))}
+    if get_origin(annotation) is tuple and get_args(annotation) == (float, ...):
+        return {"type": "array", "items": _NUMBER}
+    return {str: _STRING, int: _INTEGER, float: _NUMBER}[annotation]
+
+
+def _named_tuple(cls: type) -> Schema:
+    """The schema of a NamedTuple's JSON object: its fields, each of its type."""
+    properties = {name: _type_schema(hint) for name, hint in get_type_hints(cls).items()}
+    return _plain_object(properties, tuple(properties))
+
 
 #: The JSON Schema of each annotation :class:`~qpik.solvers.IKSolution`'s fields carry.
 _IK_FIELD_TYPES: dict[str, Schema] = {
@@ -226,6 +252,20 @@ COMMON: Schema = {
             },
             "required": ["name", "lower", "upper", "max_velocity"],
             "additionalProperties": False,
+        },
+        "collision_model": {
+            "description": "What distances measure: each collision geometry, in model order "
+            "(size [m]: a sphere's (radius), a box's full edge lengths, a capsule's or "
+            "cylinder's (radius, length); a convex hull's or mesh's bounding box), and how the "
+            "pairs of links with geometry divide (checked for self-collision, adjacent, "
+            "disabled).",
+            **_plain_object(
+                {
+                    "shapes": {"type": "array", "items": _named_tuple(CollisionShape)},
+                    "pairs": _named_tuple(CollisionPairCounts),
+                },
+                ("shapes", "pairs"),
+            ),
         },
         "info": {
             "type": "object",

@@ -77,7 +77,11 @@ def test_an_mjcf_model_with_and_without_collision_geometry(tmp_path, rng):
             body = {"type": "frame", "frame": "tool", "target": {"matrix": library.fk(q).tolist()}}
             with pytest.raises(InvalidInput, match="no colliding geoms"):
                 client.step("ghost_arm", q, [body], 0.01, obstacles=[obstacle_to_json(ball)])
-            # The robot without geometry is served all the same.
+            # The robot without geometry is served all the same, its info saying it has none.
+            assert client.info("ghost_arm")["collision"] is None
+            assert client.info("slider_arm")["collision"]["pairs"] == (
+                library.collision_pair_counts()._asdict()
+            )
             assert client.step("ghost_arm", q, [body], 0.01).collision is None
             np.testing.assert_allclose(client.fk("ghost_arm", q), library.fk(q), atol=1e-12)
         assert "ghost_arm: no distances: ModelError" in worker.log_text()

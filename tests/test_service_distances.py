@@ -435,6 +435,26 @@ def test_the_client_gets_the_librarys_pairs(client, session, name, rng):
     assert_same_pairs(reply.pairs, robot.distances(q, SCENE[:1], max_distance=0.2))
 
 
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_info_lists_the_collision_model(client, name):
+    robot = load(name)
+    info = client.info(name)
+    validate("info.reply", info)
+    shapes = robot.collision_shapes()
+    assert info["collision"]["shapes"] == [
+        {"link": s.link, "kind": s.kind, "size": list(s.size)} for s in shapes
+    ]
+    counts = robot.collision_pair_counts()
+    assert info["collision"]["pairs"] == counts._asdict()
+    # The checked pairs are those distances reports, which the shapes' links make up.
+    pairs = robot.distances(robot.middle())
+    assert counts.checked == len(pairs) > 0
+    assert {p.a for p in pairs} | {p.b for p in pairs} <= {s.link for s in shapes}
+    links = len({s.link for s in shapes})
+    assert counts.checked + counts.adjacent + counts.disabled == links * (links - 1) // 2
+    assert [r["collision"] for r in client.robots() if r["name"] == name] == [info["collision"]]
+
+
 def test_bad_inputs_get_one_typed_error_and_the_worker_goes_on(client, session, worker, panda):
     q = panda.middle().tolist()
     bad = {"q": q, "obstacles": [SPHERE, {"type": "box", "pose": POSE, "size": [1, 1]}]}
