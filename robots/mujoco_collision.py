@@ -6,8 +6,9 @@ is its body. Self-collision pairs are those of
 that moves a link: bodies not welded together, whose welds are not parent
 and child, that no ``<exclude>`` names; of their geom pairs, those that
 pass MuJoCo's ``contype``/``conaffinity`` filter. Obstacles become mocap
-geoms of a copy of the model, compiled once per set of obstacle shapes, that
-serves distances only (it is never stepped); their poses are set per call.
+geoms of a copy of the model that serves distances only (it is never
+stepped), compiled once per sequence of obstacle types; their sizes are set
+once per set of obstacles, their poses per call.
 """
 
 from __future__ import annotations
@@ -70,6 +71,23 @@ def mujoco_shape(obstacle: Obstacle) -> Shape:
     if isinstance(obstacle, Cylinder):
         return int(mujoco.mjtGeom.mjGEOM_CYLINDER), (obstacle.radius, obstacle.length / 2, 0.0)
     return int(mujoco.mjtGeom.mjGEOM_PLANE), (0.0, 0.0, 1.0)
+
+
+def obstacle_rbound(kind: int, size: tuple[float, ...]) -> float:
+    """Return the radius [m] of the ball about a primitive geom's origin that holds it.
+
+    What MuJoCo's compiler puts in ``geom_rbound``; 0 (MuJoCo's "unbounded") for a plane.
+    """
+    geom = mujoco.mjtGeom(kind)
+    if geom == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return size[0]
+    if geom == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return size[0] + size[1]
+    if geom == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return math.hypot(size[0], size[1])
+    if geom == mujoco.mjtGeom.mjGEOM_BOX:
+        return math.sqrt(sum(s * s for s in size))
+    return 0.0
 
 
 def geom_pose_base(obstacle: Obstacle) -> np.ndarray:
@@ -196,7 +214,7 @@ class MujocoCollision:
         self.shapes = [
             _shape(model, g, link) for g, link in zip(self.geoms, self.links, strict=True)
         ]
-        self._scenes: dict[tuple[Shape, ...], _Scene] = {}
+        self._scenes: dict[tuple[int, ...], _Scene] = {}
         self._fromto = np.zeros(6)
         position = {g: k for k, g in enumerate(self.geoms)}
         self.bounds = GeometryBounds(
@@ -210,9 +228,14 @@ class MujocoCollision:
         self._bounds_key: tuple[Obstacle, ...] | None = None
         self._place(())
 
-    def _scene(self, shapes: tuple[Shape, ...]) -> _Scene:
-        """Return the model with one mocap geom per obstacle shape, compiled once per shapes."""
-        if shapes not in self._scenes:
+    def _scene(self, kinds: tuple[int, ...]) -> _Scene:
+        """Return the model with one mocap geom per obstacle, compiled once per geom types.
+
+        The geoms' sizes are the scene's to set (:meth:`_place`): obstacles that
+        change size but not type need no new model, which would compile every
+        mesh of the robot again.
+        """
+        if kinds not in self._scenes:
             if self._read_spec is None:
                 raise ModelError(
                     f"robot {self.robot!r}: obstacles on the MuJoCo backend need the robot "
@@ -220,27 +243,27 @@ class MujocoCollision:
                     field="obstacles",
                 )
             spec = self._read_spec()
-            for index, (kind, size) in enumerate(shapes):
+            for index, kind in enumerate(kinds):
                 body = spec.worldbody.add_body(name=f"{OBSTACLE_PREFIX}{index}", mocap=True)
                 # conaffinity so that a compiler's discardvisual keeps it; the scene
                 # only measures distances, it is never stepped, so it makes no contact
                 body.add_geom(
                     name=f"{OBSTACLE_PREFIX}{index}",
                     type=mujoco.mjtGeom(kind),
-                    size=list(size),
+                    size=[1.0, 1.0, 1.0],
                     contype=0,
                     conaffinity=1,
                 )
             model = spec.compile()
-            names = [f"{OBSTACLE_PREFIX}{index}" for index in range(len(shapes))]
+            names = [f"{OBSTACLE_PREFIX}{index}" for index in range(len(kinds))]
             scene = _Scene(
                 model,
                 mujoco.MjData(model),
                 [int(model.geom(name).id) for name in names],
                 np.array([model.body_mocapid[model.body(name).id] for name in names], dtype=int),
             )
-            self._scenes = {shapes: scene}  # only the last set
-        return self._scenes[shapes]
+            self._scenes = {kinds: scene}  # only the last set
+        return self._scenes[kinds]
 
     def distances(
         self,
@@ -315,7 +338,12 @@ class MujocoCollision:
     def _place(self, obstacles: tuple[Obstacle, ...]) -> None:
         """Find the obstacles' scene; compute their mocap poses in MuJoCo's world, their bounds."""
         if obstacles:
-            self._placed_scene = self._scene(tuple(mujoco_shape(o) for o in obstacles))
+            shapes = [mujoco_shape(o) for o in obstacles]
+            scene = self._scene(tuple(kind for kind, _ in shapes))
+            for geom, (kind, size) in zip(scene.geoms, shapes, strict=True):
+                scene.model.geom_size[geom] = size
+                scene.model.geom_rbound[geom] = obstacle_rbound(kind, size)
+            self._placed_scene = scene
         self._mocap_pos = np.empty((len(obstacles), 3))
         self._mocap_quat = np.empty((len(obstacles), 4))
         for k, obstacle in enumerate(obstacles):

@@ -831,7 +831,7 @@ def brute_force_mujoco(robot, obstacles, max_distance, per_geometry, q):
     """Every geom pair through mj_geomDistance, on the scene of the robot's last call at q."""
     workspace = robot._collision
     if obstacles:
-        scene = workspace._scene(tuple(mujoco_shape(o) for o in obstacles))
+        scene = workspace._placed_scene
         model, data, obstacle_geoms = scene.model, scene.data, scene.geoms
     else:
         model, data, obstacle_geoms = robot.mj_model, robot.configuration.data, []
@@ -1016,3 +1016,39 @@ def test_a_robot_without_collision_geometry_says_so_for_shapes_and_counts():
         with pytest.raises(ModelError) as caught:
             method()
         assert caught.value.field == "robot" and "no colliding geoms" in str(caught.value)
+
+
+def test_mujoco_obstacles_that_change_size_reuse_the_scene_and_agree(both_backends):
+    """Sizes are set on the compiled scene (and its bounding radii, as MuJoCo's compiler sets)."""
+    pinocchio_robot, mujoco_robot = both_backends
+    rng = np.random.default_rng(11)
+    q = pinocchio_robot.random(rng)
+    base = scene(rng)
+    mujoco_robot.distances(q, base)
+    compiled = mujoco_robot._collision._placed_scene
+    for scale in (0.5, 1.7, 3.0):
+        resized = [
+            Sphere(base[0].center, 0.1 * scale, name="ball"),
+            Box(base[1].pose, [0.3 * scale, 0.2, 0.1 * scale], name="crate"),
+            Capsule(base[2].pose, 0.05 * scale, 0.3 * scale, name="pole"),
+            Cylinder(base[3].pose, 0.08 * scale, 0.2 * scale, name="can"),
+            HalfSpace([0, 0, 1], -0.05 * scale, name="floor"),
+        ]
+        found = mujoco_robot.distances(q, resized, self_collision=False)
+        assert mujoco_robot._collision._placed_scene is compiled
+        expected = pinocchio_robot.distances(q, resized, self_collision=False)
+        assert [(d.a, d.b) for d in found] == [(d.a, d.b) for d in expected]
+        for pair, reference in zip(found, expected, strict=True):
+            if reference.distance > -BUNDLED_AGREEMENT:
+                np.testing.assert_allclose(
+                    pair.distance, reference.distance, atol=BUNDLED_AGREEMENT, err_msg=pair.b
+                )
+    # the radii set by hand are those MuJoCo's compiler gives the same geoms
+    spec = mujoco.MjSpec()
+    for index, obstacle in enumerate(resized):
+        kind, size = mujoco_shape(obstacle)
+        spec.worldbody.add_geom(name=f"g{index}", type=mujoco.mjtGeom(kind), size=list(size))
+    reference = spec.compile()
+    np.testing.assert_allclose(
+        compiled.model.geom_rbound[compiled.geoms], reference.geom_rbound, rtol=1e-12
+    )
