@@ -26,15 +26,18 @@ class ProxqpBackend(Backend):
             residuals, and on these small problems its answer was seen up to
             ``1e4 eps_abs`` from the exact one; 1e-12 costs ~3 more iterations).
         eps_rel: Relative stopping tolerance (default 0).
-        max_iter: Iteration cap of a cold solve (default 1000).
+        max_iter: Iteration cap of a cold solve (default 200).
         max_warm_iter: Iteration cap of a warm-started solve (default 100); when
             it is reached the problem is solved again cold (ProxQP at
             ``eps_abs = 1e-12`` converges cold in ~15 iterations on the step
             problem, but a warm start from a dissimilar problem can take 1000+).
         max_iter_in: Cap on the inner (semi-smooth Newton) iterations of each
-            outer one (default ProxQP's, 1500). The step problems take one or
-            two; data that overflows (a cost of 1e150) takes every one, so
-            ``max_iter * max_iter_in`` bounds the time such a solve can take.
+            outer one (default 20; ProxQP's own is 1500). The step problems take
+            one or two; data that overflows (a cost of 1e150) takes every one, and
+            the strict cascade's levels under collision rows (rows with ``h = 0``)
+            took up to 47,000 in all, 0.5 s, before ProxQP gave up: ``max_iter *
+            max_iter_in`` bounds such a solve to about 30 ms, after which the
+            backend's recovery hands the problem to DAQP.
     """
 
     name = "proxqp"
@@ -43,9 +46,9 @@ class ProxqpBackend(Backend):
         super().__init__(**options)
         self.eps_abs = float(options.get("eps_abs", 1e-12))
         self.eps_rel = float(options.get("eps_rel", 0.0))
-        self.max_iter = int(options.get("max_iter", 1000))
+        self.max_iter = int(options.get("max_iter", 200))
         self.max_warm_iter = int(options.get("max_warm_iter", 100))
-        self.max_iter_in = int(options["max_iter_in"]) if "max_iter_in" in options else None
+        self.max_iter_in = int(options.get("max_iter_in", 20))
         self.tolerance = max(1e4 * self.eps_abs, 1e-9)
         self._workspaces: dict[_Key, Any] = {}
 
@@ -61,8 +64,7 @@ class ProxqpBackend(Backend):
         settings.eps_abs = self.eps_abs
         settings.eps_rel = self.eps_rel
         settings.max_iter = self.max_iter
-        if self.max_iter_in is not None:
-            settings.max_iter_in = self.max_iter_in
+        settings.max_iter_in = self.max_iter_in
         settings.verbose = False
         qp.init(
             problem.H,
