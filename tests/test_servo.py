@@ -383,7 +383,13 @@ def test_sessions_opened_and_abandoned_leave_no_thread_or_memory_behind():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = session_config([])
     config.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    with Worker([load("panda")], config) as worker, Client(connect=endpoint) as client:
+    # A prefix of its own: zenoh's gossip may link this worker with the module's, which
+    # serves panda too, and the client would spread the sessions over both.
+    prefix = "servo-leaks"
+    with (
+        Worker([load("panda")], config, prefix=prefix) as worker,
+        Client(connect=endpoint, prefix=prefix) as client,
+    ):
         q = START["panda"]
         with client.servo("panda", q, rate_hz=50):
             pass  # the first opens the client's queriers
@@ -391,7 +397,9 @@ def test_sessions_opened_and_abandoned_leave_no_thread_or_memory_behind():
         before = {t.ident for t in threading.enumerate()}
         resident = []
         for _ in range(2):
-            servos = [client.servo("panda", q, rate_hz=20) for _ in range(100)]
+            # A slow clock: 100 sessions ticking at 100 Hz in this process would slow the
+            # opening of the last ones past the 10 s after which the first close, idle.
+            servos = [client.servo("panda", q, rate_hz=5) for _ in range(100)]
             assert len(worker._servo) == 100
             for index, servo in enumerate(servos):
                 if index % 2:
@@ -410,7 +418,7 @@ def test_sessions_opened_and_abandoned_leave_no_thread_or_memory_behind():
             assert not left, left
             resident.append(rss_bytes(os.getpid()))
         # A worker that closes closes the sessions still open, and says so.
-        last = client.servo("panda", q, rate_hz=20)
+        last = client.servo("panda", q, rate_hz=5)
         worker.close()
         assert last.wait_closed(5.0)
         assert last.statuses[-1].reason == "the worker is closing"
