@@ -37,9 +37,9 @@ self-collision. The command becomes one task:
 
 Singularities. A twist (or pose) step that raises the condition number ``\kappa``
 of the frame's Jacobian above ``slow_down_condition`` is solved again with the
-twist scaled by ``(halt - \kappa) / (halt - slow)`` (clipped to [0, 1]), ``\kappa``
-at the step's end; a step that lowers ``\kappa`` goes at full speed, so the arm
-can always back out.
+twist scaled by ``(halt - \kappa) / (halt - slow)``, ``\kappa`` at the step's end
+(at most 1, and 0, a halt, below :data:`HALT_SCALE`); a step that lowers
+``\kappa`` goes at full speed, so the arm can always back out.
 """
 
 from __future__ import annotations
