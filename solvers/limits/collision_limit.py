@@ -71,6 +71,11 @@ RECOVERY_SPEED = 0.05
 VERIFY_SLACK = 1e-4
 VERIFY_HALVINGS = 3
 
+#: A step whose rows all predict their pair this far above ``d_min`` is not
+#: checked: four times the largest first-order miss measured in a step (1.2 mm,
+#: a UR5 convex hull's face tilting on a table) [m].
+VERIFY_MARGIN = 0.005
+
 
 class CollisionRows(NamedTuple):
     """The damper rows of one step and the pair each row stands for.
@@ -289,10 +294,17 @@ class CollisionLimit(RowLimit):
         pair must end at least at ``min(d, d_min) - VERIFY_SLACK``, ``d`` its
         distance at ``q``: ``dq``, then halved up to ``VERIFY_HALVINGS`` times,
         then no motion, which leaves every distance as it was. One distance
-        query in the usual case, cut off at ``d_min`` (a pair farther apart
-        passes), so the broad phase leaves out nearly every pair.
+        query, cut off at ``d_min`` (a pair farther apart passes), so the broad
+        phase leaves out nearly every pair; none when every row predicts its
+        pair ``VERIFY_MARGIN`` clear of ``d_min`` (``d - g^T dq``, exact to first
+        order), more than the linearisation has been seen to miss by in a step.
         """
         d_min = self.minimum_distance
+        G, h = rows.constraint
+        if G is not None and h is not None:
+            distances = np.array([pair.distance for pair in rows.pairs])
+            if (distances - G @ dq).min() >= d_min + VERIFY_MARGIN:
+                return 1.0
         floor: dict[tuple[str, str], float] = {}
         for pair in rows.pairs:
             key = (pair.a, pair.b)
