@@ -21,6 +21,7 @@ import atexit
 import logging
 import re
 import threading
+import time
 import weakref
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol, TypeVar
@@ -101,6 +102,7 @@ def serve(entity: _Entity, callback: Callable[[Any], None], name: str) -> _Entit
     """
     thread = threading.Thread(target=_deliver, args=(entity, callback), name=name, daemon=True)
     thread.start()
+    _DELIVERING.add(thread)
     return entity
 
 
@@ -121,6 +123,12 @@ class _Closable(Protocol):
 #: Workers and clients opened and not closed yet (held weakly: one that is collected is gone).
 _OPEN: weakref.WeakSet[_Closable] = weakref.WeakSet()
 
+#: The threads of :func:`serve` (held weakly: one that has ended and is collected is gone).
+_DELIVERING: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
+
+#: How long the exit waits for the threads of :func:`serve` to leave zenoh [s].
+EXIT_JOIN_TIMEOUT = 2.0
+
 
 def close_at_exit(resource: _Closable) -> None:
     """Have ``resource.close()`` called at interpreter exit unless :func:`closed` says it was."""
@@ -139,3 +147,11 @@ def _close_open() -> None:
             resource.close()
         except Exception:
             logger.exception("closing %s at exit failed", type(resource).__name__)
+    # A daemon thread still inside zenoh's receive when the interpreter finalizes is ended
+    # by pthread_exit on its way back to Python, an unwind that the Rust frames stop with an
+    # abort ("FATAL: exception not rethrown", exit code -6, once in about fifteen exits of a
+    # script that leaves a worker open): the channels are closed now, so wait for them.
+    deadline = time.monotonic() + EXIT_JOIN_TIMEOUT
+    for thread in list(_DELIVERING):
+        if thread is not threading.current_thread():
+            thread.join(max(0.0, deadline - time.monotonic()))

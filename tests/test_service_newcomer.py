@@ -296,7 +296,17 @@ def test_a_client_that_reaches_nothing_names_its_endpoints():
     )
 
 
-QUERY_COMMANDS = ("robots", "info", "fk", "jacobian", "statics", "ik", "step")
+QUERY_COMMANDS = (
+    "robots",
+    "info",
+    "fk",
+    "jacobian",
+    "statics",
+    "distances",
+    "ik",
+    "step",
+    "servo",
+)
 
 
 def help_text(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
@@ -307,7 +317,8 @@ def help_text(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
 
 
 def test_every_query_command_takes_a_timeout_in_seconds(capsys):
-    listed = re.findall(r"^    (\w+) ", help_text(capsys), re.MULTILINE)
+    # A long name stands alone on its line, its help wrapped onto the next.
+    listed = re.findall(r"^    (\w+)(?: |$)", help_text(capsys), re.MULTILINE)
     assert sorted(listed) == sorted(("serve", "router", *QUERY_COMMANDS))
     for command in QUERY_COMMANDS:
         text = " ".join(help_text(capsys, command).split())  # argparse wraps its lines
