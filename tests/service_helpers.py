@@ -21,9 +21,28 @@ from typing import Any
 
 import pytest
 import zenoh
+from jsonschema import Draft202012Validator
+from qpik.service.schemas import COMMON, SCHEMAS
+from referencing import Registry, Resource
 
 QPIK = Path(sys.executable).with_name("qpik")
 START_TIMEOUT = 60.0
+
+
+#: The protocol's shared definitions, where the message schemas' references resolve.
+REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
+
+
+def validate(schema: str, body: dict) -> None:
+    """Assert that ``body`` is a valid ``schema`` message (``"step.reply"``, ``"error"``, ...)."""
+    validator = Draft202012Validator(SCHEMAS[schema], registry=REGISTRY)
+    errors = [e.message for e in validator.iter_errors(body)]
+    assert not errors, f"{schema}: {errors}"
+
+
+def schema_accepts(schema: str, body: dict) -> bool:
+    """Whether ``body`` is a valid ``schema`` message."""
+    return Draft202012Validator(SCHEMAS[schema], registry=REGISTRY).is_valid(body)
 
 
 def run_cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:

@@ -16,13 +16,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from jsonschema import Draft202012Validator
 from qpik.robots import InvalidInput, Sphere, load
 from qpik.service.dispatcher import Dispatcher
 from qpik.service.replies import StepReply, record_to_json
 from qpik.service.requests.collision import CollisionLimitCache
 from qpik.service.requests.obstacles import obstacle_to_json
-from qpik.service.schemas import COMMON, SCHEMAS
 from qpik.solvers import (
     CollisionCheck,
     CollisionLimit,
@@ -33,10 +31,15 @@ from qpik.solvers import (
     VelocityLimit,
     solve_ik,
 )
-from referencing import Registry, Resource
-from service_helpers import client_fixture, only_reply, run_cli, session_fixture, worker_fixture
+from service_helpers import (
+    client_fixture,
+    only_reply,
+    run_cli,
+    session_fixture,
+    validate,
+    worker_fixture,
+)
 
-REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 PANDA = load("panda")
 Q = PANDA.middle()
 TIP = PANDA.fk(Q)
@@ -46,12 +49,6 @@ BALL = Sphere(TIP[:3, 3] + [0.0, 0.0, -0.10], 0.05, name="ball")
 TARGET = TIP.copy()
 TARGET[:3, 3] += [0.0, 0.0, -0.08]
 DT = 0.05
-
-
-def validate(schema: str, body: dict) -> None:
-    validator = Draft202012Validator(SCHEMAS[schema], registry=REGISTRY)
-    errors = [e.message for e in validator.iter_errors(body)]
-    assert not errors, f"{schema}: {errors}"
 
 
 def step_body(**extra: Any) -> dict[str, Any]:

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from jsonschema import Draft202012Validator
 from qpik.robots import Box, Capsule, Cylinder, HalfSpace, InvalidInput, PairDistance, Sphere, load
 from qpik.service.codec import pose_to_json
 from qpik.service.dispatcher import Dispatcher
@@ -28,22 +27,17 @@ from qpik.service.requests.obstacles import (
     parse_obstacle,
     parse_obstacles,
 )
-from qpik.service.schemas import COMMON, SCHEMAS
-from referencing import Registry, Resource
-from service_helpers import client_fixture, only_reply, run_cli, session_fixture, worker_fixture
+from service_helpers import (
+    client_fixture,
+    only_reply,
+    run_cli,
+    schema_accepts,
+    session_fixture,
+    validate,
+    worker_fixture,
+)
 
-REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 PANDA = load("panda")
-
-
-def validate(schema: str, body: dict) -> None:
-    validator = Draft202012Validator(SCHEMAS[schema], registry=REGISTRY)
-    errors = [e.message for e in validator.iter_errors(body)]
-    assert not errors, f"{schema}: {errors}"
-
-
-def schema_accepts(schema: str, body: dict) -> bool:
-    return Draft202012Validator(SCHEMAS[schema], registry=REGISTRY).is_valid(body)
 
 
 def turned(x: float, y: float, z: float, angle: float) -> np.ndarray:

@@ -16,7 +16,6 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 import zenoh
-from jsonschema import Draft202012Validator
 from qpik.robots import (
     InvalidInput,
     QpikError,
@@ -30,7 +29,6 @@ from qpik.robots.catalog import CATALOG, robots_folder
 from qpik.robots.statics import joint_torques
 from qpik.service import Client
 from qpik.service.codec import pose_from_json, pose_to_json
-from qpik.service.schemas import COMMON, SCHEMAS
 from qpik.solvers import (
     AccelerationLimit,
     ConfigurationLimit,
@@ -48,7 +46,6 @@ from qpik.solvers import (
     iterative_ik,
     solve_ik,
 )
-from referencing import Registry, Resource
 from service_helpers import (
     QPIK,
     START_TIMEOUT,
@@ -62,10 +59,10 @@ from service_helpers import (
     session_fixture,
     start_worker,
     stop_worker,
+    validate,
     worker_fixture,
 )
 
-REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
 POSTURE7 = {"type": "posture", "target": [0.0] * 7}
 #: A frame task whose cost squares past the largest float: H is not finite, no solver takes it.
 FRAME_UNSOLVABLE = {
@@ -76,12 +73,6 @@ FRAME_UNSOLVABLE = {
     },
     "position_cost": 1e200,
 }
-
-
-def validate(schema: str, body: dict) -> None:
-    validator = Draft202012Validator(SCHEMAS[schema], registry=REGISTRY)
-    errors = [e.message for e in validator.iter_errors(body)]
-    assert not errors, f"{schema}: {errors}"
 
 
 worker = worker_fixture("--robot", "panda", "--robot", "ur5", "--debug-fault")

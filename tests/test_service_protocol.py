@@ -24,18 +24,9 @@ from qpik.service.config import DEFAULT_CONFIG, build_config, client_config
 from qpik.service.dispatcher import Dispatcher
 from qpik.service.schemas import COMMON, SCHEMAS, render
 from qpik.solvers import DeadlineExceeded, NoSolution, UnknownSolver
-from referencing import Registry, Resource
+from service_helpers import validate
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
-REGISTRY = Registry().with_resource("urn:qpik:common", Resource.from_contents(COMMON))
-
-
-def validate(schema: str, body: dict) -> None:
-    errors = [
-        e.message
-        for e in Draft202012Validator(SCHEMAS[schema], registry=REGISTRY).iter_errors(body)
-    ]
-    assert not errors, f"{schema}: {errors}"
 
 
 @pytest.fixture(scope="module")
