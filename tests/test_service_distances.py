@@ -305,6 +305,10 @@ def test_the_cache_reads_a_repeated_scene_once_and_keys_on_values_and_types():
     assert cache.parse(PANDA, [SPHERE]) == (Sphere((0.5, 0.0, 0.5), 0.1),)
     assert len(cache) == 2
     assert cache.parse(PANDA, scene) is not first
+    # A list that is no JSON (a caller's numpy array) is read, and not kept.
+    center = np.array([0.5, 0.0, 0.5])
+    assert cache.parse(PANDA, [{**SPHERE, "center": center}]) == (Sphere(center, 0.1),)
+    assert len(cache) == 2
     # A refused list is not kept: refused again, with the same error.
     bad = [{**SPHERE, "radius": 0}]
     for _ in range(2):

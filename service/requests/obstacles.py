@@ -220,7 +220,10 @@ class ObstacleCache:
         """Return :func:`parse_obstacles` of ``value``, from the cache when it has it."""
         if type(value) is not list or not value:
             return parse_obstacles(robot, value, at)
-        key = orjson.dumps(value, option=orjson.OPT_SORT_KEYS)
+        try:
+            key = orjson.dumps(value, option=orjson.OPT_SORT_KEYS)
+        except orjson.JSONEncodeError:  # not JSON (a caller's numpy array): read, not kept
+            return parse_obstacles(robot, value, at)
         found = self._sets.get(key)
         if found is not None:
             self._sets.move_to_end(key)
