@@ -105,7 +105,8 @@ def ik_to_json(solution: IKSolution) -> dict[str, Any]:
         "time_ms": solution.time_ms,
         "restarts": solution.restarts,
         "status": solution.status,
-        # None when collisions were not asked about; an infinity (no pair at all) is null too.
+        # None when collisions were not asked about; an infinity (no pair within the
+        # detection distance) is null too, as JSON has none.
         "min_distance": None
         if solution.min_distance is None
         else finite_or_none(solution.min_distance),
