@@ -485,8 +485,9 @@ def split_qpik(
     detection distance), ``collision_limit`` the whole ``compute_constraint``
     (that query and the damper rows), ``damper_rows`` the difference, tick by
     tick; ``qp_solve`` is the backend's time as the step recorded it, and
-    ``rest`` what the step (``step_seconds``, the same ticks) took beyond the
-    limit's rows and the solve: the tasks, the box limits, building the QP.
+    ``rest`` what the step (``step_seconds``: timed alone, as the replay is, on
+    the same ticks) took beyond the limit's rows and the solve: the tasks, the
+    box limits, building the QP, checking the step against the true distances.
     """
     distances, constraint, solve, rest = [], [], [], []
     frame_ids: dict[str, int] = {}  # looked up once, as DiffIK does
@@ -581,7 +582,7 @@ def measure(ticks: int, warmup: int, rounds: int, seed: int) -> tuple[list[Row],
         }
     split_robot = robot.copy()
     split = split_qpik(
-        split_robot, collision_limit(split_robot, obstacles), runs[QPIK][2], timed[QPIK][0]
+        split_robot, collision_limit(split_robot, obstacles), runs[QPIK][2], alone[QPIK]
     )
     for part, seconds in split.items():
         rows += common.summary_rows(SUITE, QPIK, ROBOT, f"{part}_time", seconds * 1e6, "us")
@@ -720,7 +721,7 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 8) -> list[Ro
             "query, per geometry pair within the detection distance), collision_limit "
             "(compute_constraint: that query and the damper rows), damper_rows (the "
             "difference, tick by tick), qp_solve (the backend's time as the step recorded "
-            "it), rest (the interleaved step less those two, tick by tick: the tasks, the "
+            "it), rest (the step timed alone less those two, tick by tick: the tasks, the "
             "QP's assembly, and the check of the step against the true distances). mink's "
             "collision_limit_time: compute_qp_inequalities, timed the same way.",
         ],
