@@ -17,8 +17,10 @@ divides by the fastest configuration of each peer (mink, pink) in the same run,
 named in the cell: :func:`bench.step.ratio_rows` derives those rows, here too
 for a results file written before the suite recorded them. The collision suite's
 divides qpik's collision step by mink's faster configuration with its collision
-limit (:func:`bench.collision.ratio_rows`, derived the same way). A figure
-missing from the folder is left blank; the collision figures are the Panda's only.
+limit (:func:`bench.collision.ratio_rows`, derived the same way). The servo suite
+(run only when named, :mod:`bench.servo`) is read too when its file is there. A
+figure missing from the folder is left blank; the collision and servo figures are
+the Panda's only.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import collision, common, ik, report, service, step
+from . import collision, common, ik, report, service, servo, step
 from .common import Row
 from .ik import PUBLISHED, PUBLISHED_SOURCE
 
@@ -165,6 +167,19 @@ def millimetres(name: str) -> Callable[[str], Cell]:
     return for_system
 
 
+def clock(system: str) -> Cell:
+    """A servo clock's cell: period p50 / p99 [ms], then missed ticks of all."""
+
+    def cell(results: Results, robot: str) -> str:
+        p50, p99 = (results.value(system, robot, f"period_{q}") for q in ("p50", "p99"))
+        missed, ticks = (results.value(system, robot, m) for m in ("missed_ticks", "ticks"))
+        if p50 is None or p99 is None or missed is None or ticks is None:
+            return ""
+        return f"{p50:.2f} / {p99:.2f}, {missed:g} / {ticks:g}"
+
+    return cell
+
+
 def split_cell(system: str) -> Cell:
     """The medians of a collision step's parts: distances / damper rows / QP solve / rest."""
 
@@ -258,6 +273,31 @@ def goals() -> list[Goal]:
             lambda results, robot, figure: f"{figure * 1e3:.2f} mm",
             lambda figure: figure >= floor,
         ),
+        Goal(
+            "servo session at 500 Hz: no missed tick over 10 s",
+            lambda results, robot: results.value("1 x 500 Hz", robot, "missed_ticks"),
+            lambda results, robot, figure: (
+                f"{figure:g} of {number(results.value('1 x 500 Hz', robot, 'ticks'))} ticks missed"
+            ),
+            lambda figure: figure == 0,
+        ),
+        Goal(
+            f"servo session at 500 Hz: setpoint period p99 within "
+            f"{servo.GOAL_PERIOD_P99_TOLERANCE:.0%} of 2 ms",
+            lambda results, robot: results.value("1 x 500 Hz", robot, "period_p99"),
+            lambda results, robot, figure: f"{figure:.2f} ms",
+            lambda figure: figure <= 2.0 * (1 + servo.GOAL_PERIOD_P99_TOLERANCE),
+        ),
+        Goal(
+            f"servo command-to-setpoint latency p50 <= {servo.GOAL_LATENCY_PERIODS:g} "
+            "periods at 500 Hz",
+            lambda results, robot: results.value("servo 500 Hz", robot, "latency_p50_in_periods"),
+            lambda results, robot, figure: (
+                f"{figure:.2f} periods "
+                f"({results.value('servo 500 Hz', robot, 'command_to_setpoint_p50') or 0:.2f} ms)"
+            ),
+            lambda figure: figure <= servo.GOAL_LATENCY_PERIODS,
+        ),
     ]
 
 
@@ -313,6 +353,8 @@ def lines() -> list[Line]:
     free_alone = metric("step_time_alone_median", collision.MINK_FREE)
     closest = millimetres("min_distance")
     overlapping = metric("collision_rate")
+    latency = pair("command_to_setpoint_p50", "command_to_setpoint_p99")
+    servo_trip = pair("round_trip_p50", "round_trip_p99")
     return [
         *(
             Line("step", f"median step time, each system alone [us] ({fastest})", s, alone(s))
@@ -408,6 +450,20 @@ def lines() -> list[Line]:
             for s in ("qpik fk", "qpik step", "qpik step, no comparison", "qpik ik")
         ),
         *(
+            Line("servo", "command to setpoint p50 / p99 [ms]", s, latency(s))
+            for s in ("servo 100 Hz", "servo 500 Hz")
+        ),
+        Line(
+            "servo",
+            "round trip p50 / p99 [ms], the same run",
+            "qpik step (request/reply)",
+            servo_trip("qpik step (request/reply)"),
+        ),
+        *(
+            Line("servo", "setpoint period p50 / p99 [ms], missed / ticks", s, clock(s))
+            for s in (f"{k} x {rate:g} Hz" for k in servo.SESSIONS for rate in servo.RATES)
+        ),
+        *(
             Line("scale", "IK targets per second (x 1 worker)", s, rate(s))
             for s in (
                 "qpik service, 1 worker",
@@ -422,7 +478,7 @@ def results_of(folder: Path) -> Results:
     """Every suite's rows in ``folder``, the step suite's ratios derived where missing."""
     values: dict[tuple[str, str, str], float | None] = {}
     rows: dict[str, list[Row]] = {}
-    for suite in report.SUITES:
+    for suite in (*report.SUITES, servo.SUITE):
         path = folder / f"{suite}.json"
         if not path.exists():
             continue

@@ -117,14 +117,17 @@ def test_the_summary_of_a_quick_run_has_every_goal_and_a_line_of_every_suite(qui
     out, _ = quick_run
     goals, figures = tables(summary(out))
     assert goals[0] == ["goal", "panda", "ur5", "met"]
-    assert len(goals) == 2 + 6
+    assert len(goals) == 2 + 9
     for goal in goals[2:6]:
         assert goal[1] and goal[2], goal  # a quick run measures every goal's figure
         assert goal[3] in ("yes", "**no**", "**no** (panda)", "**no** (ur5)"), goal
-    for goal in goals[6:]:  # the collision scene is the Panda's
+    for goal in goals[6:8]:  # the collision scene is the Panda's
         assert goal[0].startswith(("collision step", "smallest distance")), goal
         assert goal[1] and not goal[2], goal
         assert goal[3] in ("yes (not measured on ur5)", "**no** (panda)"), goal
+    for goal in goals[8:]:  # servo runs only when named, so not in this one
+        assert goal[0].startswith("servo"), goal
+        assert goal[1:] == ["", "", "not measured"], goal
     assert figures[0] == ["suite", "what", "system", "panda", "ur5"]
     assert {line[0] for line in figures[2:]} == set(SUITES)
 
@@ -171,6 +174,14 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
             ("mink daqp, collision, gain x dt", 900.0),
         )
     ] + [result("collision", "qpik daqp, collision", "panda", "min_distance", 0.0039, "m")]
+    # Servo, on the Panda only: no tick missed, a p99 period 25 % over 2 ms, latency 1.5 periods.
+    files["servo"] = [
+        result("servo", "1 x 500 Hz", "panda", "missed_ticks", 0.0, "ticks"),
+        result("servo", "1 x 500 Hz", "panda", "ticks", 5000.0, "ticks"),
+        result("servo", "1 x 500 Hz", "panda", "period_p99", 2.5, "ms"),
+        result("servo", "servo 500 Hz", "panda", "latency_p50_in_periods", 1.5, "periods"),
+        result("servo", "servo 500 Hz", "panda", "command_to_setpoint_p50", 3.0, "ms"),
+    ]
     for suite, rows in files.items():
         (tmp_path / f"{suite}.json").write_text(json.dumps({"results": rows, "meta": {}}))
     goals, figures = tables(summary(tmp_path))
@@ -185,6 +196,9 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
             "yes (not measured on ur5)",
         ],
         ["3.90 mm", "", "**no** (panda)"],
+        ["0 of 5000 ticks missed", "", "yes (not measured on ur5)"],
+        ["2.50 ms", "", "**no** (panda)"],
+        ["1.50 periods (3.00 ms)", "", "yes (not measured on ur5)"],
     ]
     assert goals[6][0].startswith("collision step (qpik daqp, collision, alone) >= 5x faster")
     assert goals[7][0].endswith(">= d_min - 1 mm = 4 mm")
