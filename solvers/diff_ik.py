@@ -228,8 +228,12 @@ class DiffIK:
             if scale != 1.0:
                 logger.info("step shortened to %g of the QP's answer by the true distances", scale)
                 dq = dq * scale
-        answer_errors = AnswerErrors(evaluated, self._dof)
-        answer_errors.add(dq)
+        # Shared with the comparison, whose answer joins the same products; a step
+        # without one makes its own when a report is first read (StepResult._errors).
+        answer_errors = None
+        if chain is not None and comparing:
+            answer_errors = AnswerErrors(evaluated, self._dof)
+            answer_errors.add(dq)
         # A start in collision is reported like one outside the position limits:
         # its rows let the overlapping pairs separate, never close further.
         colliding = collision is not None and any([pair.distance < 0.0 for pair in collision.pairs])
