@@ -15,6 +15,10 @@ Systems:
 * ``qpik QP``: :func:`qpik.solvers.solve_ik` (the QP step iterated, restarts).
 * ``qpik closed form``: :func:`qpik.solvers.iterative_ik`, damped Newton
   (``"dls"``) with joint clamping and random restarts until the budget.
+* ``qpik QP, collision-free``: the same, with self-collision and the collision
+  suite's five obstacles (:func:`bench.collision.scene`), on targets drawn from
+  configurations at least ``minimum_distance`` clear (:func:`collision_free_rows`);
+  a success must also be collision-free, checked by ``Robot.distances`` over every pair.
 * ``mink``: ``mink.solve_ik`` + ``Configuration.integrate_inplace`` iterated on
   the MuJoCo model compiled from the same URDF until within tolerance, posed
   exactly as ``qpik QP`` poses it (:class:`MinkIK`), restarts inside the same
@@ -45,7 +49,7 @@ from matplotlib.figure import Figure
 from qpik.robots import Robot, load, mujoco_model
 from qpik.solvers import iterative_ik, pose_error, position_ik, solve_ik
 
-from . import common, report
+from . import collision, common, report
 from .common import Row
 
 logger = logging.getLogger(__name__)
@@ -85,6 +89,11 @@ ITERATION_BUDGETS = (100, 150, 200, 250)
 LIMIT_TOLERANCE = 1e-9
 
 QP = "qpik QP"
+COLLISION_FREE = "qpik QP, collision-free"
+
+#: Targets per robot of the collision-free run (each target's start is checked clear).
+COLLISION_TARGETS = 1_000
+QUICK_COLLISION_TARGETS = 10
 CLOSED_FORM = "qpik closed form"
 MINK = "mink"
 
@@ -348,6 +357,61 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
     return rows, series
 
 
+def collision_free_rows(robot_name: str, count: int, seed: int) -> list[Row]:
+    """``solve_ik`` with self-collision and the collision suite's obstacles, same budget.
+
+    Targets are the tip's poses at configurations drawn within the limits and kept
+    when every pair is at least ``minimum_distance`` apart (so a collision-free
+    answer exists); a success must pass :func:`verify` and keep every pair,
+    measured by ``Robot.distances`` without cut-off, at least that far apart.
+    """
+    robot = load(robot_name)
+    obstacles = collision.scene()
+    d_min = collision.MINIMUM_DISTANCE
+    rng = np.random.default_rng(seed)
+
+    def clearance(q: np.ndarray) -> float:
+        return min(pair.distance for pair in robot.distances(q, obstacles))
+
+    cases: list[Case] = []
+    while len(cases) < count:
+        q = robot.random(rng)
+        if clearance(q) >= d_min:
+            cases.append(Case(q, robot.fk(q)))
+    seconds, successes, statuses = [], [], {"collision": 0, "timeout": 0}
+    for index, case in enumerate(cases):
+        start = time.perf_counter()
+        result = solve_ik(
+            robot,
+            case.transform_base_target,
+            tolerance=TOLERANCE,
+            timeout_ms=BUDGET_MS,
+            rng=seed + index,
+            obstacles=obstacles,
+            self_collision=True,
+            minimum_distance=d_min,
+        )
+        seconds.append(time.perf_counter() - start)
+        ok = verify(robot, case, Answer(result.q, result.iterations))[0]
+        successes.append(ok and clearance(result.q) >= d_min)
+        if result.status in statuses:
+            statuses[result.status] += 1
+    ms = np.array(seconds) * 1e3
+    stats = common.summarize(ms)
+    return [
+        common.row(
+            SUITE, COLLISION_FREE, robot_name, "success_rate", 100 * np.mean(successes), "%"
+        ),
+        common.row(SUITE, COLLISION_FREE, robot_name, "time_mean", stats["mean"], "ms"),
+        common.row(SUITE, COLLISION_FREE, robot_name, "time_median", stats["median"], "ms"),
+        common.row(SUITE, COLLISION_FREE, robot_name, "time_p90", stats["p90"], "ms"),
+        *(
+            common.row(SUITE, COLLISION_FREE, robot_name, f"ended_{k}", 100 * v / count, "%")
+            for k, v in statuses.items()
+        ),
+    ]
+
+
 def untimed_rows(robot: Robot, robot_name: str, cases: Sequence[Case], seed: int) -> list[Row]:
     """``qpik QP`` once more on the same targets, untimed: success within N iterations.
 
@@ -432,6 +496,8 @@ def run(
         robot_rows, robot_series = measure(name, count, warmup, seed + 100 * offset)
         rows += robot_rows
         series.update(robot_series)
+        collision_count = QUICK_COLLISION_TARGETS if quick else COLLISION_TARGETS
+        rows += collision_free_rows(name, collision_count, seed + 100 * offset + 7)
     rows += common.ratio_rows(rows, QP, ["time_mean", "time_median"])
     notes = [
         "Success is checked by Pinocchio FK of each returned q (both errors <= "
@@ -452,6 +518,9 @@ def run(
             "robots": list(robots),
             "quick": quick,
             "targets_per_robot": count,
+            "collision_free_targets_per_robot": (
+                QUICK_COLLISION_TARGETS if quick else COLLISION_TARGETS
+            ),
             "warmup_targets": warmup,
             "tolerance": TOLERANCE,
             "budget_ms": BUDGET_MS,

@@ -341,7 +341,7 @@ def lines() -> list[Line]:
     together = versus_fastest("step_time_median")
     alone_secondary = metric("step_time_alone_median", "mink proxqp")
     together_secondary = metric("step_time_median", "mink proxqp")
-    ik_systems = ("qpik QP", "qpik closed form", "mink", "TRAC-IK")
+    ik_systems = ("qpik QP", "qpik closed form", "mink", "TRAC-IK", ik.COLLISION_FREE)
     ik_what = "success [%], mean / median time [ms] (mean x qpik QP)"
     violations = metric("violation_rate")
     speed = metric("velocity_norm_max_w_1e-06..0.0001")
