@@ -5,8 +5,9 @@ A step with obstacles is held to ``DiffIK.step`` with the same
 the same order (coal's distance queries start from the previous call's
 guess, so two robots with different histories agree only to about 5e-7 m);
 the scene below pulls panda's hand into a ball, so the limit binds while the
-pseudo-inverse goes through the ball. A request without the new fields
-answers as before. Every bad option is refused naming its field.
+pseudo-inverse goes through the ball. A request without obstacles or
+self_collision gets the reply of a step without a collision limit. Every bad
+option is refused naming its field.
 """
 
 from __future__ import annotations
