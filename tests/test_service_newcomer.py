@@ -207,7 +207,8 @@ def script_lines(connect: str) -> dict[str, str]:
         + textwrap.dedent(
             """\
             targets = [client.fk('panda', [0.1 * k] * 7) for k in range(3)]
-            replies = client.ik_many('panda', targets, spread=True, chunk_size=1)
+            # a budget that a loaded machine cannot spend: the test is about exiting
+            replies = client.ik_many('panda', targets, spread=True, chunk_size=1, timeout_ms=1000.0)
             print(all(reply.success for reply in replies))
             """
         ),
