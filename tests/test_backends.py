@@ -221,3 +221,25 @@ def test_the_lean_box_path_reports_an_infeasible_box(name, rng):
         assert x is None and status
         x, _, _ = backend.solve_box(problem.H, problem.c, problem.lower, problem.upper)
         assert x is not None and kkt_residual(problem, x) <= 1e-5
+
+
+def test_daqp_warm_workspace_with_a_changed_pattern_of_infinite_bounds() -> None:
+    """DAQP fixes at set-up which bounds exist: a warm update that makes a finite bound
+    infinite (or the reverse) answered NaN as "solved". Each answer must be the fresh one's."""
+    from qpik.solvers.backends import make_backend
+    from qpik.solvers.problem import Problem
+
+    rng = np.random.default_rng(3)
+    warm = make_backend("daqp")
+    for _ in range(200):
+        A = rng.normal(size=(7, 6))
+        H, c = A.T @ A + 1e-2 * np.eye(6), rng.normal(size=6)
+        lower, upper = -rng.uniform(0.1, 1.0, 6), rng.uniform(0.1, 1.0, 6)
+        lower[rng.random(6) < 0.3] = -np.inf
+        upper[rng.random(6) < 0.3] = np.inf
+        fresh, status, _ = make_backend("daqp").solve_box(H, c, lower, upper)
+        assert status == "solved" and np.all(np.isfinite(fresh))
+        x, status, _ = warm.solve_box(H, c, lower, upper)
+        np.testing.assert_allclose(x, fresh, rtol=0, atol=1e-10)
+        solved = warm.solve(Problem(H, c, lower=lower, upper=upper))
+        np.testing.assert_allclose(solved.x, fresh, rtol=0, atol=1e-10)

@@ -26,7 +26,8 @@ EXIT_FLAGS = {
 class DaqpBackend(Backend):
     """DAQP (Arnstrom, Bemporad, Axehill 2022) with bounds as simple bounds.
 
-    One ``daqp.Model`` workspace per problem shape ``(n, rows, bounds)``: the
+    One ``daqp.Model`` workspace per problem shape ``(n, rows, bounds)`` and pattern
+    of infinite bounds (see :func:`_infinite`): the
     first problem of a shape calls ``setup``, later ones ``update`` and solve
     from the previous working set (DAQP keeps it in the workspace), so a
     control loop of similar steps usually solves in one or two iterations.
@@ -54,7 +55,7 @@ class DaqpBackend(Backend):
             if key in options:
                 self.settings[key] = options[key]
         self.tolerance = self.settings["primal_tol"]
-        self._models: dict[int | tuple[int, int, bool], Any] = {}
+        self._models: dict[tuple[int, bytes] | tuple[int, int, bool, bytes], Any] = {}
 
     def reset(self) -> None:
         """Drop every workspace."""
@@ -67,7 +68,7 @@ class DaqpBackend(Backend):
 
         A failure goes through :meth:`Backend._recover`, as in the base class.
         """
-        key = c.shape[0]
+        key = (c.shape[0], _infinite(lower, upper))
         model = self._models.get(key)
         if model is None:
             return super().solve_box(H, c, lower, upper)  # sets the workspace up
@@ -91,8 +92,11 @@ class DaqpBackend(Backend):
     def _solve(self, problem: Problem) -> tuple[np.ndarray | None, bool, str, int | None]:
         G = problem.G
         lower, upper = problem.lower, problem.upper
-        if G is None and lower is not None:  # the step's usual shape: bounds only, key n
-            key: int | tuple[int, int, bool] = problem.c.shape[0]
+        if G is None and lower is not None and upper is not None:  # the step's usual shape
+            key: tuple[int, bytes] | tuple[int, int, bool, bytes] = (
+                problem.c.shape[0],
+                _infinite(lower, upper),
+            )
             model = self._models.get(key)
             if model is not None:
                 flag = model.update(problem.H, problem.c, None, upper, lower)
@@ -108,7 +112,8 @@ class DaqpBackend(Backend):
         else:
             upper = h
             lower = np.full(rows, -np.inf)
-        key = n if rows == 0 and bounds else (n, rows, bounds)
+        infinite = _infinite(lower, upper)
+        key = (n, infinite) if rows == 0 and bounds else (n, rows, bounds, infinite)
         model = self._models.get(key)
         if model is None:
             model = daqp.Model()
@@ -124,7 +129,7 @@ class DaqpBackend(Backend):
         return self._finish(model, key, flag)
 
     def _finish(
-        self, model: Any, key: int | tuple[int, int, bool], flag: int
+        self, model: Any, key: tuple[int, bytes] | tuple[int, int, bool, bytes], flag: int
     ) -> tuple[np.ndarray | None, bool, str, int | None]:
         if flag < 0:  # setup or update refused the data (e.g. H not positive definite)
             del self._models[key]
@@ -134,3 +139,14 @@ class DaqpBackend(Backend):
             return x, True, "solved" if exitflag == 1 else EXIT_FLAGS[exitflag], info["iterations"]
         del self._models[key]  # start the next problem of this shape afresh
         return x, False, EXIT_FLAGS.get(int(exitflag), str(exitflag)), info["iterations"]
+
+
+def _infinite(lower: np.ndarray, upper: np.ndarray) -> bytes:
+    """Which bounds are infinite, as a workspace key.
+
+    DAQP decides at set-up which bounds exist: a workspace updated with a bound
+    infinite where its set-up's was finite, or the reverse, answered NaN or a
+    wrong point with exit flag 1 ("solved"). Each pattern therefore gets its own
+    workspace; ``tests/test_backends.py`` holds the case.
+    """
+    return np.isinf(lower).tobytes() + np.isinf(upper).tobytes()
