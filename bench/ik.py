@@ -89,6 +89,7 @@ ITERATION_BUDGETS = (100, 150, 200, 250)
 LIMIT_TOLERANCE = 1e-9
 
 QP = "qpik QP"
+QP_PYTHON = "qpik QP, Python kernel"
 COLLISION_FREE = "qpik QP, collision-free"
 
 #: Targets per robot of the collision-free run (each target's start is checked clear).
@@ -128,8 +129,12 @@ class Answer:
 # -- systems ---------------------------------------------------------------------------------
 
 
-def qpik_qp(robot: Robot, seed: int) -> Callable[[Case], Answer]:
-    """Return qpik's QP position IK (:func:`qpik.solvers.solve_ik`) on ``robot``."""
+def qpik_qp(robot: Robot, seed: int, kernel: str | None = None) -> Callable[[Case], Answer]:
+    """Return qpik's QP position IK (:func:`qpik.solvers.solve_ik`) on ``robot``.
+
+    ``kernel`` as ``solve_ik`` takes it: None (the compiled kernel where it is built)
+    or ``"python"``, the reference the compiled search mirrors.
+    """
     rng = np.random.default_rng(seed)
 
     def solve(case: Case) -> Answer:
@@ -139,6 +144,7 @@ def qpik_qp(robot: Robot, seed: int) -> Callable[[Case], Answer]:
             tolerance=TOLERANCE,
             timeout_ms=BUDGET_MS,
             rng=rng,
+            kernel=kernel,
         )
         return Answer(result.q, result.iterations)
 
@@ -310,6 +316,7 @@ def measure(robot_name: str, count: int, warmup: int, seed: int) -> tuple[list[R
     check_frames(robot, mink_ik, cases[: min(len(cases), 50)])
     systems: dict[str, Callable[[Case], Answer]] = {
         QP: qpik_qp(robot.copy(), seed + 1),
+        QP_PYTHON: qpik_qp(robot.copy(), seed + 1, kernel="python"),
         CLOSED_FORM: qpik_closed_form(robot.copy(), seed + 3),
         MINK: mink_ik,
     }

@@ -102,6 +102,9 @@ REFERENCE = "qpik daqp"
 #: The strict-priority cascade answers another problem (posture strictly second):
 #: timed, but not held to the weighted answer.
 STRICT = "qpik daqp strict"
+#: The plain step and the fully reported one on the Python kernel, the compiled one's reference.
+PYTHON_KERNEL = "qpik daqp (Python kernel)"
+PYTHON_KERNEL_REPORTS = "qpik daqp + pinv + reports (Python kernel)"
 #: The libraries compared with. The headline ratios divide by each one's fastest
 #: configuration in the same run, found from the rows: dividing by a slow solver of a
 #: peer would flatter qpik.
@@ -172,15 +175,28 @@ def near_cases(robot: Robot, count: int, offset: float, seed: int) -> list[Case]
 
 
 def qpik_step(
-    robot: Robot, solver: str, compare: bool, mode: str = "weighted", reports: bool = False
+    robot: Robot,
+    solver: str,
+    compare: bool,
+    mode: str = "weighted",
+    reports: bool = False,
+    kernel: str | None = None,
 ) -> Callable[[Case], np.ndarray]:
     """``DiffIK.step`` with the suite's tasks, limits and damping.
 
     In ``strict`` mode the posture task is the second priority level (a cascade
     of two QPs) instead of a weighted term: another problem, timed for its cost.
     With ``reports`` every report is read after the step (:func:`read_reports`).
+    ``kernel`` as ``DiffIK`` takes it (None: the compiled kernel where it runs).
     """
-    ik = DiffIK(robot, solver, damping=DAMPING, compare=compare, mode=mode)  # type: ignore[arg-type]
+    ik = DiffIK(
+        robot,
+        solver,
+        damping=DAMPING,
+        compare=compare,
+        mode=mode,  # type: ignore[arg-type]
+        kernel=kernel,
+    )
     frame = FrameTask(robot.tip_frame, np.eye(4), position_cost=1.0, orientation_cost=1.0)
     posture = PostureTask(robot.middle(), cost=POSTURE_COST, priority=1 if mode == "strict" else 0)
     tasks = [frame, posture]
@@ -322,9 +338,13 @@ def systems(robot: Robot, quick: bool) -> dict[str, Callable[[Case], np.ndarray]
     found: dict[str, Callable[[Case], np.ndarray]] = {}
     for solver in QUICK_QPIK_SOLVERS if quick else QPIK_SOLVERS:
         found[f"qpik {solver}"] = qpik_step(robot.copy(), solver, compare=False)
+    found[PYTHON_KERNEL] = qpik_step(robot.copy(), "daqp", compare=False, kernel="python")
     found["qpik daqp + pinv"] = qpik_step(robot.copy(), "daqp", compare=True)
     found["qpik daqp + pinv + reports"] = qpik_step(
         robot.copy(), "daqp", compare=True, reports=True
+    )
+    found[PYTHON_KERNEL_REPORTS] = qpik_step(
+        robot.copy(), "daqp", compare=True, reports=True, kernel="python"
     )
     found[STRICT] = qpik_step(robot.copy(), "daqp", compare=False, mode="strict")
     found["qpik daqp, mujoco backend"] = qpik_step(

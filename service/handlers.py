@@ -24,6 +24,7 @@ from qpik.solvers import (
     IKSolution,
     StepResult,
     iterative_ik,
+    kernel,
     solve_ik,
 )
 from qpik.solvers.backends import DEFAULT_SOLVER
@@ -62,6 +63,8 @@ def robot_info(robot: Robot) -> dict[str, Any]:
         "tip_frame": robot.tip_frame,
         "base_frame": robot.base_frame,
         "backend": robot.backend,
+        # What a default step or ik request on this robot runs on (qpik.solvers.kernel).
+        "kernel": kernel.choose(None, robot, DEFAULT_SOLVER),
         "collision": collision_model(robot),
     }
 

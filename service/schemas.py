@@ -66,6 +66,7 @@ _INFO_PROPERTIES: dict[str, Schema] = {
     "tip_frame": _STRING,
     "base_frame": _STRING,
     "backend": _STRING,
+    "kernel": {"enum": ["compiled", "python"]},
     "collision": {"oneOf": [{"type": "null"}, _ref("collision_model")]},
 }
 _INFO_REQUIRED = (
@@ -76,6 +77,7 @@ _INFO_REQUIRED = (
     "tip_frame",
     "base_frame",
     "backend",
+    "kernel",
     "collision",
 )
 

@@ -61,6 +61,7 @@ from typing import Any
 import zenoh
 from qpik.robots import Robot
 from qpik.robots.errors import InvalidInput, QpikError
+from qpik.solvers import kernel
 from qpik.solvers.errors import DeadlineExceeded
 
 from . import protocol
@@ -153,6 +154,9 @@ class Worker:
         session = open_session(self._config)
         self._session = session
         close_at_exit(self)
+        # A running worker's first line, so that one without its compiled kernel says so
+        # before anything else (a session that does not open says only why).
+        logger.info("qpik worker: step kernel %s", kernel.status())
         try:
             self._declare_all(session)
         except BaseException:

@@ -1,6 +1,6 @@
 """Differential inverse kinematics: closed form, QP formulation, tasks, limits, backends."""
 
-from . import backends, closed_form, limits, secondary, tasks
+from . import backends, closed_form, kernel, limits, secondary, tasks
 from .backends import available_solvers
 from .closed_form import (
     AdaptiveDamping,
@@ -96,6 +96,7 @@ __all__ = [
     "backends",
     "closed_form",
     "iterative_ik",
+    "kernel",
     "limits",
     "pose_error",
     "secondary",

@@ -24,9 +24,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from qpik.robots import Robot
+from qpik.robots import PinocchioRobot, Robot
 from qpik.robots.errors import InvalidInput, UnknownFrame
 
+from . import kernel as kernels
 from .backends import DEFAULT_SOLVER, make_backend
 from .checks import as_dt, as_float_vector
 from .closed_form import NullSpaceChain
@@ -34,7 +35,7 @@ from .comparison import compare_with_pseudo_inverse
 from .damping import Damping, as_damping
 from .errors import NoSolution
 from .kinematics import Kinematics
-from .levels import AnswerErrors, EvaluatedTask, Level
+from .levels import AnswerErrors, EvaluatedTask, Level, LevelSolve
 from .limits import (
     Bounds,
     BoxLimit,
@@ -49,7 +50,8 @@ from .priorities import Outcome, solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import InequalityRows, Mode, StepResult
 from .step_workspace import Layout, StepWorkspace
-from .tasks import Task
+from .tasks import FrameTask, PostureTask, Task
+from .tasks.posture_task import identity
 
 logger = logging.getLogger(__name__)
 
@@ -94,6 +96,11 @@ class DiffIK:
         mode: ``"weighted"`` (one QP, costs decide) or ``"strict"`` (a cascade).
         compare: Whether steps also compute the pseudo-inverse comparison.
         solver_options: Settings passed to the backend.
+        kernel: ``"compiled"`` or ``"python"`` (:mod:`qpik.solvers.kernel`); None
+            takes the compiled one wherever it runs (a Pinocchio robot, solver
+            ``"daqp"``). The compiled kernel takes the steps it covers (frame and
+            posture tasks, box limits, a constant damping, one priority level or
+            weighted mode) and leaves every other step to the Python one.
 
     Raises:
         UnknownSolver: The solver is unknown or not installed.
@@ -110,6 +117,7 @@ class DiffIK:
         mode: Mode = "weighted",
         compare: bool = True,
         solver_options: dict[str, Any] | None = None,
+        kernel: str | None = None,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInput("robot", "a qpik.robots.Robot", type(robot).__name__)
@@ -131,6 +139,8 @@ class DiffIK:
         self._joints = range(n)
         self._checked_tasks: tuple[Task, ...] = ()
         self._frame_ids: dict[str, int] = {}  # each task frame's id, looked up once
+        self.kernel = kernels.choose(kernel, robot, self.solver)
+        self._plan: _KernelPlan | None = None  # the compiled kernel's set-up for _checked_tasks
 
     def __repr__(self) -> str:
         return (
@@ -194,6 +204,12 @@ class DiffIK:
                 the bounds; a copy of the problem and its status are attached.
         """
         start = time.perf_counter_ns()
+        if self.kernel == "compiled":
+            result = self._step_compiled(
+                start, q, tasks, dt, limits, velocity_previous, mode, compare
+            )
+            if result is not None:
+                return result
         q, dt, evaluated, layout, damping, outside, inequalities, collision = self._prepare(
             q, tasks, dt, limits, velocity_previous
         )
@@ -315,8 +331,201 @@ class DiffIK:
         return self._workspace.fill(layout.A, layout.b, damping).copy()
 
     def reset(self) -> None:
-        """Drop the backend's workspaces and warm starts."""
+        """Drop the backend's workspaces and warm starts (and the compiled kernel's)."""
         self.backend.reset()
+        if self._plan is not None:
+            self._plan.kernel.reset()
+
+    # -- the compiled kernel's step ----------------------------------------------------------
+
+    def _step_compiled(
+        self,
+        start: int,
+        q: Any,
+        tasks: Sequence[Task],
+        dt: Any,
+        limits: Sequence[Limit] | None,
+        velocity_previous: Any,
+        mode: Mode | None,
+        compare: bool | None,
+    ) -> StepResult | None:
+        """The step on the compiled kernel, or None when it does not cover it.
+
+        The kernel computes what :meth:`_prepare` and :meth:`_solve` do for frame
+        and posture tasks within a configuration and a velocity limit (see
+        :meth:`_kernel_plan`); the result, its reports and the comparison are
+        built from its errors, Jacobians, bounds and ``dq`` as the Python step
+        builds them from its own. A step it declines (bad input, contradicting
+        limits) goes to the Python step, which raises or relaxes as it always does.
+        """
+        robot = self.robot
+        q, outside = self._check_configuration(q)
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = as_dt(dt)
+        tasks = self._check_tasks(tasks)
+        box_limits, row_limits = self._split if limits is None else self._check_limits(limits)
+        chosen_mode = self.mode if mode is None else _check_mode(mode)
+        damping = self._constant_damping
+        if row_limits or damping is None:
+            return None
+        priorities = tuple([task.priority for task in tasks])
+        if chosen_mode == "strict" and min(priorities) != max(priorities):
+            return None
+        plan = self._kernel_plan(tasks, box_limits)
+        if plan is None:
+            return None
+        n = self._dof
+        v_prev = (
+            None
+            if velocity_previous is None
+            else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
+        )
+        damping = damping if damping > MIN_DAMPING else MIN_DAMPING
+        solve_start = time.perf_counter_ns()
+        code, dq, velocity, q_next, errors, jacobians, lower, upper, own_lower, own_upper = (
+            plan.kernel.step(q, dt, damping, tasks)
+        )
+        solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
+        if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
+            if code != _KERNEL_DECLINES_INPUT and code != _KERNEL_DECLINES_BOUNDS:
+                logger.info("step: the compiled kernel's QP returned %d; Python solves", code)
+                plan.kernel.reset()
+            return None
+        iterations = code
+        # Each limit's own box for the report: the configuration limit's as the kernel
+        # computed it, the others' (the velocity limit's, kept per dt) from the limit.
+        boxes = tuple(
+            [
+                Bounds(own_lower, own_upper)
+                if limit is plan.configuration
+                else limit.compute_bounds(q, dt, v_prev)
+                for limit in box_limits
+            ]
+        )
+        box = BoxBounds(lower, upper, robot.joint_names, plan.names, boxes, ())
+        eye = identity(n)  # a posture's Jacobian, shared and read-only as the task's own
+        evaluated = tuple(
+            [
+                EvaluatedTask(task, error, eye if jacobian is None else jacobian)
+                for task, error, jacobian in zip(tasks, errors, jacobians)  # noqa: B905 (sizes checked)
+            ]
+        )
+        level = LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us)
+        comparing = self.compare if compare is None else compare
+        answer_errors = None
+        if comparing:
+            answer_errors = AnswerErrors(evaluated, n)
+            answer_errors.add(dq)
+        result = StepResult(
+            velocity=velocity,
+            dq=dq,
+            q=q,
+            q_next=q_next,
+            dt=dt,
+            status="recovered" if outside else "ok",
+            mode=chosen_mode,
+            solver=self.solver,
+            solver_status="solved",
+            iterations=iterations,
+            solve_time_us=solve_time_us,
+            time_us=0.0,
+            damping=damping,
+            relaxed_limits=(),
+            outside_limits=outside,
+            box=box,
+            tolerance=self.backend.tolerance,
+            evaluated=evaluated,
+            level_solves=(level,),
+            inequalities=None,
+            collision_rows=None,
+            collision_scale=1.0,
+            answer_errors=answer_errors,
+        )
+        if outside:
+            logger.info("step recovered: outside %s, relaxed []", outside)
+        if comparing:
+            rows = tuple([item.error.shape[0] for item in evaluated])
+            layout = self._workspace.stack(evaluated, rows, priorities)
+            chain = NullSpaceChain(layout.matrices)
+            result.comparison = compare_with_pseudo_inverse(
+                result,
+                chain,
+                [level.b for level in layout.levels],
+                robot,
+                [level.members for level in layout.levels],
+                None,
+                answer_errors,
+            )
+            if chain.has_svd(0):
+                result.primary_singular_values = chain.svd(0).s
+        result.time_us = (time.perf_counter_ns() - start) * 1e-3
+        return result
+
+    def _kernel_plan(
+        self, tasks: Sequence[Task], box_limits: tuple[BoxLimit, ...]
+    ) -> _KernelPlan | None:
+        """The compiled kernel's set-up for ``tasks`` and ``box_limits``; None if not covered.
+
+        Covered: every task a :class:`FrameTask` or a :class:`PostureTask`, and
+        the box limits at most one :class:`ConfigurationLimit` and one
+        :class:`VelocityLimit` (the classes themselves, not subclasses, whose
+        numbers the kernel would not know). Made once per list of tasks and limits.
+        """
+        plan = self._plan
+        if (
+            plan is not None
+            and plan.tasks == tuple(tasks)
+            and plan.limits == box_limits
+            and plan.same_frames(tasks)
+        ):
+            return plan
+        configuration: ConfigurationLimit | None = None
+        velocity: VelocityLimit | None = None
+        for limit in box_limits:
+            kind = type(limit)
+            if kind is ConfigurationLimit and configuration is None:
+                assert isinstance(limit, ConfigurationLimit)
+                configuration = limit
+            elif kind is VelocityLimit and velocity is None:
+                assert isinstance(limit, VelocityLimit)
+                velocity = limit
+            else:
+                return None
+        frame_ids = []
+        for index, task in enumerate(tasks):
+            task_kind = type(task)
+            if task_kind is FrameTask:
+                assert isinstance(task, FrameTask)
+                frame_id = self._frame_ids.get(task.frame)
+                if frame_id is None:
+                    try:
+                        frame_id = self.robot.frame_id(task.frame, field="frame")
+                    except UnknownFrame as exc:
+                        raise UnknownFrame(
+                            exc.name, exc.robot, field=f"tasks[{index}].{exc.field}"
+                        ) from exc
+                    self._frame_ids[task.frame] = frame_id
+                frame_ids.append(frame_id)
+            elif task_kind is PostureTask:
+                frame_ids.append(-1)
+            else:
+                return None
+        assert kernels.compiled is not None and isinstance(self.robot, PinocchioRobot)
+        kernel = kernels.compiled.StepKernel(
+            kernels.arm(self.robot),
+            frame_ids,
+            None
+            if configuration is None
+            else (
+                configuration.gain,
+                configuration.gain * configuration.lower,
+                configuration.gain * configuration.upper,
+            ),
+            None if velocity is None else velocity.velocity_limit,
+        )
+        names = tuple([limit.name for limit in box_limits])
+        self._plan = plan = _KernelPlan(tuple(tasks), box_limits, names, configuration, kernel)
+        return plan
 
     # -- the step up to the QP ---------------------------------------------------------------
 
@@ -573,6 +782,40 @@ class DiffIK:
             if not lo <= x <= hi
         ]
         return q, tuple(self.robot.joint_names[i] for i in outside)
+
+
+class _KernelPlan:
+    """The compiled kernel's step for one list of tasks and box limits."""
+
+    __slots__ = ("configuration", "frames", "kernel", "limits", "members", "names", "tasks")
+
+    def __init__(
+        self,
+        tasks: tuple[Task, ...],
+        limits: tuple[BoxLimit, ...],
+        names: tuple[str, ...],
+        configuration: ConfigurationLimit | None,
+        kernel: Any,
+    ) -> None:
+        self.tasks = tasks
+        self.members = tuple(range(len(tasks)))
+        self.limits = limits
+        self.names = names
+        self.configuration = configuration
+        self.kernel = kernel
+        self.frames = tuple([getattr(task, "frame", None) for task in tasks])
+
+    def same_frames(self, tasks: Sequence[Task]) -> bool:
+        """Whether each frame task still names the frame the kernel was set up for."""
+        frames = [getattr(task, "frame", None) for task in tasks]
+        return frames == list(self.frames)
+
+
+#: The compiled kernel's answers that hand a step to the Python one without a
+#: failure: a task's data that does not fit (the Python step names the field),
+#: and box limits that contradict each other on a joint (the Python step relaxes them).
+_KERNEL_DECLINES_INPUT = -4
+_KERNEL_DECLINES_BOUNDS = -3
 
 
 def _check_mode(mode: Any) -> Mode:

@@ -58,10 +58,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from qpik.robots import Obstacle, Robot
+from qpik.robots import Obstacle, PinocchioRobot, Robot
 from qpik.robots.errors import InvalidInput
 from qpik.robots.robot import check_obstacles
 
+from . import kernel as kernels
 from .backends import DEFAULT_SOLVER, Backend, make_backend
 from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
@@ -132,6 +133,7 @@ def solve_ik(
     obstacles: Sequence[Obstacle] = (),
     self_collision: bool = False,
     minimum_distance: float = MINIMUM_DISTANCE,
+    kernel: str | None = None,
 ) -> IKSolution:
     """Find ``q`` within the position limits that puts ``frame`` at ``target``.
 
@@ -155,6 +157,9 @@ def solve_ik(
             (the pairs of :meth:`Robot.distances <qpik.robots.Robot.distances>`).
         minimum_distance: The gap a solution keeps [m], when obstacles are given
             or ``self_collision`` is set.
+        kernel: ``"compiled"`` (the search in C++, :mod:`qpik.solvers.kernel`) or
+            ``"python"`` (this module's loop, the reference); None takes the compiled
+            one wherever it runs (a Pinocchio robot, solver ``"daqp"``).
 
     Returns:
         The :class:`IKSolution` (``success`` False with the best iterate when the
@@ -178,10 +183,13 @@ def solve_ik(
     q = np.clip(q, robot.lower, robot.upper)
     _check_rng(rng)
     backend = make_backend(solver)
+    chosen = kernels.choose(kernel, robot, backend.name)
     clearance = _clearance(robot, obstacles, self_collision, minimum_distance)
     search = _Search(
         robot, frame_id, transform_base_target, position_only, step, backend, rng, clearance
     )
+    if chosen == "compiled":
+        search.compile()
     status, best_q, position, orientation = search.run(
         q,
         position_tolerance * position_tolerance,
@@ -257,6 +265,34 @@ class _Search:
         self.y_upper = np.empty(n)
         self.iterations = 0
         self.restarts = 0
+        self.compiled: Any = None  # the kernel's search, when compile() was called
+
+    def compile(self) -> None:
+        """Run :meth:`run` on the compiled kernel's search (the same loop in C++)."""
+        compiled = kernels.compiled
+        assert compiled is not None and isinstance(self.robot, PinocchioRobot)
+        settings = compiled.IKSettings()
+        settings.frame_id = self.frame_id
+        settings.position_target = self.position_target
+        settings.rotation_target = self.rotation_target
+        settings.position_only = self.position_only
+        settings.lower, settings.upper = self.lower, self.upper
+        settings.box_lower, settings.box_upper = self.box_lower, self.box_upper
+        settings.max_step = float(self.trust_upper[0]) if self.trust_upper.size else MAX_STEP
+        if self.wrapped is not None:
+            settings.wrapped = self.wrapped
+        if self.turnable is not None:
+            settings.turnable = self.turnable
+        settings.lm_base, settings.lm_scale = self.lm_base, self.lm_scale
+        settings.stall_iterations = STALL_ITERATIONS
+        settings.stall_ratio = STALL_RATIO
+        settings.max_attempt_iterations = MAX_ATTEMPT_ITERATIONS
+        settings.slow_after, settings.slow_window = SLOW_AFTER, SLOW_WINDOW
+        settings.slow_factor_squared = SLOW_FACTOR_SQUARED
+        settings.min_promised_decrease = MIN_PROMISED_DECREASE
+        settings.at_limit = AT_LIMIT
+        settings.full_turn = FULL_TURN
+        self.compiled = compiled.IKSearch(kernels.arm(self.robot), settings)
 
     def restart(self) -> np.ndarray:
         """Return a configuration drawn uniformly within the limits, as ``Robot.random`` does.
@@ -324,6 +360,19 @@ class _Search:
 
         Returns ``(status, best q, its position error [m], its orientation error [rad])``.
         """
+        if self.compiled is not None:
+            clearance = self.clearance
+            ended, q, squared_position, squared_orientation, self.iterations = self.compiled.run(
+                q,
+                squared_position_tolerance,
+                squared_orientation_tolerance,
+                deadline,
+                self.restart,
+                None if clearance is None else clearance.is_clear,
+            )
+            if self.position_only:
+                squared_orientation = self.squared_orientation_error(q)
+            return ended, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
         robot, frame_id = self.robot, self.frame_id
         position_target, rotation_target = self.position_target, self.rotation_target
         position_only = self.position_only

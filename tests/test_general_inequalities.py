@@ -327,18 +327,24 @@ def test_row_limits_without_rows_give_the_box_only_step(panda, solver, mode):
 
 
 def test_the_box_only_shortcut_equals_solving_the_problem_with_rows(panda):
-    """No rows: ``solve_box``; a slack row added: the general ``solve``. Same answer."""
+    """No rows: DAQP's ``solve_box``; a slack row added: its general ``solve``. Same answer.
+
+    The compiled kernel's box QP (another exact solver) gives it too, to DAQP's
+    primal tolerance: it puts an active bound exactly where DAQP may stop 1e-9 short.
+    """
     rng = np.random.default_rng(12)
     box = [ConfigurationLimit(panda), VelocityLimit(panda)]
     for _ in range(5):
         q = interior(panda, rng)
         tasks = [FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))]
-        shortcut = DiffIK(panda, limits=box).step(q, tasks, DT)
+        shortcut = DiffIK(panda, limits=box, kernel="python").step(q, tasks, DT)
         problem = DiffIK(panda, limits=box).build(q, tasks, DT)
         problem.G, problem.h = np.zeros((1, panda.dof)), np.ones(1)
         general = make_backend("daqp").solve(problem)
         assert general.x is not None
         np.testing.assert_allclose(shortcut.dq, general.x, rtol=0, atol=1e-12)
+        compiled = DiffIK(panda, limits=box).step(q, tasks, DT)
+        np.testing.assert_allclose(compiled.dq, general.x, rtol=0, atol=1e-9)
 
 
 # -- the rows in the step's problem and result ----------------------------------------------

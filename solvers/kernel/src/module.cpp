@@ -1,0 +1,239 @@
+// The Python bindings of the compiled kernel (module qpik_kernel); the Python
+// side that chooses and feeds it is qpik/solvers/kernel/__init__.py.
+#include <nanobind/eigen/dense.h>
+#include <nanobind/nanobind.h>
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <nanobind/ndarray.h>
+
+#include <optional>
+#include <type_traits>
+
+#include "arm.hpp"
+#include "box_qp.hpp"
+#include "ik_search.hpp"
+#include "step.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+
+namespace {
+
+using Mask = Eigen::Matrix<bool, Eigen::Dynamic, 1>;
+
+nb::tuple run_search(qpik::IKSearch& search, const Eigen::VectorXd& q, double position_tolerance2,
+                     double orientation_tolerance2, double deadline, nb::callable restart,
+                     std::optional<nb::callable> is_clear) {
+  const qpik::IKSearch::Restart draw = [&restart](Eigen::VectorXd& out) {
+    out = nb::cast<Eigen::VectorXd>(restart());
+  };
+  qpik::IKSearch::IsClear clear;
+  if (is_clear) {
+    clear = [&is_clear](const Eigen::VectorXd& at) {
+      return nb::cast<bool>((*is_clear)(Eigen::VectorXd(at)));
+    };
+  }
+  qpik::IKOutcome outcome =
+      search.run(q, position_tolerance2, orientation_tolerance2, deadline, draw, clear);
+  return nb::make_tuple(outcome.status, outcome.q, outcome.squared_position,
+                        outcome.squared_orientation, outcome.iterations);
+}
+
+using RowMatrix4 = Eigen::Matrix<double, 4, 4, Eigen::RowMajor>;
+// numpy's order: a task's Jacobian is handed over C-contiguous, as the Python tasks make it.
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// Hands a vector or matrix over to numpy without a copy: the array owns it
+// (nanobind's copying return goes through numpy's Python-level copy, ~1 us an array).
+template <class Matrix>
+nb::object to_numpy(Matrix&& value) {
+  using Plain = std::decay_t<Matrix>;
+  auto* owned = new Plain(std::forward<Matrix>(value));
+  nb::capsule owner(owned, [](void* p) noexcept { delete static_cast<Plain*>(p); });
+  if constexpr (Plain::ColsAtCompileTime == 1) {
+    return nb::cast(nb::ndarray<nb::numpy, double, nb::ndim<1>>(
+        owned->data(), {static_cast<std::size_t>(owned->size())}, owner));
+  } else {
+    static_assert(Plain::IsRowMajor, "numpy's C order");
+    return nb::cast(nb::ndarray<nb::numpy, double, nb::ndim<2>>(
+        owned->data(),
+        {static_cast<std::size_t>(owned->rows()), static_cast<std::size_t>(owned->cols())},
+        owner));
+  }
+}
+
+// What step() returns instead of solving: the Python step takes over and
+// decides (it raises the input errors with their field names, relaxes
+// contradicting limits, recovers from a failed QP).
+constexpr int kContradictingBounds = -3;
+constexpr int kTaskMismatch = -4;
+
+// Reads one task's data from the Python task object: (target, cost, gain) by
+// their public names. Returns false when they do not fit the kernel's task.
+bool read_task(nb::handle source, qpik::StepTask& task, int n) {
+  nb::object target = source.attr("target");
+  nb::object cost = source.attr("cost");
+  if (task.frame_id >= 0) {
+    task.target_pose = nb::cast<nb::DRef<const RowMatrix4>>(target);
+    task.cost = nb::cast<nb::DRef<const Eigen::VectorXd>>(cost);
+  } else {
+    nb::ndarray<const double, nb::numpy, nb::c_contig> q_target =
+        nb::cast<nb::ndarray<const double, nb::numpy, nb::c_contig>>(target);
+    if (q_target.ndim() != 1 || static_cast<int>(q_target.shape(0)) != n) return false;
+    task.target_q = Eigen::Map<const Eigen::VectorXd>(q_target.data(), n);
+    nb::ndarray<const double, nb::numpy, nb::c_contig> weights =
+        nb::cast<nb::ndarray<const double, nb::numpy, nb::c_contig>>(cost);
+    if (weights.ndim() == 0) {
+      task.cost.setConstant(weights.data()[0]);
+    } else if (weights.ndim() == 1 && static_cast<int>(weights.shape(0)) == n) {
+      task.cost = Eigen::Map<const Eigen::VectorXd>(weights.data(), n);
+    } else {
+      return false;
+    }
+  }
+  task.gain = nb::cast<double>(source.attr("gain"));
+  return true;
+}
+
+// One step for the tasks (the Python objects, in the kernel's order). Returns
+// (code, dq, velocity, q_next, errors, jacobians, lower, upper,
+// configuration_lower, configuration_upper): code the QP's iterations, or negative when the
+// Python step must decide (then the rest is None); a posture's Jacobian None (J = I).
+nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
+               double damping, nb::sequence tasks) {
+  std::vector<qpik::StepTask>& own = kernel.tasks();
+  const int n = static_cast<int>(q.size());
+  const nb::object none = nb::none();
+  const auto decline = [&none](int code) {
+    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none);
+  };
+  if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
+  for (std::size_t k = 0; k < own.size(); ++k) {
+    try {
+      if (!read_task(tasks[k], own[k], n)) return decline(kTaskMismatch);
+    } catch (const nb::cast_error&) {
+      return decline(kTaskMismatch);
+    }
+  }
+  if (!kernel.bounds(q, dt)) return decline(kContradictingBounds);
+  Eigen::VectorXd dq(n);
+  const int iterations = kernel.solve(q, kernel.lower, kernel.upper, damping, dq);
+  if (iterations < 0) return decline(iterations);
+  nb::list errors, jacobians;
+  for (const qpik::StepTask& task : own) {
+    errors.append(to_numpy(Eigen::VectorXd(task.error)));
+    jacobians.append(task.frame_id >= 0 ? to_numpy(RowMatrix(task.jacobian)) : none);
+  }
+  const bool configuration = kernel.boxes().configuration;
+  // numpy's dq / dt and q + dq, the same operations to the bit.
+  Eigen::VectorXd velocity = dq / dt;
+  Eigen::VectorXd q_next = q + dq;
+  return nb::make_tuple(
+      iterations, to_numpy(std::move(dq)), to_numpy(std::move(velocity)), to_numpy(std::move(q_next)),
+      errors, jacobians, to_numpy(Eigen::VectorXd(kernel.lower)),
+      to_numpy(Eigen::VectorXd(kernel.upper)),
+      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
+      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none);
+}
+
+using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
+
+// The kernel's box limits: configuration (gain, gain q_min, gain q_max), velocity v_max.
+qpik::StepBoxes make_boxes(const ConfigurationBox& configuration,
+                           const std::optional<Eigen::VectorXd>& velocity_limit) {
+  qpik::StepBoxes boxes;
+  if (configuration) {
+    boxes.configuration = true;
+    boxes.gain = std::get<0>(*configuration);
+    boxes.gain_lower = std::get<1>(*configuration);
+    boxes.gain_upper = std::get<2>(*configuration);
+  }
+  if (velocity_limit) {
+    boxes.velocity = true;
+    boxes.velocity_limit = *velocity_limit;
+  }
+  return boxes;
+}
+
+}  // namespace
+
+NB_MODULE(qpik_kernel, m) {
+  m.doc() = "qpik's compiled step kernel (see qpik.solvers.kernel).";
+
+  nb::class_<qpik::Arm>(m, "Arm")
+      .def(nb::init<const std::string&, const Eigen::Matrix4d&>(), "model_text"_a,
+           "transform_base_world"_a)
+      .def_prop_ro("dof", &qpik::Arm::dof)
+      .def(
+          "pose_and_jacobian",
+          [](qpik::Arm& arm, const Eigen::VectorXd& q, int frame_id) {
+            pinocchio::SE3 pose;
+            qpik::Matrix6x J(6, arm.dof());
+            arm.pose_and_jacobian(q, frame_id, pose, J);
+            return nb::make_tuple(Eigen::Matrix4d(pose.toHomogeneousMatrix()),
+                                  Eigen::MatrixXd(J));
+          },
+          "q"_a, "frame_id"_a);
+
+  nb::class_<qpik::BoxQP>(m, "BoxQP")
+      .def(nb::init<int>(), "n"_a)
+      .def(
+          "solve",
+          [](qpik::BoxQP& qp, const Eigen::MatrixXd& H, const Eigen::VectorXd& c,
+             const Eigen::VectorXd& lower, const Eigen::VectorXd& upper) {
+            Eigen::VectorXd x(qp.size());
+            const int iterations = qp.solve(H, c, lower, upper, x);
+            return nb::make_tuple(x, iterations);
+          },
+          "H"_a, "c"_a, "lower"_a, "upper"_a)
+      .def("reset", &qpik::BoxQP::reset);
+
+  nb::class_<qpik::IKSettings>(m, "IKSettings")
+      .def(nb::init<>())
+      .def_rw("frame_id", &qpik::IKSettings::frame_id)
+      .def_rw("position_target", &qpik::IKSettings::position_target)
+      .def_rw("rotation_target", &qpik::IKSettings::rotation_target)
+      .def_rw("position_only", &qpik::IKSettings::position_only)
+      .def_rw("lower", &qpik::IKSettings::lower)
+      .def_rw("upper", &qpik::IKSettings::upper)
+      .def_rw("box_lower", &qpik::IKSettings::box_lower)
+      .def_rw("box_upper", &qpik::IKSettings::box_upper)
+      .def_rw("max_step", &qpik::IKSettings::max_step)
+      .def_rw("wrapped", &qpik::IKSettings::wrapped)
+      .def_rw("turnable", &qpik::IKSettings::turnable)
+      .def_rw("lm_base", &qpik::IKSettings::lm_base)
+      .def_rw("lm_scale", &qpik::IKSettings::lm_scale)
+      .def_rw("stall_iterations", &qpik::IKSettings::stall_iterations)
+      .def_rw("stall_ratio", &qpik::IKSettings::stall_ratio)
+      .def_rw("max_attempt_iterations", &qpik::IKSettings::max_attempt_iterations)
+      .def_rw("slow_after", &qpik::IKSettings::slow_after)
+      .def_rw("slow_window", &qpik::IKSettings::slow_window)
+      .def_rw("slow_factor_squared", &qpik::IKSettings::slow_factor_squared)
+      .def_rw("min_promised_decrease", &qpik::IKSettings::min_promised_decrease)
+      .def_rw("at_limit", &qpik::IKSettings::at_limit)
+      .def_rw("full_turn", &qpik::IKSettings::full_turn);
+
+  nb::class_<qpik::IKSearch>(m, "IKSearch")
+      .def(nb::init<qpik::Arm&, qpik::IKSettings>(), "arm"_a, "settings"_a,
+           nb::keep_alive<1, 2>())
+      .def("run", &run_search, "q"_a, "squared_position_tolerance"_a,
+           "squared_orientation_tolerance"_a, "deadline"_a, "restart"_a,
+           "is_clear"_a = nb::none());
+
+  nb::class_<qpik::StepKernel>(m, "StepKernel")
+      .def("__init__",
+           [](qpik::StepKernel* self, qpik::Arm& arm, const std::vector<int>& frame_ids,
+              const ConfigurationBox& configuration,
+              const std::optional<Eigen::VectorXd>& velocity_limit) {
+             new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit));
+           },
+           "arm"_a, "frame_ids"_a, "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
+           nb::keep_alive<1, 2>())
+      .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a)
+      .def("reset", &qpik::StepKernel::reset);
+
+  m.def("monotonic_seconds", &qpik::monotonic_seconds);
+}

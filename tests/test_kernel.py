@@ -1,0 +1,365 @@
+"""The compiled kernel (qpik.solvers.kernel) held equal to the Python reference.
+
+Every piece against its independent counterpart on seeded random input: the
+box QP against DAQP, the kinematics against PinocchioRobot, a step and all its
+reports against the Python step, solve_ik's search against the Python search.
+The rest of the suite runs on the compiled kernel by default, and the step and
+IK test files run again with QPIK_KERNEL=python (the Makefile's test target).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from qpik.robots import Box, PinocchioRobot, Sphere, load
+from qpik.robots.errors import InvalidInput, UnknownFrame
+from qpik.robots.spatial import inverse_transform
+from qpik.solvers import (
+    AccelerationLimit,
+    ConfigurationLimit,
+    DiffIK,
+    FrameTask,
+    FrameVelocityLimit,
+    JointLimitTask,
+    PostureTask,
+    SingularValueDamping,
+    VelocityLimit,
+    kernel,
+    solve_ik,
+)
+from qpik.solvers.backends import make_backend
+
+compiled = kernel.compiled
+needs_kernel = pytest.mark.skipif(compiled is None, reason=kernel.status())
+
+#: What may differ between two kernels that compute the same step: wall times and
+#: the QP solvers' own iteration counts (DAQP's and the kernel's active set).
+_UNCOMPARED = {"iterations", "solve_time_us", "time_us", "time_ms", "solver_status", "status"}
+
+
+def _leaves(value: Any, path: str = "") -> Iterator[tuple[str, Any]]:
+    """Every number, string and array inside a result, with where it sits."""
+    if isinstance(value, np.ndarray):
+        yield path, value
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for field in dataclasses.fields(value):
+            if field.name.startswith("_") or field.name in _UNCOMPARED:
+                continue
+            yield from _leaves(getattr(value, field.name), f"{path}.{field.name}")
+    elif isinstance(value, tuple) and hasattr(value, "_fields"):
+        for name in value._fields:
+            if name not in _UNCOMPARED:
+                yield from _leaves(getattr(value, name), f"{path}.{name}")
+    elif isinstance(value, (tuple, list)):
+        for index, item in enumerate(value):
+            yield from _leaves(item, f"{path}[{index}]")
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            yield from _leaves(item, f"{path}[{key!r}]")
+    else:
+        yield path, value
+
+
+def _reports(result: Any) -> dict[str, Any]:
+    """A step's velocities and every report it computes on first reading."""
+    read = {
+        "dq": result.dq,
+        "velocity": result.velocity,
+        "q_next": result.q_next,
+        "status": result.status,
+        "tasks": result.tasks,
+        "active_limits": result.active_limits,
+        "levels": result.levels,
+        "singularity": result.singularity,
+        "primary_singular_values": result.primary_singular_values,
+    }
+    comparison = result.comparison
+    if comparison is not None:
+        pinv = comparison.pinv
+        read["comparison"] = (
+            pinv.dq,
+            pinv.task_errors,
+            pinv.limit_violations,
+            pinv.residuals,
+            comparison.qp_task_errors,
+            comparison.qp_limit_violations,
+            comparison.active_constraints,
+        )
+    return read
+
+
+def assert_same_results(a: Any, b: Any, tolerance: float = 1e-9) -> None:
+    left, right = dict(_leaves(_reports(a))), dict(_leaves(_reports(b)))
+    assert left.keys() == right.keys()
+    for path, x in left.items():
+        y = right[path]
+        if isinstance(x, (np.ndarray, float)) and not isinstance(x, bool):
+            x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+            assert x.shape == y.shape, path
+            finite = np.isfinite(x)
+            assert np.array_equal(finite, np.isfinite(y)), path
+            assert np.allclose(x[finite], y[finite], rtol=tolerance, atol=tolerance), (path, x, y)
+            assert np.array_equal(x[~finite], y[~finite]), path
+        else:
+            assert x == y, (path, x, y)
+
+
+# -- the pieces --------------------------------------------------------------------------------
+
+
+@needs_kernel
+def test_box_qp_matches_daqp_on_random_problems() -> None:
+    """Random strictly convex box QPs, warm-started in sequence: the minimiser of both."""
+    rng = np.random.default_rng(7)
+    daqp = make_backend("daqp")
+    for n in (1, 3, 6, 7, 12):
+        qp = compiled.BoxQP(n)
+        for _ in range(300):
+            A = rng.normal(size=(rng.integers(1, n + 2), n))
+            H = A.T @ A + rng.choice([1e-9, 1e-6, 1e-2]) * np.eye(n)
+            c = rng.normal(size=n) * rng.choice([1e-3, 1.0, 1e3])
+            lower = -rng.uniform(0.0, 1.0, n)
+            upper = rng.uniform(0.0, 1.0, n)
+            lower[rng.random(n) < 0.15] = -np.inf
+            upper[rng.random(n) < 0.15] = np.inf
+            pinned = rng.random(n) < 0.1
+            lower[pinned] = upper[pinned] = np.where(np.isfinite(upper[pinned]), upper[pinned], 0.0)
+            x, iterations = qp.solve(H, c, lower, upper)
+            expected, status, _ = daqp.solve_box(H, c, lower, upper)
+            assert iterations > 0 and status == "solved"
+            assert np.all(x >= lower) and np.all(x <= upper)
+            # Both exact: they differ by rounding, which the conditioning of H magnifies.
+            eigenvalues = np.linalg.eigvalsh(H)
+            scale = (1.0 + np.abs(expected).max()) * eigenvalues[-1] / eigenvalues[0]  # cond(H)
+            assert np.allclose(x, expected, rtol=0.0, atol=1e-10 + 1e-13 * scale), (n, x - expected)
+            condition = eigenvalues[-1] / eigenvalues[0]
+            objective = 0.5 * x @ H @ x + c @ x
+            reference = 0.5 * expected @ H @ expected + c @ expected
+            # DAQP may stand 1e-9 outside a bound (its primal tolerance), a hair lower.
+            assert objective <= reference + (1e-9 + 1e-15 * condition) * (1.0 + abs(reference))
+
+
+@needs_kernel
+def test_box_qp_refuses_an_indefinite_hessian() -> None:
+    qp = compiled.BoxQP(2)
+    _, iterations = qp.solve(np.diag([1.0, -1.0]), np.ones(2), -np.ones(2), np.ones(2))
+    assert iterations == -1
+
+
+@needs_kernel
+def test_arm_kinematics_equal_the_robots(pin_robot: PinocchioRobot) -> None:
+    """Pose and world-aligned Jacobian, in base axes, of every frame (kinova: a moved base)."""
+    arm = compiled.Arm(
+        pin_robot.model.saveToString(), inverse_transform(pin_robot.transform_world_base)
+    )
+    rng = np.random.default_rng(3)
+    frames = sorted(set(range(pin_robot.model.nframes)) - {0})
+    for _ in range(10):
+        q = pin_robot.random(rng)
+        for frame_id in frames[:: max(1, len(frames) // 8)]:
+            pose, J = arm.pose_and_jacobian(q, frame_id)
+            expected_pose, expected_J = pin_robot.unchecked_jacobian_and_pose(
+                q, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            )
+            np.testing.assert_allclose(pose, expected_pose, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(J, expected_J, rtol=0, atol=1e-14)
+
+
+# -- the step ----------------------------------------------------------------------------------
+
+
+def _pair(robot: PinocchioRobot, **options: Any) -> tuple[DiffIK, DiffIK]:
+    return DiffIK(robot, kernel="compiled", **options), DiffIK(robot, kernel="python", **options)
+
+
+@needs_kernel
+@pytest.mark.parametrize("compare", [False, True], ids=["plain", "compare"])
+def test_step_and_every_report_equal_the_python_step(
+    pin_robot: PinocchioRobot, compare: bool
+) -> None:
+    """Seeded configurations and targets on every bundled robot; some steps at the limits."""
+    fast, reference = _pair(pin_robot, compare=compare)
+    rng = np.random.default_rng(11)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4), position_cost=[1.0, 2.0, 0.5])
+    posture = PostureTask(pin_robot.middle(), cost=1e-2, gain=0.5)
+    tasks = [frame, posture]
+    for tick in range(40):
+        q = pin_robot.random(rng)
+        if tick % 5 == 0:  # at a limit, and outside one: bounds active, the start recovered
+            q[tick % pin_robot.dof] = pin_robot.upper[tick % pin_robot.dof] + (tick % 10) * 1e-3
+        frame.set_target(pin_robot.fk(pin_robot.random(rng)))
+        dt = float(rng.choice([0.002, 0.01, 0.1]))
+        a = fast.step(q, tasks, dt)
+        b = reference.step(q, tasks, dt)
+        assert a.iterations is not None and a.level_solves[0].status == "solved"
+        assert_same_results(a, b)
+
+
+@needs_kernel
+def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobot) -> None:
+    """Two frame tasks, a posture with a cost per joint, a third box limit needing v_prev."""
+    limits = [ConfigurationLimit(panda), VelocityLimit(panda), AccelerationLimit(panda, 20.0)]
+    fast, reference = _pair(panda, limits=limits, damping=1e-4)
+    rng = np.random.default_rng(5)
+    hand = FrameTask("panda_hand", np.eye(4), orientation_cost=0.0)
+    link = FrameTask("panda_link4", np.eye(4), position_cost=0.3, orientation_cost=0.0, gain=0.2)
+    posture = PostureTask(panda.middle(), cost=np.linspace(0.01, 0.07, 7))
+    v_prev = np.zeros(7)
+    for _ in range(30):
+        q = panda.random(rng)
+        hand.set_target(panda.fk(panda.random(rng), "panda_hand"))
+        link.set_target(panda.fk(q, "panda_link4") @ _translation(rng.normal(size=3) * 0.05))
+        a = fast.step(q, [hand, link, posture], 0.01, velocity_previous=v_prev)
+        b = reference.step(q, [hand, link, posture], 0.01, velocity_previous=v_prev)
+        assert_same_results(a, b)
+        v_prev = a.velocity
+
+
+@needs_kernel
+def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
+    """A strict cascade, a damping rule, another task kind, row limits: the Python step."""
+    rng = np.random.default_rng(2)
+    frame = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
+    cases: list[tuple[dict[str, Any], list[Any]]] = [
+        ({"mode": "strict"}, [frame, PostureTask(panda.middle(), priority=1)]),
+        ({"damping": SingularValueDamping()}, [frame]),
+        ({}, [frame, JointLimitTask()]),
+        (
+            {
+                "limits": [
+                    ConfigurationLimit(panda),
+                    FrameVelocityLimit(panda, max_linear_speed=0.2),
+                ]
+            },
+            [frame],
+        ),
+    ]
+    for options, tasks in cases:
+        fast, reference = _pair(panda, **options)
+        for _ in range(5):
+            q = panda.random(rng)
+            assert_same_results(fast.step(q, tasks, 0.01), reference.step(q, tasks, 0.01))
+        assert fast._plan is None or fast._plan.tasks != tuple(tasks)
+
+
+@needs_kernel
+def test_bad_input_gets_the_python_steps_error(panda: PinocchioRobot) -> None:
+    fast = DiffIK(panda, kernel="compiled")
+    frame = FrameTask(panda.tip_frame, np.eye(4))
+    with pytest.raises(InvalidInput, match=r"tasks\[1\]\.target"):
+        fast.step(panda.middle(), [frame, PostureTask(np.zeros(3))], 0.01)
+    with pytest.raises(UnknownFrame, match=r"tasks\[0\]\.frame"):
+        fast.step(panda.middle(), [FrameTask("no_such_frame", np.eye(4))], 0.01)
+    with pytest.raises(InvalidInput, match="q"):
+        fast.step(np.full(7, np.nan), [frame], 0.01)
+    # and it keeps stepping afterwards
+    assert np.all(np.isfinite(fast.step(panda.middle(), [frame], 0.01).dq))
+
+
+def test_kernel_choice_is_checked() -> None:
+    panda = load("panda")
+    with pytest.raises(InvalidInput, match="kernel"):
+        DiffIK(panda, kernel="fast")
+    with pytest.raises(InvalidInput, match="kernel"):
+        DiffIK(load("panda", backend="mujoco"), kernel="compiled")
+    if compiled is not None:
+        with pytest.raises(InvalidInput, match="kernel"):
+            DiffIK(panda, "osqp", kernel="compiled")
+        assert DiffIK(panda, "osqp").kernel == "python"
+    assert DiffIK(load("panda", backend="mujoco")).kernel == "python"
+    assert kernel.status().startswith("compiled" if compiled is not None else "python (")
+
+
+# -- solve_ik ------------------------------------------------------------------------------
+
+
+def _translation(offset: np.ndarray) -> np.ndarray:
+    transform = np.eye(4)
+    transform[:3, 3] = offset
+    return transform
+
+
+@needs_kernel
+@pytest.mark.parametrize("position_only", [False, True], ids=["pose", "position"])
+def test_solve_ik_search_takes_the_python_searchs_decisions(
+    pin_robot: PinocchioRobot, position_only: bool
+) -> None:
+    """Same status, iterations and restarts; the answers equal while the paths agree.
+
+    Both searches draw their restarts from the same seeded generator; a budget far
+    above what they use keeps the deadline out of the comparison. What the target
+    asks for (pose, or position) agrees to 1e-9; the configuration too where the
+    task has as many rows as joints, and to 1e-6 where it has fewer, since the
+    Levenberg-Marquardt damping of 1e-10 leaves the null-space direction
+    conditioned at about 1e10 (rounding moves it, not the target's coordinates).
+    """
+    rng = np.random.default_rng(17)
+    for index in range(25):
+        pose = pin_robot.fk(pin_robot.random(rng))
+        target = pose[:3, 3] if position_only else pose
+        a = solve_ik(pin_robot, target, kernel="compiled", timeout_ms=2000.0, rng=index)
+        b = solve_ik(pin_robot, target, kernel="python", timeout_ms=2000.0, rng=index)
+        assert (a.status, a.iterations, a.restarts) == (b.status, b.iterations, b.restarts)
+        assert a.success == b.success
+        reached_a, reached_b = pin_robot.fk(a.q), pin_robot.fk(b.q)
+        if position_only:
+            reached_a, reached_b = reached_a[:3, 3], reached_b[:3, 3]
+        np.testing.assert_allclose(reached_a, reached_b, rtol=0, atol=1e-9)
+        redundant = pin_robot.dof > (3 if position_only else 6)
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-6 if redundant else 1e-9)
+        assert math.isclose(a.position_error, b.position_error, rel_tol=1e-3, abs_tol=1e-12)
+
+
+@needs_kernel
+def test_solve_ik_collision_free_on_both_kernels(panda: PinocchioRobot) -> None:
+    """With obstacles the kernel calls back for each on-target configuration's check.
+
+    Targets come from configurations 5 mm clear, so both searches end converged
+    (a search that only finds colliding answers ends at its deadline, a time).
+    """
+    obstacles = (
+        Sphere(center=[0.45, 0.0, 0.45], radius=0.08),
+        Box(pose=_translation(np.array([-0.45, 0.3, 0.3])), size=[0.1, 0.2, 0.3]),
+    )
+    rng = np.random.default_rng(23)
+    compared = 0
+    for _ in range(200):
+        if compared == 8:
+            break
+        q = panda.random(rng)
+        if (
+            min(pair.distance for pair in panda.distances(q, obstacles, self_collision=True))
+            < 0.005
+        ):
+            continue
+        options: dict[str, Any] = {
+            "obstacles": obstacles,
+            "self_collision": True,
+            "timeout_ms": 2000.0,
+            "rng": compared,
+        }
+        a = solve_ik(panda, panda.fk(q), kernel="compiled", **options)
+        b = solve_ik(panda, panda.fk(q), kernel="python", **options)
+        assert a.success and b.success
+        assert (a.iterations, a.restarts) == (b.iterations, b.restarts)
+        pairs = panda.distances(a.q, obstacles, self_collision=True)
+        assert min(pair.distance for pair in pairs) >= 0.005
+        compared += 1
+    assert compared == 8
+
+
+@needs_kernel
+def test_solve_ik_compiled_keeps_its_deadline(ur5: PinocchioRobot) -> None:
+    """An unreachable target: the search stops at the budget, measured against its own lateness."""
+    target = _translation(np.array([3.0, 0.0, 0.0]))
+    for budget in (1.0, 5.0):
+        solution = solve_ik(ur5, target, kernel="compiled", timeout_ms=budget)
+        assert solution.status == "timeout" and not solution.success
+        # One iteration past the deadline at most: a few tens of microseconds, not a budget.
+        assert solution.time_ms < budget + 5.0
