@@ -352,11 +352,11 @@ class DiffIK:
         """The step on the compiled kernel, or None when it does not cover it.
 
         The kernel computes what :meth:`_prepare` and :meth:`_solve` do for frame
-        and posture tasks within a configuration and a velocity limit (see
-        :meth:`_kernel_plan`); the result, its reports and the comparison are
-        built from its errors, Jacobians, bounds and ``dq`` as the Python step
-        builds them from its own. A step it declines (bad input, contradicting
-        limits) goes to the Python step, which raises or relaxes as it always does.
+        and posture tasks within box limits (see :meth:`_kernel_plan`); the
+        result, its reports and the comparison are built from its errors,
+        Jacobians, bounds and ``dq`` as the Python step builds them from its own.
+        A step it declines (bad input, contradicting limits) goes to the Python
+        step, which raises or relaxes as it always does.
         """
         robot = self.robot
         q, outside = self._check_configuration(q)
@@ -381,9 +381,17 @@ class DiffIK:
             else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
         )
         damping = damping if damping > MIN_DAMPING else MIN_DAMPING
+        box: BoxBounds | None = None
+        if plan.own_bounds:
+            given: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        else:  # other box limits: intersected (and relaxed) here, one implementation for all
+            problem = self._workspace.problem
+            self._bounds(problem, q, dt, v_prev, box_limits)
+            box = problem.box
+            given = (problem.lower, problem.upper)
         solve_start = time.perf_counter_ns()
         code, dq, velocity, q_next, errors, jacobians, lower, upper, own_lower, own_upper = (
-            plan.kernel.step(q, dt, damping, tasks)
+            plan.kernel.step(q, dt, damping, tasks, *given)
         )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
@@ -392,17 +400,19 @@ class DiffIK:
                 plan.kernel.reset()
             return None
         iterations = code
-        # Each limit's own box for the report: the configuration limit's as the kernel
-        # computed it, the others' (the velocity limit's, kept per dt) from the limit.
-        boxes = tuple(
-            [
-                Bounds(own_lower, own_upper)
-                if limit is plan.configuration
-                else limit.compute_bounds(q, dt, v_prev)
-                for limit in box_limits
-            ]
-        )
-        box = BoxBounds(lower, upper, robot.joint_names, plan.names, boxes, ())
+        if box is None:
+            # Each limit's own box for the report: the configuration limit's as the kernel
+            # computed it, the velocity limit's (kept per dt) from the limit.
+            boxes = tuple(
+                [
+                    Bounds(own_lower, own_upper)
+                    if limit is plan.configuration
+                    else limit.compute_bounds(q, dt, v_prev)
+                    for limit in box_limits
+                ]
+            )
+            box = BoxBounds(lower, upper, robot.joint_names, plan.names, boxes, ())
+        relaxed = box.relaxed
         eye = identity(n)  # a posture's Jacobian, shared and read-only as the task's own
         evaluated = tuple(
             [
@@ -422,7 +432,7 @@ class DiffIK:
             q=q,
             q_next=q_next,
             dt=dt,
-            status="recovered" if outside else "ok",
+            status="recovered" if relaxed or outside else "ok",
             mode=chosen_mode,
             solver=self.solver,
             solver_status="solved",
@@ -430,7 +440,7 @@ class DiffIK:
             solve_time_us=solve_time_us,
             time_us=0.0,
             damping=damping,
-            relaxed_limits=(),
+            relaxed_limits=relaxed,
             outside_limits=outside,
             box=box,
             tolerance=self.backend.tolerance,
@@ -441,8 +451,12 @@ class DiffIK:
             collision_scale=1.0,
             answer_errors=answer_errors,
         )
-        if outside:
-            logger.info("step recovered: outside %s, relaxed []", outside)
+        if relaxed or outside:
+            logger.info(
+                "step recovered: outside %s, relaxed %s",
+                outside,
+                [(r.joint, r.limit, r.side) for r in relaxed],
+            )
         if comparing:
             rows = tuple([item.error.shape[0] for item in evaluated])
             layout = self._workspace.stack(evaluated, rows, priorities)
@@ -466,10 +480,13 @@ class DiffIK:
     ) -> _KernelPlan | None:
         """The compiled kernel's set-up for ``tasks`` and ``box_limits``; None if not covered.
 
-        Covered: every task a :class:`FrameTask` or a :class:`PostureTask`, and
-        the box limits at most one :class:`ConfigurationLimit` and one
-        :class:`VelocityLimit` (the classes themselves, not subclasses, whose
-        numbers the kernel would not know). Made once per list of tasks and limits.
+        Covered: every task a :class:`FrameTask` or a :class:`PostureTask` (the
+        classes themselves, not subclasses, whose numbers the kernel would not
+        know). With at most one :class:`ConfigurationLimit` and one
+        :class:`VelocityLimit` as the box limits the kernel computes the bounds
+        itself; with any other box limit among them the step computes (and
+        relaxes) them as the Python step does and hands them over. Made once per
+        list of tasks and limits.
         """
         plan = self._plan
         if (
@@ -481,6 +498,7 @@ class DiffIK:
             return plan
         configuration: ConfigurationLimit | None = None
         velocity: VelocityLimit | None = None
+        own_bounds = True
         for limit in box_limits:
             kind = type(limit)
             if kind is ConfigurationLimit and configuration is None:
@@ -490,7 +508,9 @@ class DiffIK:
                 assert isinstance(limit, VelocityLimit)
                 velocity = limit
             else:
-                return None
+                own_bounds = False
+        if not own_bounds:
+            configuration = velocity = None
         frame_ids = []
         for index, task in enumerate(tasks):
             task_kind = type(task)
@@ -524,7 +544,9 @@ class DiffIK:
             None if velocity is None else velocity.velocity_limit,
         )
         names = tuple([limit.name for limit in box_limits])
-        self._plan = plan = _KernelPlan(tuple(tasks), box_limits, names, configuration, kernel)
+        self._plan = plan = _KernelPlan(
+            tuple(tasks), box_limits, names, configuration, kernel, own_bounds
+        )
         return plan
 
     # -- the step up to the QP ---------------------------------------------------------------
@@ -787,7 +809,16 @@ class DiffIK:
 class _KernelPlan:
     """The compiled kernel's step for one list of tasks and box limits."""
 
-    __slots__ = ("configuration", "frames", "kernel", "limits", "members", "names", "tasks")
+    __slots__ = (
+        "configuration",
+        "frames",
+        "kernel",
+        "limits",
+        "members",
+        "names",
+        "own_bounds",
+        "tasks",
+    )
 
     def __init__(
         self,
@@ -796,7 +827,9 @@ class _KernelPlan:
         names: tuple[str, ...],
         configuration: ConfigurationLimit | None,
         kernel: Any,
+        own_bounds: bool,
     ) -> None:
+        self.own_bounds = own_bounds  # whether the kernel computes the bounds itself
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
         self.limits = limits

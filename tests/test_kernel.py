@@ -203,7 +203,11 @@ def test_step_and_every_report_equal_the_python_step(
 
 @needs_kernel
 def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobot) -> None:
-    """Two frame tasks, a posture with a cost per joint, a third box limit needing v_prev."""
+    """Two frame tasks, a posture with a cost per joint, a third box limit needing v_prev.
+
+    With a box limit the kernel does not compute, the step intersects (and relaxes) the
+    bounds as the Python step does and hands them to the kernel.
+    """
     limits = [ConfigurationLimit(panda), VelocityLimit(panda), AccelerationLimit(panda, 20.0)]
     fast, reference = _pair(panda, limits=limits, damping=1e-4)
     rng = np.random.default_rng(5)
@@ -211,13 +215,16 @@ def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobo
     link = FrameTask("panda_link4", np.eye(4), position_cost=0.3, orientation_cost=0.0, gain=0.2)
     posture = PostureTask(panda.middle(), cost=np.linspace(0.01, 0.07, 7))
     v_prev = np.zeros(7)
-    for _ in range(30):
+    for tick in range(30):
         q = panda.random(rng)
+        if tick % 4 == 0:  # outside a limit: the limits contradict and one is relaxed
+            q[2] = panda.upper[2] + 0.05
         hand.set_target(panda.fk(panda.random(rng), "panda_hand"))
         link.set_target(panda.fk(q, "panda_link4") @ _translation(rng.normal(size=3) * 0.05))
         a = fast.step(q, [hand, link, posture], 0.01, velocity_previous=v_prev)
         b = reference.step(q, [hand, link, posture], 0.01, velocity_previous=v_prev)
         assert_same_results(a, b)
+        assert a.relaxed_limits == b.relaxed_limits and (tick % 4 != 0 or a.relaxed_limits)
         v_prev = a.velocity
 
 

@@ -102,8 +102,11 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
 // (code, dq, velocity, q_next, errors, jacobians, lower, upper,
 // configuration_lower, configuration_upper): code the QP's iterations, or negative when the
 // Python step must decide (then the rest is None); a posture's Jacobian None (J = I).
+// With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
-               double damping, nb::sequence tasks) {
+               double damping, nb::sequence tasks,
+               std::optional<nb::DRef<const Eigen::VectorXd>> lower,
+               std::optional<nb::DRef<const Eigen::VectorXd>> upper) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
@@ -118,7 +121,15 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       return decline(kTaskMismatch);
     }
   }
-  if (!kernel.bounds(q, dt)) return decline(kContradictingBounds);
+  // Bounds given (the Python step intersected other box limits): used as they are.
+  const bool given = lower && upper;
+  if (given) {
+    if (lower->size() != n || upper->size() != n) return decline(kTaskMismatch);
+    kernel.lower = *lower;
+    kernel.upper = *upper;
+  } else if (!kernel.bounds(q, dt)) {
+    return decline(kContradictingBounds);
+  }
   Eigen::VectorXd dq(n);
   const int iterations = kernel.solve(q, kernel.lower, kernel.upper, damping, dq);
   if (iterations < 0) return decline(iterations);
@@ -127,7 +138,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     errors.append(to_numpy(Eigen::VectorXd(task.error)));
     jacobians.append(task.frame_id >= 0 ? to_numpy(RowMatrix(task.jacobian)) : none);
   }
-  const bool configuration = kernel.boxes().configuration;
+  const bool configuration = kernel.boxes().configuration && !given;
   // numpy's dq / dt and q + dq, the same operations to the bit.
   Eigen::VectorXd velocity = dq / dt;
   Eigen::VectorXd q_next = q + dq;
@@ -232,7 +243,8 @@ NB_MODULE(qpik_kernel, m) {
            },
            "arm"_a, "frame_ids"_a, "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
            nb::keep_alive<1, 2>())
-      .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a)
+      .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
+           "upper"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);
