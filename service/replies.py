@@ -24,7 +24,11 @@ from .codec import finite_or_none
 
 
 def step_to_json(result: StepResult) -> dict[str, Any]:
-    """Return the ``step`` reply of a :class:`~qpik.solvers.StepResult`."""
+    """Return the ``step`` reply of a :class:`~qpik.solvers.StepResult`.
+
+    The reports are named tuples, unpacked in their fields' order (which
+    tests/test_replies_step.py holds to the keys): fewer lookups than by attribute.
+    """
     singularity = result.singularity
     body: dict[str, Any] = {
         "velocity": result.velocity.tolist(),
@@ -33,31 +37,31 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
         "solver": result.solver,
         "solve_time_us": result.solve_time_us,
         "active_limits": [
-            {"joint": a.joint, "limit": a.limit, "side": a.side, "bound": a.bound}
-            for a in result.active_limits
+            {"joint": joint, "limit": limit, "side": side, "bound": bound}
+            for joint, limit, side, bound in result.active_limits
         ],
         "relaxed_limits": [
             {
-                "joint": r.joint,
-                "limit": r.limit,
-                "side": r.side,
-                "requested": r.requested,
-                "applied": r.applied,
-                "amount": r.amount,
+                "joint": joint,
+                "limit": limit,
+                "side": side,
+                "requested": requested,
+                "applied": applied,
+                "amount": amount,
             }
-            for r in result.relaxed_limits
+            for joint, limit, side, requested, applied, amount in result.relaxed_limits
         ],
         "outside_limits": list(result.outside_limits),
-        "active_rows": [{"limit": a.limit, "rows": list(a.rows)} for a in result.active_rows],
+        "active_rows": [{"limit": limit, "rows": list(rows)} for limit, rows in result.active_rows],
         "tasks": [
             {
-                "name": t.name,
-                "kind": t.kind,
-                "priority": t.priority,
-                "error_before": t.error_before,
-                "error_after": t.error_after,
+                "name": name,
+                "kind": kind,
+                "priority": priority,
+                "error_before": error_before,
+                "error_after": error_after,
             }
-            for t in result.tasks
+            for name, kind, priority, error_before, error_after in result.tasks
         ],
         "singularity": {
             "manipulability": singularity.manipulability,
@@ -77,14 +81,14 @@ def step_to_json(result: StepResult) -> dict[str, Any]:
                 "q_next": pinv.q_next.tolist(),
                 "limit_violations": [
                     {
-                        "joint": v.joint,
-                        "limit": v.limit,
-                        "side": v.side,
-                        "value": v.value,
-                        "bound": v.bound,
-                        "amount": v.amount,
+                        "joint": joint,
+                        "limit": limit,
+                        "side": side,
+                        "value": value,
+                        "bound": bound,
+                        "amount": amount,
                     }
-                    for v in pinv.limit_violations
+                    for joint, limit, side, value, bound, amount in pinv.limit_violations
                 ],
                 "task_errors": list(pinv.task_errors),
                 "collision": None if pinv.collision is None else record_to_json(pinv.collision),
