@@ -185,23 +185,42 @@ def solve_ik(
     backend = make_backend(solver)
     chosen = kernels.choose(kernel, robot, backend.name)
     clearance = _clearance(robot, obstacles, self_collision, minimum_distance)
-    search = _Search(
-        robot, frame_id, transform_base_target, position_only, step, backend, rng, clearance
-    )
+    restarts = _Restarts(robot, rng)
+    squared_tolerances = (position_tolerance**2, orientation_tolerance**2)
     if chosen == "compiled":
-        search.compile()
-    status, best_q, position, orientation = search.run(
-        q,
-        position_tolerance * position_tolerance,
-        orientation_tolerance * orientation_tolerance,
-        start + budget,
-    )
+        searcher = _compiled_search(robot, frame_id, position_only, step)
+        searcher.set_target(transform_base_target[:3, 3], transform_base_target[:3, :3])
+        status, best_q, squared_position, squared_orientation, iterations = searcher.run(
+            q,
+            *squared_tolerances,
+            start + budget,
+            restarts.draw,
+            None if clearance is None else clearance.is_clear,
+        )
+        if position_only:
+            squared_orientation = squared_orientation_error(
+                robot, frame_id, transform_base_target, best_q
+            )
+        position, orientation = math.sqrt(squared_position), math.sqrt(squared_orientation)
+    else:
+        search = _Search(
+            robot,
+            frame_id,
+            transform_base_target,
+            position_only,
+            step,
+            backend,
+            restarts,
+            clearance,
+        )
+        status, best_q, position, orientation = search.run(q, *squared_tolerances, start + budget)
+        iterations = search.iterations
     min_distance = None if clearance is None else clearance.min_distance(best_q)
     return IKSolution(
         success=status == "converged",
         q=np.array(best_q, dtype=float),
-        iterations=search.iterations,
-        restarts=search.restarts,
+        iterations=iterations,
+        restarts=restarts.count,
         position_error=position,
         orientation_error=orientation,
         time_ms=(time.perf_counter() - start) * 1e3,
@@ -226,7 +245,7 @@ class _Search:
         position_only: bool,
         max_step: float,
         backend: Backend,
-        rng: np.random.Generator | int | None,
+        restarts: _Restarts,
         clearance: _Clearance | None = None,
     ) -> None:
         n = robot.dof
@@ -235,25 +254,13 @@ class _Search:
         self.frame_id = frame_id
         self.position_target = transform_base_target[:3, 3]  # the checked copy's own views
         self.rotation_target = transform_base_target[:3, :3]
+        self.transform_base_target = transform_base_target
         self.position_only = position_only
         self.backend = backend
-        self.rng = rng
-        self.generator: np.random.Generator | None = None  # made at the first restart
+        self.restart = restarts.draw
         self.damping = ErrorAdaptiveDamping(scale=LM_SCALE, base=LM_BASE)
-        lower, upper = robot.lower, robot.upper
-        self.lower, self.upper = lower, upper
-        wrapped = (upper - lower >= FULL_TURN) & ~robot.prismatic
-        if _any(wrapped):
-            self.wrapped: np.ndarray | None = wrapped
-            # The QP's bounds: the limits, none for a wrapped joint (the trust region stays).
-            self.box_lower = np.where(wrapped, -np.inf, lower)
-            self.box_upper = np.where(wrapped, np.inf, upper)
-        else:
-            self.wrapped = None
-            self.box_lower, self.box_upper = lower, upper
-        # The clamped near-full-turn joints (TURN_GAP), None when there are none.
-        turnable = (upper - lower >= FULL_TURN - TURN_GAP) & ~wrapped & ~robot.prismatic
-        self.turnable: np.ndarray | None = turnable if _any(turnable) else None
+        self.lower, self.upper = robot.lower, robot.upper
+        self.wrapped, self.box_lower, self.box_upper, self.turnable = _joint_ranges(robot)
         self.lm_base, self.lm_scale = self.damping.base, self.damping.scale
         self.trust_upper = np.full(n, max_step)
         self.trust_lower = -self.trust_upper
@@ -264,56 +271,6 @@ class _Search:
         self.y_lower = np.empty(n)
         self.y_upper = np.empty(n)
         self.iterations = 0
-        self.restarts = 0
-        self.compiled: Any = None  # the kernel's search, when compile() was called
-
-    def compile(self) -> None:
-        """Run :meth:`run` on the compiled kernel's search (the same loop in C++)."""
-        compiled = kernels.compiled
-        assert compiled is not None and isinstance(self.robot, PinocchioRobot)
-        settings = compiled.IKSettings()
-        settings.frame_id = self.frame_id
-        settings.position_target = self.position_target
-        settings.rotation_target = self.rotation_target
-        settings.position_only = self.position_only
-        settings.lower, settings.upper = self.lower, self.upper
-        settings.box_lower, settings.box_upper = self.box_lower, self.box_upper
-        settings.max_step = float(self.trust_upper[0]) if self.trust_upper.size else MAX_STEP
-        if self.wrapped is not None:
-            settings.wrapped = self.wrapped
-        if self.turnable is not None:
-            settings.turnable = self.turnable
-        settings.lm_base, settings.lm_scale = self.lm_base, self.lm_scale
-        settings.stall_iterations = STALL_ITERATIONS
-        settings.stall_ratio = STALL_RATIO
-        settings.max_attempt_iterations = MAX_ATTEMPT_ITERATIONS
-        settings.slow_after, settings.slow_window = SLOW_AFTER, SLOW_WINDOW
-        settings.slow_factor_squared = SLOW_FACTOR_SQUARED
-        settings.min_promised_decrease = MIN_PROMISED_DECREASE
-        settings.at_limit = AT_LIMIT
-        settings.full_turn = FULL_TURN
-        self.compiled = compiled.IKSearch(kernels.arm(self.robot), settings)
-
-    def restart(self) -> np.ndarray:
-        """Return a configuration drawn uniformly within the limits, as ``Robot.random`` does.
-
-        ``lower + (upper - lower) u`` with ``u = generator.random(n)`` is what
-        ``generator.uniform(lower, upper)`` computes, value for value, without its
-        broadcasting machinery; an unlimited joint is drawn in ``[-pi, pi]``.
-        """
-        if self.generator is None:
-            rng = self.rng
-            self.generator = (
-                rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-            )
-            robot = self.robot
-            finite = np.isfinite(robot.lower) & np.isfinite(robot.upper)
-            self.sample_lower = np.where(finite, robot.lower, -np.pi)
-            self.sample_span = np.where(finite, robot.upper, np.pi) - self.sample_lower
-        self.restarts += 1
-        return self.sample_lower + self.sample_span * self.generator.random(
-            self.sample_span.shape[0]
-        )
 
     def turn_over(self, q: np.ndarray, probe: np.ndarray) -> np.ndarray | None:
         """Return ``q``, each near-full-turn joint that ``probe`` has at a limit at its other end.
@@ -360,19 +317,6 @@ class _Search:
 
         Returns ``(status, best q, its position error [m], its orientation error [rad])``.
         """
-        if self.compiled is not None:
-            clearance = self.clearance
-            ended, q, squared_position, squared_orientation, self.iterations = self.compiled.run(
-                q,
-                squared_position_tolerance,
-                squared_orientation_tolerance,
-                deadline,
-                self.restart,
-                None if clearance is None else clearance.is_clear,
-            )
-            if self.position_only:
-                squared_orientation = self.squared_orientation_error(q)
-            return ended, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
         robot, frame_id = self.robot, self.frame_id
         position_target, rotation_target = self.position_target, self.rotation_target
         position_only = self.position_only
@@ -486,14 +430,10 @@ class _Search:
         elif status != "converged":
             _, q, squared_position, squared_orientation = best
         if position_only:
-            squared_orientation = self.squared_orientation_error(q)
+            squared_orientation = squared_orientation_error(
+                self.robot, self.frame_id, self.transform_base_target, q
+            )
         return status, q, math.sqrt(squared_position), math.sqrt(squared_orientation)
-
-    def squared_orientation_error(self, q: np.ndarray) -> float:
-        """Return ``||log3(R_t R(q)^T)||^2`` [rad^2] (one kinematics call)."""
-        rotation = self.robot.unchecked_pose(q, self.frame_id)[:3, :3]
-        rx, ry, rz = pin.log3(np.dot(self.rotation_target, rotation.T)).tolist()
-        return rx * rx + ry * ry + rz * rz
 
 
 #: ``any`` of a small boolean array without ``ndarray.any``'s Python-level wrapper.
@@ -578,3 +518,103 @@ def _check_rng(rng: Any) -> None:
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         return
     raise InvalidInput("rng", "a numpy Generator, an int seed or None", type(rng).__name__)
+
+
+def squared_orientation_error(
+    robot: Robot, frame_id: int, transform_base_target: np.ndarray, q: np.ndarray
+) -> float:
+    """Return ``||log3(R_t R(q)^T)||^2`` [rad^2] (one kinematics call)."""
+    rotation = robot.unchecked_pose(q, frame_id)[:3, :3]
+    rx, ry, rz = pin.log3(np.dot(transform_base_target[:3, :3], rotation.T)).tolist()
+    return rx * rx + ry * ry + rz * rz
+
+
+def _joint_ranges(
+    robot: Robot,
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Return ``(wrapped, box_lower, box_upper, turnable)`` of the search (module docstring).
+
+    ``wrapped``: the revolute joints of a full turn or more (None when there are none);
+    the QP's bounds are the limits, none for a wrapped joint (the trust region stays);
+    ``turnable``: the clamped near-full-turn joints (``TURN_GAP``), None when there are none.
+    """
+    lower, upper = robot.lower, robot.upper
+    wrapped = (upper - lower >= FULL_TURN) & ~robot.prismatic
+    box_lower, box_upper = lower, upper
+    if _any(wrapped):
+        box_lower = np.where(wrapped, -np.inf, lower)
+        box_upper = np.where(wrapped, np.inf, upper)
+    turnable = (upper - lower >= FULL_TURN - TURN_GAP) & ~wrapped & ~robot.prismatic
+    return (
+        wrapped if _any(wrapped) else None,
+        box_lower,
+        box_upper,
+        turnable if _any(turnable) else None,
+    )
+
+
+class _Restarts:
+    """The random restarts of one call, drawn from its generator (made at the first draw)."""
+
+    __slots__ = ("count", "generator", "rng", "robot", "sample_lower", "sample_span")
+
+    def __init__(self, robot: Robot, rng: np.random.Generator | int | None) -> None:
+        self.robot = robot
+        self.rng = rng
+        self.generator: np.random.Generator | None = None
+        self.count = 0
+
+    def draw(self) -> np.ndarray:
+        """Return a configuration drawn uniformly within the limits, as ``Robot.random`` does.
+
+        ``lower + (upper - lower) u`` with ``u = generator.random(n)`` is what
+        ``generator.uniform(lower, upper)`` computes, value for value, without its
+        broadcasting machinery; an unlimited joint is drawn in ``[-pi, pi]``.
+        """
+        if self.generator is None:
+            rng = self.rng
+            self.generator = (
+                rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+            )
+            robot = self.robot
+            finite = np.isfinite(robot.lower) & np.isfinite(robot.upper)
+            self.sample_lower = np.where(finite, robot.lower, -np.pi)
+            self.sample_span = np.where(finite, robot.upper, np.pi) - self.sample_lower
+        self.count += 1
+        return self.sample_lower + self.sample_span * self.generator.random(
+            self.sample_span.shape[0]
+        )
+
+
+def _compiled_search(robot: Robot, frame_id: int, position_only: bool, max_step: float) -> Any:
+    """The compiled kernel's search (:meth:`_Search.run` in C++) for these settings.
+
+    Made once per robot object, frame and settings (:func:`qpik.solvers.kernel.cached`);
+    each call sets its own target. The constants are this module's.
+    """
+
+    def make() -> Any:
+        compiled = kernels.compiled
+        assert compiled is not None and isinstance(robot, PinocchioRobot)
+        settings = compiled.IKSettings()
+        settings.frame_id = frame_id
+        settings.position_only = position_only
+        settings.lower, settings.upper = robot.lower, robot.upper
+        wrapped, settings.box_lower, settings.box_upper, turnable = _joint_ranges(robot)
+        if wrapped is not None:
+            settings.wrapped = wrapped
+        if turnable is not None:
+            settings.turnable = turnable
+        settings.max_step = max_step
+        settings.lm_base, settings.lm_scale = LM_BASE, LM_SCALE
+        settings.stall_iterations = STALL_ITERATIONS
+        settings.stall_ratio = STALL_RATIO
+        settings.max_attempt_iterations = MAX_ATTEMPT_ITERATIONS
+        settings.slow_after, settings.slow_window = SLOW_AFTER, SLOW_WINDOW
+        settings.slow_factor_squared = SLOW_FACTOR_SQUARED
+        settings.min_promised_decrease = MIN_PROMISED_DECREASE
+        settings.at_limit = AT_LIMIT
+        settings.full_turn = FULL_TURN
+        return compiled.IKSearch(kernels.arm(robot), settings)
+
+    return kernels.cached(robot, ("ik", frame_id, position_only, max_step), make)

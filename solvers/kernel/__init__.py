@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib
 import os
 import weakref
+from collections.abc import Callable
 from typing import Any
 
 from qpik.robots import PinocchioRobot, Robot
@@ -44,6 +45,7 @@ COMPILED_SOLVER = "daqp"
 ENVIRONMENT = "QPIK_KERNEL"
 
 _arms: weakref.WeakKeyDictionary[Robot, Any] = weakref.WeakKeyDictionary()
+_made: weakref.WeakKeyDictionary[Robot, dict[Any, Any]] = weakref.WeakKeyDictionary()
 
 
 def available() -> bool:
@@ -110,12 +112,28 @@ def arm(robot: PinocchioRobot) -> Any:
     return made
 
 
+def cached(robot: Robot, key: Any, make: Callable[[], Any]) -> Any:
+    """Return what ``make()`` made for ``robot`` and ``key``, made once per robot object.
+
+    A kernel object on a robot (an IK search with its settings) is made once and
+    reused, as the robot's own workspace is: one per robot object, so one per thread.
+    """
+    made = _made.get(robot)
+    if made is None:
+        made = _made[robot] = {}
+    found = made.get(key)
+    if found is None:
+        found = made[key] = make()
+    return found
+
+
 __all__ = [
     "COMPILED_SOLVER",
     "ENVIRONMENT",
     "KERNELS",
     "arm",
     "available",
+    "cached",
     "choose",
     "compiled",
     "status",

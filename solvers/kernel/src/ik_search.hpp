@@ -54,6 +54,14 @@ class IKSearch {
 
   IKSearch(Arm& arm, IKSettings settings);
 
+  // The target of the next runs (a search is made once per robot, frame and
+  // settings, and reused with each call's target).
+  void set_target(const Eigen::Vector3d& position, const Eigen::Matrix3d& rotation) {
+    s_.position_target = position;
+    s_.rotation_target = rotation;
+    qp_.reset();
+  }
+
   IKOutcome run(const Eigen::Ref<const Eigen::VectorXd>& q, double squared_position_tolerance,
                 double squared_orientation_tolerance, double deadline, const Restart& restart,
                 const IsClear& is_clear);

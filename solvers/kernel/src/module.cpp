@@ -230,6 +230,7 @@ NB_MODULE(qpik_kernel, m) {
   nb::class_<qpik::IKSearch>(m, "IKSearch")
       .def(nb::init<qpik::Arm&, qpik::IKSettings>(), "arm"_a, "settings"_a,
            nb::keep_alive<1, 2>())
+      .def("set_target", &qpik::IKSearch::set_target, "position"_a, "rotation"_a)
       .def("run", &run_search, "q"_a, "squared_position_tolerance"_a,
            "squared_orientation_tolerance"_a, "deadline"_a, "restart"_a,
            "is_clear"_a = nb::none());
