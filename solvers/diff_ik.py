@@ -140,6 +140,10 @@ class DiffIK:
         self._checked_tasks: tuple[Task, ...] = ()
         self._frame_ids: dict[str, int] = {}  # each task frame's id, looked up once
         self.kernel = kernels.choose(kernel, robot, self.solver)
+        if self.kernel == "compiled":
+            # The kernel's copy of the model takes ~2 ms to make: here, not in a first
+            # step that a control loop (a servo session at 500 Hz) would then miss.
+            kernels.arm(robot)
         self._plan: _KernelPlan | None = None  # the compiled kernel's set-up for _checked_tasks
 
     def __repr__(self) -> str:
