@@ -289,19 +289,32 @@ class DiffIK:
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
         if chain is not None and comparing:
-            result.comparison = compare_with_pseudo_inverse(
-                result,
-                chain,
-                [level.b for level in levels],
-                self.robot,
-                [level.members for level in levels],
-                None if collision is None else collision.limit,
-                answer_errors,
+            self._compare(
+                result, chain, levels, None if collision is None else collision.limit, answer_errors
             )
         if chain is not None and chain.has_svd(0):
             result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
         return result
+
+    def _compare(
+        self,
+        result: StepResult,
+        chain: NullSpaceChain,
+        levels: tuple[Level, ...],
+        collision: CollisionLimit | None,
+        answer_errors: AnswerErrors | None,
+    ) -> None:
+        """Attach the pseudo-inverse comparison of ``result`` (the levels' SVDs in ``chain``)."""
+        result.comparison = compare_with_pseudo_inverse(
+            result,
+            chain,
+            [level.b for level in levels],
+            self.robot,
+            [level.members for level in levels],
+            collision,
+            answer_errors,
+        )
 
     def _solve(
         self,
@@ -465,15 +478,7 @@ class DiffIK:
             rows = tuple([item.error.shape[0] for item in evaluated])
             layout = self._workspace.stack(evaluated, rows, priorities)
             chain = NullSpaceChain(layout.matrices)
-            result.comparison = compare_with_pseudo_inverse(
-                result,
-                chain,
-                [level.b for level in layout.levels],
-                robot,
-                [level.members for level in layout.levels],
-                None,
-                answer_errors,
-            )
+            self._compare(result, chain, layout.levels, None, answer_errors)
             if chain.has_svd(0):
                 result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3

@@ -44,7 +44,6 @@ COMPILED_SOLVER = "daqp"
 #: (``"compiled"`` or ``"python"``): the test suite runs the step and IK tests on each.
 ENVIRONMENT = "QPIK_KERNEL"
 
-_arms: weakref.WeakKeyDictionary[Robot, Any] = weakref.WeakKeyDictionary()
 _made: weakref.WeakKeyDictionary[Robot, dict[Any, Any]] = weakref.WeakKeyDictionary()
 
 
@@ -96,20 +95,20 @@ def choose(kernel: Any, robot: Robot, solver: str) -> str:
     return str(kernel)
 
 
-def arm(robot: PinocchioRobot) -> Any:
+def arm(robot: Robot) -> Any:
     """Return the kernel's copy of ``robot``'s kinematics, made once per robot object.
 
     One per robot object, as the robot's own ``pinocchio.Data`` is: a robot's
     copy (one per thread) gets its own.
     """
-    assert compiled is not None
-    made = _arms.get(robot)
-    if made is None:
-        made = compiled.Arm(
+    assert compiled is not None and isinstance(robot, PinocchioRobot)  # choose() said so
+    return cached(
+        robot,
+        "arm",
+        lambda: compiled.Arm(
             robot.model.saveToString(), inverse_transform(robot.transform_world_base)
-        )
-        _arms[robot] = made
-    return made
+        ),
+    )
 
 
 def cached(robot: Robot, key: Any, make: Callable[[], Any]) -> Any:
