@@ -143,7 +143,7 @@ HEADLINE = "step_time_alone_median_ratio_to_fastest mink"
 
 #: The goals: the collision step this many times faster than mink's, and no pair
 #: closer than ``d_min`` less this margin [m] anywhere on the sweep.
-GOAL_SPEEDUP = 5.0
+GOAL_SPEEDUP = 20.0
 GOAL_MARGIN = 1e-3
 
 #: The two models' distances must agree to this [m] before anything is counted.

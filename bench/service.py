@@ -36,8 +36,8 @@ time; ``throughput`` is completed requests per second over all of them, and
 each level's latency median and p99 are reported too.
 
 What qpik adds is the difference of the medians, ``qpik step`` minus ``zenoh
-echo`` (rows ``added_over_echo_median``); the project's goal is under
-:data:`GOAL_ADDED_US` for ``fk`` and for ``step``.
+echo`` (rows ``added_over_echo_median``); the project's goals are under
+:data:`GOAL_ADDED_US` for ``fk`` and at most :data:`GOAL_STEP_ADDED_US` for ``step``.
 """
 
 from __future__ import annotations
@@ -90,8 +90,9 @@ IK = "qpik ik"
 LIBRARY = "library step"
 
 CLIENT_COUNTS = (1, 2, 4, 8)
-#: The goal for what ``qpik fk`` and ``qpik step`` add over the echo, median [us].
+#: The goals for what ``qpik fk`` and ``qpik step`` add over the echo, median [us].
 GOAL_ADDED_US = 100.0
+GOAL_STEP_ADDED_US = 150.0
 THROUGHPUT_SECONDS, QUICK_THROUGHPUT_SECONDS = 3.0, 0.3
 
 
@@ -409,7 +410,8 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 6) -> list[Ro
             "Client, worker and echo are three processes on the same two-core machine; "
             "a round trip includes each side waking up.",
             "added_over_echo_median = median(qpik) - median(zenoh echo), from the same run; "
-            f"the project's goal is under {GOAL_ADDED_US:g} us for qpik fk and for qpik step.",
+            f"the project's goals: under {GOAL_ADDED_US:g} us for qpik fk, at most "
+            f"{GOAL_STEP_ADDED_US:g} us for qpik step.",
             "library step is DiffIK.step plus the diagnostics the reply carries, in the client "
             "process: the part of qpik step that is the step itself.",
             "worker_<stage>_median: the worker's code on the same step requests in the client "

@@ -116,7 +116,7 @@ RATIO_REFERENCES = ("mink daqp", "mink proxqp")
 TIMES = ("step_time_median", "step_time_p90", "step_time_alone_median")
 #: The project's goal: the plain step (``qpik daqp``, alone) at least this many times
 #: faster than mink's fastest configuration, on the Panda and the UR5.
-GOAL_SPEEDUP = 3.0
+GOAL_SPEEDUP = 10.0
 
 #: Largest relative velocity difference to ``qpik daqp`` on the agreement cases at
 #: the first offset (max over joints, relative to ``qpik daqp``'s largest speed).

@@ -233,7 +233,7 @@ def goals() -> list[Goal]:
     def added(system: str) -> Callable[[Results, str], float | None]:
         return lambda results, robot: results.value(system, robot, "added_over_echo_median")
 
-    overhead = f"service overhead over a bare zenoh echo < {service.GOAL_ADDED_US:g} us (median)"
+    overhead = "service overhead over a bare zenoh echo (median)"
     floor = collision.MINIMUM_DISTANCE - collision.GOAL_MARGIN
     return [
         Goal(
@@ -250,14 +250,17 @@ def goals() -> list[Goal]:
             lambda results, robot, figure: f"{number(figure)} %",
             lambda figure: figure >= ik.GOAL_SUCCESS,
         ),
-        *(
-            Goal(
-                f"{overhead}: {kind}",
-                added(system),
-                lambda results, robot, figure: f"+{number(figure)} us",
-                lambda figure: figure < service.GOAL_ADDED_US,
-            )
-            for kind, system in (("fk", service.FK), ("step", service.STEP))
+        Goal(
+            f"{overhead} < {service.GOAL_ADDED_US:g} us: fk",
+            added(service.FK),
+            lambda results, robot, figure: f"+{number(figure)} us",
+            lambda figure: figure < service.GOAL_ADDED_US,
+        ),
+        Goal(
+            f"{overhead} <= {service.GOAL_STEP_ADDED_US:g} us: step",
+            added(service.STEP),
+            lambda results, robot, figure: f"+{number(figure)} us",
+            lambda figure: figure <= service.GOAL_STEP_ADDED_US,
         ),
         Goal(
             f"collision step ({collision.QPIK}, alone) >= {collision.GOAL_SPEEDUP:g}x faster "

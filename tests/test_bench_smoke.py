@@ -138,11 +138,11 @@ def result(suite: str, system: str, robot: str, metric: str, value: float, unit:
 
 def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
     # On the Panda mink is fastest with ProxQP here, so the headline must find it, not assume
-    # DAQP; on the UR5 every goal but fk's misses, the step overhead by being exactly at 100 us.
+    # DAQP; on the UR5 every goal but fk's misses, the step overhead by 1 us over 150 us.
     alone = "step_time_alone_median"
     step_times = {
-        "panda": {"qpik daqp": 30.0, "mink daqp": 100.0, "mink proxqp": 95.0, "pink daqp": 75.0},
-        "ur5": {"qpik daqp": 40.0, "mink daqp": 100.0, "mink proxqp": 200.0, "pink daqp": 75.0},
+        "panda": {"qpik daqp": 9.0, "mink daqp": 100.0, "mink proxqp": 95.0, "pink daqp": 75.0},
+        "ur5": {"qpik daqp": 11.0, "mink daqp": 100.0, "mink proxqp": 200.0, "pink daqp": 75.0},
     }
     files = {
         "step": [
@@ -159,8 +159,8 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
             for system, robot, value in (
                 ("qpik fk", "panda", 50.0),
                 ("qpik fk", "ur5", 60.0),
-                ("qpik step", "panda", 99.0),
-                ("qpik step", "ur5", 100.0),
+                ("qpik step", "panda", 149.0),
+                ("qpik step", "ur5", 151.0),
             )
         ],
     }
@@ -169,7 +169,7 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
     files["collision"] = [
         result("collision", system, "panda", alone, value, "us")
         for system, value in (
-            ("qpik daqp, collision", 150.0),
+            ("qpik daqp, collision", 40.0),
             ("mink daqp, collision", 1000.0),
             ("mink daqp, collision, gain x dt", 900.0),
         )
@@ -186,12 +186,12 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
         (tmp_path / f"{suite}.json").write_text(json.dumps({"results": rows, "meta": {}}))
     goals, figures = tables(summary(tmp_path))
     assert [goal[1:] for goal in goals[2:]] == [
-        ["3.17x: 30 us vs mink proxqp 95 us", "2.50x: 40 us vs mink daqp 100 us", "**no** (ur5)"],
+        ["10.56x: 9 us vs mink proxqp 95 us", "9.09x: 11 us vs mink daqp 100 us", "**no** (ur5)"],
         ["99.95 %", "99.85 %", "**no** (ur5)"],
         ["+50 us", "+60 us", "yes"],
-        ["+99 us", "+100 us", "**no** (ur5)"],
+        ["+149 us", "+151 us", "**no** (ur5)"],
         [
-            "6.00x: 150 us vs mink daqp, collision, gain x dt 900 us",
+            "22.50x: 40 us vs mink daqp, collision, gain x dt 900 us",
             "",
             "yes (not measured on ur5)",
         ],
@@ -200,14 +200,14 @@ def test_the_goals_are_judged_from_the_figures(tmp_path: Path) -> None:
         ["2.50 ms", "", "**no** (panda)"],
         ["1.50 periods (3.00 ms)", "", "yes (not measured on ur5)"],
     ]
-    assert goals[6][0].startswith("collision step (qpik daqp, collision, alone) >= 5x faster")
+    assert goals[6][0].startswith("collision step (qpik daqp, collision, alone) >= 20x faster")
     assert goals[7][0].endswith(">= d_min - 1 mm = 4 mm")
-    assert goals[2][0].startswith("plain step (qpik daqp, alone) >= 3x faster than mink's fastest")
+    assert goals[2][0].startswith("plain step (qpik daqp, alone) >= 10x faster than mink's fastest")
     headline = [line for line in figures if line[0] == "step" and line[2] == "qpik daqp"][0]
     assert "fastest mink and pink" in headline[1]
     assert headline[3:] == [
-        "30 (0.32x mink proxqp, 0.40x pink daqp)",
-        "40 (0.40x mink daqp, 0.53x pink daqp)",
+        "9 (0.09x mink proxqp, 0.12x pink daqp)",
+        "11 (0.11x mink daqp, 0.15x pink daqp)",
     ]
 
 
