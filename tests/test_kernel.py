@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 from collections.abc import Iterator
 from typing import Any
 
@@ -300,11 +302,13 @@ def test_solve_ik_search_takes_the_python_searchs_decisions(
     """Same status, iterations and restarts; the answers equal while the paths agree.
 
     Both searches draw their restarts from the same seeded generator; a budget far
-    above what they use keeps the deadline out of the comparison. What the target
-    asks for (pose, or position) agrees to 1e-9; the configuration too where the
-    task has as many rows as joints, and to 1e-6 where it has fewer, since the
-    Levenberg-Marquardt damping of 1e-10 leaves the null-space direction
-    conditioned at about 1e10 (rounding moves it, not the target's coordinates).
+    above what they use keeps the deadline out of the comparison. Where the task has
+    as many rows as the arm has joints, the answer agrees to 1e-9 (measured here: at
+    most 2e-12 in q). Where it has fewer (Panda, xArm, any arm on a position), the
+    Levenberg-Marquardt damping of 1e-10 leaves the null-space direction conditioned
+    at about 1e10, so rounding (another CPU's BLAS) moves the configuration along it:
+    up to 2e-4 rad was seen on 200 Panda targets, with the same decisions and the
+    pose within 3e-11. There the pose is held to 1e-8 and the configuration to 1e-3.
     """
     rng = np.random.default_rng(17)
     for index in range(25):
@@ -317,9 +321,9 @@ def test_solve_ik_search_takes_the_python_searchs_decisions(
         reached_a, reached_b = pin_robot.fk(a.q), pin_robot.fk(b.q)
         if position_only:
             reached_a, reached_b = reached_a[:3, 3], reached_b[:3, 3]
-        np.testing.assert_allclose(reached_a, reached_b, rtol=0, atol=1e-9)
         redundant = pin_robot.dof > (3 if position_only else 6)
-        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-6 if redundant else 1e-9)
+        np.testing.assert_allclose(reached_a, reached_b, rtol=0, atol=1e-8 if redundant else 1e-9)
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-3 if redundant else 1e-9)
         assert math.isclose(a.position_error, b.position_error, rel_tol=1e-3, abs_tol=1e-12)
 
 
@@ -370,3 +374,47 @@ def test_solve_ik_compiled_keeps_its_deadline(ur5: PinocchioRobot) -> None:
         assert solution.status == "timeout" and not solution.success
         # One iteration past the deadline at most: a few tens of microseconds, not a budget.
         assert solution.time_ms < budget + 5.0
+
+
+def test_without_the_compiled_module_everything_runs_on_python() -> None:
+    """An install without a compiler: qpik imports, says why once, steps and solves in Python.
+
+    A fresh interpreter in which ``qpik_kernel`` cannot be imported (as when it was never
+    built); the worker's ``info`` says ``"python"`` too.
+    """
+    script = """
+import sys
+sys.modules["qpik_kernel"] = None  # what an install without a C++ compiler leaves
+import numpy as np
+from qpik.robots import load
+from qpik.service.handlers import robot_info
+from qpik.solvers import DiffIK, FrameTask, kernel, solve_ik
+from qpik.robots.errors import InvalidInput
+assert not kernel.available() and kernel.status().startswith("python (the compiled kernel")
+robot = load("panda")
+ik = DiffIK(robot)
+assert ik.kernel == "python"
+target = robot.fk(robot.random(np.random.default_rng(1)))
+assert np.all(np.isfinite(ik.step(robot.middle(), [FrameTask(robot.tip_frame, target)], 0.01).dq))
+assert solve_ik(robot, target, timeout_ms=1000.0).success
+assert robot_info(robot)["kernel"] == "python"
+try:
+    DiffIK(robot, kernel="compiled")
+except InvalidInput as exc:
+    assert "not built" in str(exc)
+else:
+    raise AssertionError("kernel='compiled' without the module must be refused")
+print("ok")
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stdout + done.stderr
+
+
+@needs_kernel
+def test_info_says_which_kernel_a_robot_runs_on() -> None:
+    from qpik.service.handlers import robot_info
+
+    assert robot_info(load("panda"))["kernel"] == "compiled"
+    assert robot_info(load("panda", backend="mujoco"))["kernel"] == "python"
