@@ -406,6 +406,7 @@ class DiffIK:
             self._bounds(problem, q, dt, v_prev, box_limits)
             box = problem.box
             given = (problem.lower, problem.upper)
+        # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
         code, dq, velocity, q_next, errors, jacobians, lower, upper, own_lower, own_upper = (
             plan.kernel.step(q, dt, damping, tasks, *given)
