@@ -50,7 +50,7 @@ from .priorities import Outcome, solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import InequalityRows, Mode, StepResult
 from .step_workspace import Layout, StepWorkspace
-from .tasks import FrameTask, PostureTask, Task
+from .tasks import FrameTask, JointLimitTask, PostureTask, Task
 from .tasks.posture_task import identity
 
 logger = logging.getLogger(__name__)
@@ -98,9 +98,10 @@ class DiffIK:
         solver_options: Settings passed to the backend.
         kernel: ``"compiled"`` or ``"python"`` (:mod:`qpik.solvers.kernel`); None
             takes the compiled one wherever it runs (a Pinocchio robot, solver
-            ``"daqp"``). The compiled kernel takes the steps it covers (frame and
-            posture tasks, box limits, a constant damping, one priority level or
-            weighted mode) and leaves every other step to the Python one.
+            ``"daqp"``). The compiled kernel takes the steps it covers (frame,
+            posture and joint-limit tasks, box limits, a constant damping, one
+            priority level or weighted mode) and leaves every other step to the
+            Python one.
 
     Raises:
         UnknownSolver: The solver is unknown or not installed.
@@ -490,9 +491,9 @@ class DiffIK:
     ) -> _KernelPlan | None:
         """The compiled kernel's set-up for ``tasks`` and ``box_limits``; None if not covered.
 
-        Covered: every task a :class:`FrameTask` or a :class:`PostureTask` (the
-        classes themselves, not subclasses, whose numbers the kernel would not
-        know). With at most one :class:`ConfigurationLimit` and one
+        Covered: every task a :class:`FrameTask`, a :class:`PostureTask` or a
+        :class:`JointLimitTask` (the classes themselves, not subclasses, whose
+        numbers the kernel would not know). With at most one :class:`ConfigurationLimit` and one
         :class:`VelocityLimit` as the box limits the kernel computes the bounds
         itself; with any other box limit among them the step computes (and
         relaxes) them as the Python step does and hands them over. Made once per
@@ -537,13 +538,17 @@ class DiffIK:
                     self._frame_ids[task.frame] = frame_id
                 frame_ids.append(frame_id)
             elif task_kind is PostureTask:
-                frame_ids.append(-1)
+                frame_ids.append(_KERNEL_POSTURE)
+            elif task_kind is JointLimitTask:
+                frame_ids.append(_KERNEL_JOINT_LIMIT)
             else:
                 return None
         assert kernels.compiled is not None and isinstance(self.robot, PinocchioRobot)
         kernel = kernels.compiled.StepKernel(
             kernels.arm(self.robot),
             frame_ids,
+            self.robot.lower,
+            self.robot.upper,
             None
             if configuration is None
             else (
@@ -859,6 +864,10 @@ class _KernelPlan:
 #: and box limits that contradict each other on a joint (the Python step relaxes them).
 _KERNEL_DECLINES_INPUT = -4
 _KERNEL_DECLINES_BOUNDS = -3
+
+#: The kernel's task kinds besides a frame id (solvers/kernel/src/step.hpp).
+_KERNEL_POSTURE = -1
+_KERNEL_JOINT_LIMIT = -2
 
 
 def _check_mode(mode: Any) -> Mode:

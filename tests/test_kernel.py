@@ -97,16 +97,24 @@ def _reports(result: Any) -> dict[str, Any]:
 
 
 def assert_same_results(a: Any, b: Any, tolerance: float = 1e-9) -> None:
+    """Every number of two steps' results and reports equal to ``tolerance``.
+
+    The pseudo-inverse comparison's own numbers to 1e-7: its answer is the least-squares
+    one at the step's damping (1e-6 here), whose conditioning magnifies the rounding of
+    the Jacobians (1e-16) to about 1e-9 relative near a singularity (seen: xArm7, a
+    joint limit violated by 384 rad, 1.3e-9 apart).
+    """
     left, right = dict(_leaves(_reports(a))), dict(_leaves(_reports(b)))
     assert left.keys() == right.keys()
     for path, x in left.items():
         y = right[path]
+        within = max(tolerance, 1e-7) if path.startswith("['comparison']") else tolerance
         if isinstance(x, (np.ndarray, float)) and not isinstance(x, bool):
             x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
             assert x.shape == y.shape, path
             finite = np.isfinite(x)
             assert np.array_equal(finite, np.isfinite(y)), path
-            assert np.allclose(x[finite], y[finite], rtol=tolerance, atol=tolerance), (path, x, y)
+            assert np.allclose(x[finite], y[finite], rtol=within, atol=within), (path, x, y)
             assert np.array_equal(x[~finite], y[~finite]), path
         else:
             assert x == y, (path, x, y)
@@ -230,6 +238,28 @@ def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobo
         v_prev = a.velocity
 
 
+class PoseTaskSubclass(FrameTask):
+    """A FrameTask subclass: the kernel cannot know what a subclass computes."""
+
+
+@needs_kernel
+def test_joint_limit_tasks_equal_the_python_step(pin_robot: PinocchioRobot) -> None:
+    """Starts inside the bands (and outside a limit): the task active on some joints."""
+    fast, reference = _pair(pin_robot)
+    rng = np.random.default_rng(29)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4))
+    bands = JointLimitTask(cost=np.linspace(0.5, 1.5, pin_robot.dof), margin=0.2, gain=0.7)
+    for tick in range(20):
+        q = pin_robot.random(rng)
+        frame.set_target(pin_robot.fk(pin_robot.random(rng)))
+        if tick % 3 == 0:
+            q[0] = pin_robot.upper[0] - 0.01 * (pin_robot.upper[0] - pin_robot.lower[0])
+        tasks = [frame, bands] if tick % 2 else [bands, frame, JointLimitTask(margin=0.5)]
+        a = fast.step(q, tasks, 0.01)
+        assert fast._plan is not None and fast._plan.tasks == tuple(tasks)
+        assert_same_results(a, reference.step(q, tasks, 0.01))
+
+
 @needs_kernel
 def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
     """A strict cascade, a damping rule, another task kind, row limits: the Python step."""
@@ -238,7 +268,7 @@ def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) ->
     cases: list[tuple[dict[str, Any], list[Any]]] = [
         ({"mode": "strict"}, [frame, PostureTask(panda.middle(), priority=1)]),
         ({"damping": SingularValueDamping()}, [frame]),
-        ({}, [frame, JointLimitTask()]),
+        ({}, [frame, PoseTaskSubclass(panda.tip_frame, panda.fk(panda.middle()))]),
         (
             {
                 "limits": [

@@ -71,11 +71,30 @@ nb::object to_numpy(Matrix&& value) {
 constexpr int kContradictingBounds = -3;
 constexpr int kTaskMismatch = -4;
 
+// A joint-space task's costs: one for every joint (0-d) or one each (n).
+bool read_costs(nb::handle cost, qpik::StepTask& task, int n) {
+  nb::ndarray<const double, nb::numpy, nb::c_contig> weights =
+      nb::cast<nb::ndarray<const double, nb::numpy, nb::c_contig>>(cost);
+  if (weights.ndim() == 0) {
+    task.cost.setConstant(weights.data()[0]);
+  } else if (weights.ndim() == 1 && static_cast<int>(weights.shape(0)) == n) {
+    task.cost = Eigen::Map<const Eigen::VectorXd>(weights.data(), n);
+  } else {
+    return false;
+  }
+  return true;
+}
+
 // Reads one task's data from the Python task object: (target, cost, gain) by
 // their public names. Returns false when they do not fit the kernel's task.
 bool read_task(nb::handle source, qpik::StepTask& task, int n) {
-  nb::object target = source.attr("target");
   nb::object cost = source.attr("cost");
+  task.gain = nb::cast<double>(source.attr("gain"));
+  if (task.frame_id == qpik::kJointLimit) {
+    task.margin = nb::cast<double>(source.attr("margin"));
+    return read_costs(cost, task, n);
+  }
+  nb::object target = source.attr("target");
   if (task.frame_id >= 0) {
     task.target_pose = nb::cast<nb::DRef<const RowMatrix4>>(target);
     task.cost = nb::cast<nb::DRef<const Eigen::VectorXd>>(cost);
@@ -84,17 +103,8 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
         nb::cast<nb::ndarray<const double, nb::numpy, nb::c_contig>>(target);
     if (q_target.ndim() != 1 || static_cast<int>(q_target.shape(0)) != n) return false;
     task.target_q = Eigen::Map<const Eigen::VectorXd>(q_target.data(), n);
-    nb::ndarray<const double, nb::numpy, nb::c_contig> weights =
-        nb::cast<nb::ndarray<const double, nb::numpy, nb::c_contig>>(cost);
-    if (weights.ndim() == 0) {
-      task.cost.setConstant(weights.data()[0]);
-    } else if (weights.ndim() == 1 && static_cast<int>(weights.shape(0)) == n) {
-      task.cost = Eigen::Map<const Eigen::VectorXd>(weights.data(), n);
-    } else {
-      return false;
-    }
+    return read_costs(cost, task, n);
   }
-  task.gain = nb::cast<double>(source.attr("gain"));
   return true;
 }
 
@@ -102,6 +112,7 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
 // (code, dq, velocity, q_next, errors, jacobians, lower, upper,
 // configuration_lower, configuration_upper): code the QP's iterations, or negative when the
 // Python step must decide (then the rest is None); a posture's Jacobian None (J = I).
+// Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
@@ -136,7 +147,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   nb::list errors, jacobians;
   for (const qpik::StepTask& task : own) {
     errors.append(to_numpy(Eigen::VectorXd(task.error)));
-    jacobians.append(task.frame_id >= 0 ? to_numpy(RowMatrix(task.jacobian)) : none);
+    jacobians.append(task.frame_id == qpik::kPosture ? none : to_numpy(RowMatrix(task.jacobian)));
   }
   const bool configuration = kernel.boxes().configuration && !given;
   // numpy's dq / dt and q + dq, the same operations to the bit.
@@ -238,11 +249,14 @@ NB_MODULE(qpik_kernel, m) {
   nb::class_<qpik::StepKernel>(m, "StepKernel")
       .def("__init__",
            [](qpik::StepKernel* self, qpik::Arm& arm, const std::vector<int>& frame_ids,
+              const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper,
               const ConfigurationBox& configuration,
               const std::optional<Eigen::VectorXd>& velocity_limit) {
-             new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit));
+             new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit),
+                                         position_lower, position_upper);
            },
-           "arm"_a, "frame_ids"_a, "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
+           "arm"_a, "frame_ids"_a, "position_lower"_a, "position_upper"_a,
+           "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
            nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
            "upper"_a = nb::none())

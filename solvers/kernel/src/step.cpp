@@ -3,17 +3,21 @@
 #include <pinocchio/spatial/explog.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <limits>
 
 namespace qpik {
 
-StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes)
+StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes,
+                       const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper)
     : lower(arm.dof()),
       upper(arm.dof()),
       configuration_lower(arm.dof()),
       configuration_upper(arm.dof()),
       arm_(arm),
       boxes_(std::move(boxes)),
+      position_lower_(position_lower),
+      position_upper_(position_upper),
       qp_(arm.dof()), J_(6, arm.dof()), A_(6, arm.dof()), H_(arm.dof(), arm.dof()),
       c_(arm.dof()) {
   const int n = arm.dof();
@@ -25,6 +29,7 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
     task.target_q = Eigen::VectorXd::Zero(n);
     task.error.resize(k);
     if (frame_id >= 0) task.jacobian.resize(6, n);
+    if (frame_id == kJointLimit) task.jacobian.setZero(n, n);
     tasks_.push_back(std::move(task));
   }
 }
@@ -65,6 +70,25 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
   c_.setZero();
   Eigen::Matrix3d Jlog;
   for (StepTask& task : tasks_) {
+    if (task.frame_id == kJointLimit) {
+      // Joint-limit bands (joint_limit_task.py): e_i = u_i - q_i above the band's upper
+      // edge u_i = q_max - margin r_i, l_i - q_i below its lower edge, else 0; J = diag(active).
+      for (int i = 0; i < q.size(); ++i) {
+        const double span = position_upper_[i] - position_lower_[i];
+        const bool limited = std::isfinite(span);
+        const double band_lower =
+            limited ? position_lower_[i] + task.margin * span : -std::numeric_limits<double>::infinity();
+        const double band_upper =
+            limited ? position_upper_[i] - task.margin * span : std::numeric_limits<double>::infinity();
+        const bool above = q[i] > band_upper, below = q[i] < band_lower;
+        task.error[i] = above ? band_upper - q[i] : below ? band_lower - q[i] : 0.0;
+        task.jacobian(i, i) = above || below ? 1.0 : 0.0;
+        const double weight = task.cost[i] * task.jacobian(i, i);
+        H_(i, i) += weight * weight;
+        c_[i] -= weight * (task.gain * task.cost[i] * task.error[i]);
+      }
+      continue;
+    }
     if (task.frame_id < 0) {
       // Posture: e = q_t - q, J = I, so A = W and W J^T W e is a product of diagonals.
       task.error = task.target_q - q;

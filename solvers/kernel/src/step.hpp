@@ -13,15 +13,22 @@
 
 namespace qpik {
 
-// One task of a step: a frame's pose (frame_id >= 0) or the posture (frame_id < 0).
+// The task kinds besides a frame's pose (frame_id >= 0).
+constexpr int kPosture = -1;
+constexpr int kJointLimit = -2;
+
+// One task of a step: a frame's pose (frame_id >= 0), the posture (kPosture) or the
+// joint-limit bands (kJointLimit).
 struct StepTask {
-  int frame_id = -1;
+  int frame_id = kPosture;
   // Per step: a frame's target pose in the base frame (4x4) or the posture's
   // target configuration (n), the costs (diag W: 6 or n) and the gain alpha.
   Eigen::Matrix4d target_pose = Eigen::Matrix4d::Identity();
   Eigen::VectorXd target_q, cost;
   double gain = 1.0;
-  // What the step computed: e (k) and J (k x n); a posture's J is I and not written.
+  double margin = 0.1;  // a joint-limit task's band, as a fraction of each range
+  // What the step computed: e (k) and J (k x n); a posture's J is I and not written,
+  // a joint-limit task's is diag(active).
   Eigen::VectorXd error;
   Eigen::MatrixXd jacobian;
 };
@@ -39,7 +46,10 @@ struct StepBoxes {
 
 class StepKernel {
  public:
-  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes);
+  // frame_ids: per task, a frame id, kPosture or kJointLimit; lower and upper the
+  // robot's position limits (the joint-limit task's bands).
+  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes,
+             const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper);
 
   std::vector<StepTask>& tasks() { return tasks_; }
 
@@ -64,6 +74,7 @@ class StepKernel {
   Arm& arm_;
   std::vector<StepTask> tasks_;
   StepBoxes boxes_;
+  Eigen::VectorXd position_lower_, position_upper_;
   BoxQP qp_;
   pinocchio::SE3 pose_;
   Matrix6x J_;
