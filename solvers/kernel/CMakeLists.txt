@@ -1,5 +1,5 @@
-# qpik's compiled kernel: one nanobind module on the Pinocchio (and coal,
-# ProxSuite) that the installed `pin` wheel ships, found through its CMake config.
+# qpik's compiled kernel: one nanobind module on the Pinocchio (with its Eigen and
+# Boost) that the installed `pin` wheel ships, found through its CMake config.
 cmake_minimum_required(VERSION 3.18)
 project(qpik_kernel LANGUAGES CXX)
 
