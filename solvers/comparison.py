@@ -238,12 +238,13 @@ def limit_violations(
 
 def compare_with_pseudo_inverse(
     result: QPAnswer,
-    chain: closed_form.NullSpaceChain,
+    chain: closed_form.NullSpaceChain | None,
     targets: Sequence[np.ndarray],
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
     collision_limit: CollisionLimit | None = None,
     answer_errors: AnswerErrors | None = None,
+    answer: np.ndarray | None = None,
 ) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
@@ -264,9 +265,17 @@ def compare_with_pseudo_inverse(
             answer's ``collision`` reports (None: the step has none).
         answer_errors: The step's :class:`~qpik.solvers.levels.AnswerErrors`, to
             which the pseudo-inverse's answer is added (None: its own).
+        answer: The pseudo-inverse's ``dq`` when the caller has it (then ``chain``
+            and ``targets`` are not read): with one priority level it is the damped
+            least-squares answer, the unconstrained minimiser of the step's own
+            weighted QP, which the compiled kernel solves with the same Cholesky.
     """
-    dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
-    spectrum = chain.svd(0).s if chain.has_svd(0) else None
+    if answer is not None:
+        dq, spectrum = answer, None
+    else:
+        assert chain is not None
+        dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
+        spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
         robot,

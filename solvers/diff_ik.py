@@ -409,9 +409,23 @@ class DiffIK:
             given = (problem.lower, problem.upper)
         # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
-        code, dq, velocity, q_next, errors, jacobians, lower, upper, own_lower, own_upper = (
-            plan.kernel.step(q, dt, damping, tasks, *given)
-        )
+        comparing = self.compare if compare is None else compare
+        # One priority level: the pseudo-inverse answer is the QP's unconstrained
+        # minimiser, which the kernel returns from H's Cholesky (no stacking, no solve here).
+        one_level = min(priorities) == max(priorities)
+        (
+            code,
+            dq,
+            velocity,
+            q_next,
+            errors,
+            jacobians,
+            lower,
+            upper,
+            own_lower,
+            own_upper,
+            free,
+        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing and one_level)
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
             if code != _KERNEL_DECLINES_INPUT and code != _KERNEL_DECLINES_BOUNDS:
@@ -440,7 +454,6 @@ class DiffIK:
             ]
         )
         level = LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us)
-        comparing = self.compare if compare is None else compare
         answer_errors = None
         if comparing:
             answer_errors = AnswerErrors(evaluated, n)
@@ -476,7 +489,11 @@ class DiffIK:
                 outside,
                 [(r.joint, r.limit, r.side) for r in relaxed],
             )
-        if comparing:
+        if comparing and free is not None:
+            result.comparison = compare_with_pseudo_inverse(
+                result, None, (), robot, (plan.members,), None, answer_errors, free
+            )
+        elif comparing:
             rows = tuple([item.error.shape[0] for item in evaluated])
             layout = self._workspace.stack(evaluated, rows, priorities)
             chain = NullSpaceChain(layout.matrices)

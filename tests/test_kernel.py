@@ -204,6 +204,8 @@ def test_step_and_every_report_equal_the_python_step(
         if tick % 5 == 0:  # at a limit, and outside one: bounds active, the start recovered
             q[tick % pin_robot.dof] = pin_robot.upper[tick % pin_robot.dof] + (tick % 10) * 1e-3
         frame.set_target(pin_robot.fk(pin_robot.random(rng)))
+        # Weighted mode: one QP either way; the comparison honours a second level.
+        posture.priority = tick % 2
         dt = float(rng.choice([0.002, 0.01, 0.1]))
         a = fast.step(q, tasks, dt)
         b = reference.step(q, tasks, dt)

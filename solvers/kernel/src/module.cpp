@@ -110,19 +110,19 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
 
 // One step for the tasks (the Python objects, in the kernel's order). Returns
 // (code, dq, velocity, q_next, errors, jacobians, lower, upper,
-// configuration_lower, configuration_upper): code the QP's iterations, or negative when the
+// configuration_lower, configuration_upper, unconstrained minimiser or None): code the QP's iterations, or negative when the
 // Python step must decide (then the rest is None); a posture's Jacobian None (J = I).
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
-               std::optional<nb::DRef<const Eigen::VectorXd>> upper) {
+               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool unconstrained) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
   const auto decline = [&none](int code) {
-    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none);
+    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none);
   };
   if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
   for (std::size_t k = 0; k < own.size(); ++k) {
@@ -149,6 +149,11 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     errors.append(to_numpy(Eigen::VectorXd(task.error)));
     jacobians.append(task.frame_id == qpik::kPosture ? none : to_numpy(RowMatrix(task.jacobian)));
   }
+  nb::object free = none;  // -H^-1 c, when asked for
+  if (unconstrained) {
+    Eigen::VectorXd minimiser(n);
+    if (kernel.unconstrained(minimiser)) free = to_numpy(std::move(minimiser));
+  }
   const bool configuration = kernel.boxes().configuration && !given;
   // numpy's dq / dt and q + dq, the same operations to the bit.
   Eigen::VectorXd velocity = dq / dt;
@@ -158,7 +163,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       errors, jacobians, to_numpy(Eigen::VectorXd(kernel.lower)),
       to_numpy(Eigen::VectorXd(kernel.upper)),
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
-      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none);
+      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, free);
 }
 
 using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
@@ -259,7 +264,7 @@ NB_MODULE(qpik_kernel, m) {
            "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
            nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
-           "upper"_a = nb::none())
+           "upper"_a = nb::none(), "unconstrained"_a = false)
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -19,7 +19,8 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
       position_lower_(position_lower),
       position_upper_(position_upper),
       qp_(arm.dof()), J_(6, arm.dof()), A_(6, arm.dof()), H_(arm.dof(), arm.dof()),
-      c_(arm.dof()) {
+      c_(arm.dof()),
+      cholesky_(arm.dof()) {
   const int n = arm.dof();
   for (int frame_id : frame_ids) {
     StepTask task;
@@ -110,6 +111,14 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
   }
   H_.diagonal().array() += damping;
   return qp_.solve(H_, c_, lower, upper, dq);
+}
+
+bool StepKernel::unconstrained(Eigen::Ref<Eigen::VectorXd> dq) {
+  cholesky_.compute(H_);
+  if (cholesky_.info() != Eigen::Success) return false;
+  dq = -c_;
+  cholesky_.solveInPlace(dq);
+  return true;
 }
 
 }  // namespace qpik

@@ -5,6 +5,7 @@
 // the reference that the tests hold this one equal to.
 #pragma once
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <vector>
 
@@ -68,6 +69,11 @@ class StepKernel {
   const StepBoxes& boxes() const { return boxes_; }
   Eigen::VectorXd lower, upper, configuration_lower, configuration_upper;
 
+  // The unconstrained minimiser of the last solve's objective, -H^-1 c: with one priority
+  // level, the damped pseudo-inverse answer the step is compared with. False when H
+  // is not positive definite.
+  bool unconstrained(Eigen::Ref<Eigen::VectorXd> dq);
+
   void reset() { qp_.reset(); }
 
  private:
@@ -81,6 +87,7 @@ class StepKernel {
   Eigen::Matrix<double, 6, Eigen::Dynamic> A_;  // a frame task's W J
   Eigen::MatrixXd H_;
   Eigen::VectorXd c_;
+  Eigen::LLT<Eigen::MatrixXd> cholesky_;  // sized once, for unconstrained()
 };
 
 }  // namespace qpik
