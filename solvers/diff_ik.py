@@ -284,11 +284,7 @@ class DiffIK:
             answer_errors=answer_errors,
         )
         if relaxed or outside:
-            logger.info(
-                "step recovered: outside %s, relaxed %s",
-                outside,
-                [(r.joint, r.limit, r.side) for r in relaxed],
-            )
+            _log_recovered(outside, relaxed)
         if chain is not None and comparing:
             self._compare(
                 result, chain, levels, None if collision is None else collision.limit, answer_errors
@@ -484,11 +480,7 @@ class DiffIK:
             answer_errors=answer_errors,
         )
         if relaxed or outside:
-            logger.info(
-                "step recovered: outside %s, relaxed %s",
-                outside,
-                [(r.joint, r.limit, r.side) for r in relaxed],
-            )
+            _log_recovered(outside, relaxed)
         if comparing and free is not None:
             result.comparison = compare_with_pseudo_inverse(
                 result, None, (), robot, (plan.members,), None, answer_errors, free
@@ -885,6 +877,15 @@ _KERNEL_DECLINES_BOUNDS = -3
 #: The kernel's task kinds besides a frame id (solvers/kernel/src/step.hpp).
 _KERNEL_POSTURE = -1
 _KERNEL_JOINT_LIMIT = -2
+
+
+def _log_recovered(outside: tuple[str, ...], relaxed: tuple[RelaxedLimit, ...]) -> None:
+    """Log a step that started outside its limits or relaxed contradicting ones."""
+    logger.info(
+        "step recovered: outside %s, relaxed %s",
+        outside,
+        [(r.joint, r.limit, r.side) for r in relaxed],
+    )
 
 
 def _check_mode(mode: Any) -> Mode:
