@@ -21,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from qpik.robots import PinocchioRobot, Robot
@@ -209,15 +209,12 @@ class DiffIK:
                 the bounds; a copy of the problem and its status are attached.
         """
         start = time.perf_counter_ns()
+        checked = self._check_input(q, tasks, dt, limits, velocity_previous)
         if self.kernel == "compiled":
-            result = self._step_compiled(
-                start, q, tasks, dt, limits, velocity_previous, mode, compare
-            )
+            result = self._step_compiled(start, checked, mode, compare)
             if result is not None:
                 return result
-        q, dt, evaluated, layout, damping, outside, inequalities, collision = self._prepare(
-            q, tasks, dt, limits, velocity_previous
-        )
+        q, dt, evaluated, layout, damping, outside, inequalities, collision = self._prepare(checked)
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         workspace = self._workspace
         levels = layout.levels
@@ -341,7 +338,8 @@ class DiffIK:
         solves this problem with only the priority-0 tasks first); the row
         limits' rows are ``G, h`` (None when none gave rows).
         """
-        _, _, _, layout, damping, _, _, _ = self._prepare(q, tasks, dt, limits, velocity_previous)
+        checked = self._check_input(q, tasks, dt, limits, velocity_previous)
+        _, _, _, layout, damping, _, _, _ = self._prepare(checked)
         return self._workspace.fill(layout.A, layout.b, damping).copy()
 
     def reset(self) -> None:
@@ -353,15 +351,7 @@ class DiffIK:
     # -- the compiled kernel's step ----------------------------------------------------------
 
     def _step_compiled(
-        self,
-        start: int,
-        q: Any,
-        tasks: Sequence[Task],
-        dt: Any,
-        limits: Sequence[Limit] | None,
-        velocity_previous: Any,
-        mode: Mode | None,
-        compare: bool | None,
+        self, start: int, checked: _Input, mode: Mode | None, compare: bool | None
     ) -> StepResult | None:
         """The step on the compiled kernel, or None when it does not cover it.
 
@@ -373,11 +363,7 @@ class DiffIK:
         step, which raises or relaxes as it always does.
         """
         robot = self.robot
-        q, outside = self._check_configuration(q)
-        if type(dt) is not float or not 0.0 < dt < math.inf:
-            dt = as_dt(dt)
-        tasks = self._check_tasks(tasks)
-        box_limits, row_limits = self._split if limits is None else self._check_limits(limits)
+        q, outside, dt, tasks, box_limits, row_limits, v_prev = checked
         chosen_mode = self.mode if mode is None else _check_mode(mode)
         damping = self._constant_damping
         if row_limits or damping is None:
@@ -389,11 +375,6 @@ class DiffIK:
         if plan is None:
             return None
         n = self._dof
-        v_prev = (
-            None
-            if velocity_previous is None
-            else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
-        )
         damping = damping if damping > MIN_DAMPING else MIN_DAMPING
         box: BoxBounds | None = None
         if plan.own_bounds:
@@ -575,13 +556,29 @@ class DiffIK:
 
     # -- the step up to the QP ---------------------------------------------------------------
 
-    def _prepare(
+    def _check_input(
         self,
         q: Any,
-        tasks: Sequence[Task],
+        tasks: Any,
         dt: Any,
         limits: Sequence[Limit] | None,
         velocity_previous: Any,
+    ) -> _Input:
+        """Check a step's input once, for whichever kernel then computes the step."""
+        q, outside = self._check_configuration(q)
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = as_dt(dt)
+        tasks = self._check_tasks(tasks)
+        box_limits, row_limits = self._split if limits is None else self._check_limits(limits)
+        v_prev = (
+            None
+            if velocity_previous is None
+            else as_float_vector(velocity_previous, self._dof, "velocity_previous")
+        )
+        return _Input(q, outside, dt, tasks, box_limits, row_limits, v_prev)
+
+    def _prepare(
+        self, checked: _Input
     ) -> tuple[
         np.ndarray,
         float,
@@ -592,7 +589,7 @@ class DiffIK:
         InequalityRows | None,
         CollisionRows | None,
     ]:
-        """Check the input, evaluate and stack every task, merge the limits, choose the damping.
+        """Evaluate and stack every task, merge the limits, choose the damping.
 
         Returns ``(q, dt, evaluated, layout, damping, outside, inequalities,
         collision)``: the stacked residual is in ``layout`` (the workspace's
@@ -601,16 +598,7 @@ class DiffIK:
         collision limit's pairs (None without a :class:`CollisionLimit`).
         """
         robot = self.robot
-        q, outside = self._check_configuration(q)
-        if type(dt) is not float or not 0.0 < dt < math.inf:
-            dt = as_dt(dt)
-        tasks = self._check_tasks(tasks)
-        box_limits, row_limits = self._split if limits is None else self._check_limits(limits)
-        v_prev = (
-            None
-            if velocity_previous is None
-            else as_float_vector(velocity_previous, robot.dof, "velocity_previous")
-        )
+        q, outside, dt, tasks, box_limits, row_limits, v_prev = checked
         kinematics = Kinematics(robot, q, self._frame_ids)
         dof = self._dof
         evaluated, rows = _evaluate_all(tasks, kinematics, dof)
@@ -828,6 +816,18 @@ class DiffIK:
             if not lo <= x <= hi
         ]
         return q, tuple(self.robot.joint_names[i] for i in outside)
+
+
+class _Input(NamedTuple):
+    """A step's input as :meth:`DiffIK._check_input` checked it."""
+
+    q: np.ndarray
+    outside: tuple[str, ...]
+    dt: float
+    tasks: Sequence[Task]
+    box_limits: tuple[BoxLimit, ...]
+    row_limits: tuple[tuple[int, RowLimit], ...]
+    velocity_previous: np.ndarray | None
 
 
 class _KernelPlan:
