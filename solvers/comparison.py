@@ -109,7 +109,16 @@ class PseudoInverseAnswer:
         top_singular_values: np.ndarray | None = None,
         collision_limit: CollisionLimit | None = None,
         answer_errors: AnswerErrors | None = None,
+        within_limits: bool = False,
     ) -> None:
+        """Hold the answer; ``within_limits`` says whether the caller checked it.
+
+        True when the caller found that the answer breaks no limit by more than
+        :data:`VIOLATION_TOLERANCE` (the compiled kernel checks it with its step):
+        then ``limit_violations`` is ``()`` without its pass over the joints.
+        """
+        if within_limits:
+            self.limit_violations = ()
         self._robot = robot
         if answer_errors is None:
             answer_errors = AnswerErrors(evaluated, dq.shape[0])
@@ -171,7 +180,11 @@ class Comparison:
         velocity_difference: float,
         result: QPAnswer,
         robot: Robot,
+        qp_within_limits: bool = False,
     ) -> None:
+        """Hold both answers; ``qp_within_limits``: as the pinv answer's ``within_limits``."""
+        if qp_within_limits:
+            self.qp_limit_violations = ()
         self.pinv = pinv
         self.velocity_difference = velocity_difference
         self._result = result
@@ -238,13 +251,12 @@ def limit_violations(
 
 def compare_with_pseudo_inverse(
     result: QPAnswer,
-    chain: closed_form.NullSpaceChain | None,
+    chain: closed_form.NullSpaceChain,
     targets: Sequence[np.ndarray],
     robot: Robot,
     members: Sequence[Sequence[int]] | None = None,
     collision_limit: CollisionLimit | None = None,
     answer_errors: AnswerErrors | None = None,
-    answer: np.ndarray | None = None,
 ) -> Comparison:
     """Solve a step's tasks by pseudo-inverse and set the answer beside the QP's.
 
@@ -265,17 +277,9 @@ def compare_with_pseudo_inverse(
             answer's ``collision`` reports (None: the step has none).
         answer_errors: The step's :class:`~qpik.solvers.levels.AnswerErrors`, to
             which the pseudo-inverse's answer is added (None: its own).
-        answer: The pseudo-inverse's ``dq`` when the caller has it (then ``chain``
-            and ``targets`` are not read): with one priority level it is the damped
-            least-squares answer, the unconstrained minimiser of the step's own
-            weighted QP, which the compiled kernel solves with the same Cholesky.
     """
-    if answer is not None:
-        dq, spectrum = answer, None
-    else:
-        assert chain is not None
-        dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
-        spectrum = chain.svd(0).s if chain.has_svd(0) else None
+    dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
+    spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
     pinv = PseudoInverseAnswer(
         robot,

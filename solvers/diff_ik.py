@@ -31,7 +31,12 @@ from . import kernel as kernels
 from .backends import DEFAULT_SOLVER, make_backend
 from .checks import as_dt, as_float_vector
 from .closed_form import NullSpaceChain
-from .comparison import compare_with_pseudo_inverse
+from .comparison import (
+    VIOLATION_TOLERANCE,
+    Comparison,
+    PseudoInverseAnswer,
+    compare_with_pseudo_inverse,
+)
 from .damping import Damping, as_damping
 from .errors import NoSolution
 from .kinematics import Kinematics
@@ -388,7 +393,7 @@ class DiffIK:
         solve_start = time.perf_counter_ns()
         comparing = self.compare if compare is None else compare
         # One priority level: the pseudo-inverse answer is the QP's unconstrained
-        # minimiser, which the kernel returns from H's Cholesky (no stacking, no solve here).
+        # minimiser, which the kernel solves with H's Cholesky and reports on with the step.
         one_level = min(priorities) == max(priorities)
         (
             code,
@@ -401,7 +406,7 @@ class DiffIK:
             upper,
             own_lower,
             own_upper,
-            free,
+            report,
         ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing and one_level)
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
@@ -432,7 +437,22 @@ class DiffIK:
         )
         level = LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us)
         answer_errors = None
-        if comparing:
+        singular_values = None
+        if report is not None:
+            (
+                free,
+                free_velocity,
+                free_q_next,
+                difference,
+                predicted,
+                residuals,
+                singular_values,
+                within_limits,
+                free_within_limits,
+            ) = report
+            answer_errors = AnswerErrors(evaluated, n, (predicted, residuals))
+            answer_errors.add(dq)
+        elif comparing:
             answer_errors = AnswerErrors(evaluated, n)
             answer_errors.add(dq)
         result = StepResult(
@@ -459,13 +479,22 @@ class DiffIK:
             collision_rows=None,
             collision_scale=1.0,
             answer_errors=answer_errors,
+            jacobian_singular_values=singular_values,
         )
         if relaxed or outside:
             _log_recovered(outside, relaxed)
-        if comparing and free is not None:
-            result.comparison = compare_with_pseudo_inverse(
-                result, None, (), robot, (plan.members,), None, answer_errors, free
+        if report is not None:
+            pinv = PseudoInverseAnswer(
+                robot,
+                evaluated,
+                free,
+                free_velocity,
+                free_q_next,
+                (plan.members,),
+                answer_errors=answer_errors,
+                within_limits=free_within_limits,
             )
+            result.comparison = Comparison(pinv, difference, result, robot, within_limits)
         elif comparing:
             rows = tuple([item.error.shape[0] for item in evaluated])
             layout = self._workspace.stack(evaluated, rows, priorities)
@@ -534,11 +563,11 @@ class DiffIK:
             else:
                 return None
         assert kernels.compiled is not None and isinstance(self.robot, PinocchioRobot)
+        robot = self.robot
         kernel = kernels.compiled.StepKernel(
-            kernels.arm(self.robot),
+            kernels.arm(robot),
             frame_ids,
-            self.robot.lower,
-            self.robot.upper,
+            (robot.lower, robot.upper, robot.velocity_limit, VIOLATION_TOLERANCE),
             None
             if configuration is None
             else (

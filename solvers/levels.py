@@ -73,6 +73,10 @@ class LevelSolve(NamedTuple):
     solve_time_us: float
 
 
+#: Per task, a value per answer column.
+Table = Sequence[Sequence[float]]
+
+
 class AnswerErrors:
     """Each task's predicted error and QP residual for several answers to one step, at once.
 
@@ -92,18 +96,35 @@ class AnswerErrors:
             :meth:`add` ed (all before the first reading).
     """
 
-    def __init__(self, evaluated: Sequence[EvaluatedTask], dof: int) -> None:
+    def __init__(
+        self,
+        evaluated: Sequence[EvaluatedTask],
+        dof: int,
+        known: tuple[Table, Table] | None = None,
+    ) -> None:
+        """Take a step's tasks (and their dimension ``dof``), and perhaps the table itself.
+
+        Args:
+            evaluated: The step's tasks, as evaluated.
+            dof: The number of joint coordinates ``n``.
+            known: ``(errors, residuals)`` computed elsewhere (the compiled kernel
+                computes them with its step), per task a row over the columns: ``0``,
+                then the answers that will be added, in their order. None: computed
+                here on first reading.
+        """
         self._evaluated = evaluated
         self.answers: list[np.ndarray] = [np.zeros(dof)]
-        self._errors: list[list[float]] | None = None
-        self._residuals: list[list[float]] | None = None
+        self._errors: Table | None = None
+        self._residuals: Table | None = None
+        if known is not None:
+            self._errors, self._residuals = known
 
     def add(self, dq: np.ndarray) -> int:
         """Add an answer ``dq`` (n,); return its column."""
         self.answers.append(dq)
         return len(self.answers) - 1
 
-    def _compute(self) -> tuple[list[list[float]], list[list[float]]]:
+    def _compute(self) -> tuple[Table, Table]:
         D = np.array(self.answers).T  # (n, m)
         sums = []  # per task (2, m): squared error after, squared residual
         for task, error, jacobian in self._evaluated:

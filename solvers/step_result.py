@@ -170,6 +170,10 @@ class StepResult:
         primary_singular_values: The singular values of the priority-0 level's
             stacked weighted Jacobian ``A_0``, when the step computed its SVD
             (None otherwise); the singularity report reuses them.
+        jacobian_singular_values: The singular values of the priority-0 tasks'
+            stacked Jacobian (rows with non-zero cost) when the step computed them
+            (the compiled kernel does with a comparison), else None: the singularity
+            report's own numbers.
 
     The diagnostics below are computed on first access, so a control loop that
     reads only ``velocity`` does not pay for them: ``active_limits``,
@@ -199,6 +203,7 @@ class StepResult:
     collision_rows: CollisionRows | None = field(default=None, repr=False)
     collision_scale: float = field(default=1.0, repr=False)
     primary_singular_values: np.ndarray | None = field(default=None, repr=False)
+    jacobian_singular_values: np.ndarray | None = field(default=None, repr=False)
     comparison: Comparison | None = None
     answer_errors: AnswerErrors | None = field(default=None, repr=False)
 
@@ -285,31 +290,17 @@ class StepResult:
     def singularity(self) -> SingularityReport:
         """SVD of the primary tasks' stacked Jacobian (rows with non-zero cost).
 
-        When the step already has the singular values of the primary level's
-        weighted ``A_0`` and every primary task weighs all its rows with one same
-        cost ``c`` (the usual frame task: costs 1), ``A_0 = c J``, so its values
-        divided by ``c`` are ``J``'s and no second SVD is made.
+        The step's own values when it has them (``jacobian_singular_values``);
+        else, when it has the singular values of the primary level's weighted
+        ``A_0`` and every primary task weighs all its rows with one same cost
+        ``c`` (the usual frame task: costs 1), ``A_0 = c J``, so its values divided
+        by ``c`` are ``J``'s and no second SVD is made.
         """
-        evaluated = self.evaluated
-        top = min([item.task.priority for item in evaluated], default=0)
-        primary = [item for item in evaluated if item.task.priority == top]
-        s = _unweighted(self.primary_singular_values, primary)
+        s = self.jacobian_singular_values
         if s is None:
-            blocks = [
-                item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
-                for item in primary
-            ]
-            J = (
-                blocks[0]
-                if len(blocks) == 1
-                else np.concatenate(blocks)  # vstack of 2-d blocks, without its Python layer
-                if blocks
-                else np.zeros((0, self.dq.shape[0]))
-            )
-            if J.shape[0] == 0:
-                return SingularityReport(0.0, math.inf, 0.0, self.damping)
-            # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).
-            s = linalg.singular_values(J)
+            s = self._singular_values()
+        if s is None:
+            return SingularityReport(0.0, math.inf, 0.0, self.damping)
         values = s.tolist()
         sigma_max, sigma_min = values[0], values[-1]
         return SingularityReport(
@@ -318,6 +309,30 @@ class StepResult:
             sigma_min=sigma_min,
             damping=self.damping,
         )
+
+    def _singular_values(self) -> np.ndarray | None:
+        """The primary tasks' stacked Jacobian's singular values (None: it has no row)."""
+        evaluated = self.evaluated
+        top = min([item.task.priority for item in evaluated], default=0)
+        primary = [item for item in evaluated if item.task.priority == top]
+        s = _unweighted(self.primary_singular_values, primary)
+        if s is not None:
+            return s
+        blocks = [
+            item.jacobian if item.task.weighs_every_row else item.jacobian[item.rows()]
+            for item in primary
+        ]
+        J = (
+            blocks[0]
+            if len(blocks) == 1
+            else np.concatenate(blocks)  # vstack of 2-d blocks, without its Python layer
+            if blocks
+            else np.zeros((0, self.dq.shape[0]))
+        )
+        if J.shape[0] == 0:
+            return None
+        # Only the singular values are needed (qpik.robots.analyze also builds the subspaces).
+        return linalg.singular_values(J)
 
 
 def _unweighted(spectrum: np.ndarray | None, primary: list[EvaluatedTask]) -> np.ndarray | None:

@@ -214,6 +214,33 @@ def test_step_and_every_report_equal_the_python_step(
 
 
 @needs_kernel
+def test_compared_steps_report_the_limits_each_answer_breaks(pin_robot: PinocchioRobot) -> None:
+    """The kernel says whether an answer breaks a limit; the reports list the same breaks.
+
+    A start far outside a position limit stays outside after a short step (the QP's
+    answer breaks it); a far target makes the pseudo-inverse's answer exceed the
+    velocity limit; a near one breaks nothing. Each case must occur.
+    """
+    fast, reference = _pair(pin_robot, compare=True)
+    rng = np.random.default_rng(17)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4))
+    seen = set()
+    for tick in range(12):
+        q = pin_robot.middle() + 0.1 * rng.normal(size=pin_robot.dof)
+        q = np.clip(q, pin_robot.lower, pin_robot.upper)
+        if tick % 3 == 0:
+            q[0] = pin_robot.upper[0] + 0.5
+        near = tick % 3 == 2
+        frame.set_target(pin_robot.fk(q + (0.001 if near else 1.0) * rng.normal(size=q.shape)))
+        a = fast.step(q, [frame], 0.002)
+        assert_same_results(a, reference.step(q, [frame], 0.002))
+        assert a.comparison is not None
+        breaks = (bool(a.comparison.qp_limit_violations), bool(a.comparison.pinv.limit_violations))
+        seen.add(breaks)
+    assert {(True, True), (False, True), (False, False)} <= seen, seen
+
+
+@needs_kernel
 def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobot) -> None:
     """Two frame tasks, a posture with a cost per joint, a third box limit needing v_prev.
 

@@ -24,6 +24,7 @@ from typing import Any
 from qpik.robots import PinocchioRobot, Robot
 from qpik.robots.errors import InvalidInput
 from qpik.robots.spatial import inverse_transform
+from scipy.linalg import cython_lapack
 
 try:
     compiled: Any = importlib.import_module("qpik_kernel")  # the built module, or None
@@ -32,6 +33,9 @@ except ImportError as exc:  # no compiler when qpik was installed
     _MISSING = f"{type(exc).__name__}: {exc}"
 else:
     _MISSING = ""
+    # The singular values of a step's reports come from LAPACK's dgesvd, the routine
+    # qpik.solvers.linalg calls, through SciPy's export of it (src/lapack.hpp).
+    compiled.use_dgesvd(cython_lapack.__pyx_capi__["dgesvd"])
 
 #: The kernels a ``kernel=`` argument may name.
 KERNELS = ("compiled", "python")

@@ -264,9 +264,7 @@ class CollisionLimit(RowLimit):
             points_b = np.array([pairs[row].point_b for row in moving])
             G[moving] -= _normal_rates(points_b - origins[b], normals[moving], jacobians[b])
         distances = np.array([pair.distance for pair in pairs])
-        h = np.maximum(
-            self.gain * (distances - self.minimum_distance), -self.recovery_speed * dt
-        )
+        h = np.maximum(self.gain * (distances - self.minimum_distance), -self.recovery_speed * dt)
         return G, h
 
     @staticmethod

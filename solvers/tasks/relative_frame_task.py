@@ -43,9 +43,7 @@ class RelativeFrameTask(PoseTask):
 
     kind = "relative_frame"
 
-    def __init__(
-        self, frame: str, root: str, target: Any, **options: Unpack[PoseOptions]
-    ) -> None:
+    def __init__(self, frame: str, root: str, target: Any, **options: Unpack[PoseOptions]) -> None:
         super().__init__(frame, **options)
         self.root = check_frame_name(root, "root")
         self.target = as_pose(target, "target")

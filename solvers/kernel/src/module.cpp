@@ -15,6 +15,7 @@
 #include "arm.hpp"
 #include "box_qp.hpp"
 #include "ik_search.hpp"
+#include "lapack.hpp"
 #include "step.hpp"
 
 namespace nb = nanobind;
@@ -108,16 +109,38 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
   return true;
 }
 
+// A compared step's report: (free, free velocity, free q_next, velocity difference,
+// errors, residuals, singular values or None, within limits, free within limits),
+// errors and residuals per task a list over the answers (0, dq, free).
+nb::object report_tuple(qpik::StepReport& report) {
+  nb::list errors, residuals;
+  for (Eigen::Index k = 0; k < report.errors.rows(); ++k) {
+    errors.append(nb::make_tuple(report.errors(k, 0), report.errors(k, 1), report.errors(k, 2)));
+    residuals.append(
+        nb::make_tuple(report.residuals(k, 0), report.residuals(k, 1), report.residuals(k, 2)));
+  }
+  nb::object singular_values = nb::none();
+  if (report.singular_values.size() > 0) {
+    singular_values = to_numpy(Eigen::VectorXd(report.singular_values));
+  }
+  return nb::make_tuple(to_numpy(Eigen::VectorXd(report.free)),
+                        to_numpy(Eigen::VectorXd(report.free_velocity)),
+                        to_numpy(Eigen::VectorXd(report.free_q_next)), report.velocity_difference,
+                        errors, residuals, singular_values, report.within_limits,
+                        report.free_within_limits);
+}
+
 // One step for the tasks (the Python objects, in the kernel's order). Returns
 // (code, dq, velocity, q_next, errors, jacobians, lower, upper,
-// configuration_lower, configuration_upper, unconstrained minimiser or None): code the QP's iterations, or negative when the
-// Python step must decide (then the rest is None); a posture's Jacobian None (J = I).
+// configuration_lower, configuration_upper, report or None): code the QP's iterations,
+// or negative when the Python step must decide (then the rest is None); a posture's
+// Jacobian None (J = I); the report (report_tuple) when asked for and H is positive definite.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
-               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool unconstrained) {
+               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
@@ -149,10 +172,10 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     errors.append(to_numpy(Eigen::VectorXd(task.error)));
     jacobians.append(task.frame_id == qpik::kPosture ? none : to_numpy(RowMatrix(task.jacobian)));
   }
-  nb::object free = none;  // -H^-1 c, when asked for
-  if (unconstrained) {
-    Eigen::VectorXd minimiser(n);
-    if (kernel.unconstrained(minimiser)) free = to_numpy(std::move(minimiser));
+  nb::object reported = none;
+  if (report) {
+    qpik::StepReport numbers;
+    if (kernel.report(q, dt, dq, numbers)) reported = report_tuple(numbers);
   }
   const bool configuration = kernel.boxes().configuration && !given;
   // numpy's dq / dt and q + dq, the same operations to the bit.
@@ -163,10 +186,12 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       errors, jacobians, to_numpy(Eigen::VectorXd(kernel.lower)),
       to_numpy(Eigen::VectorXd(kernel.upper)),
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
-      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, free);
+      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported);
 }
 
 using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
+// The robot's position limits, velocity limit and the tolerance of a reported violation.
+using RobotLimitArgs = std::tuple<Eigen::VectorXd, Eigen::VectorXd, Eigen::VectorXd, double>;
 
 // The kernel's box limits: configuration (gain, gain q_min, gain q_max), velocity v_max.
 qpik::StepBoxes make_boxes(const ConfigurationBox& configuration,
@@ -254,18 +279,27 @@ NB_MODULE(qpik_kernel, m) {
   nb::class_<qpik::StepKernel>(m, "StepKernel")
       .def("__init__",
            [](qpik::StepKernel* self, qpik::Arm& arm, const std::vector<int>& frame_ids,
-              const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper,
-              const ConfigurationBox& configuration,
+              const RobotLimitArgs& robot_limits, const ConfigurationBox& configuration,
               const std::optional<Eigen::VectorXd>& velocity_limit) {
+             qpik::RobotLimits limits;
+             std::tie(limits.lower, limits.upper, limits.velocity, limits.tolerance) = robot_limits;
              new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit),
-                                         position_lower, position_upper);
+                                         std::move(limits));
            },
-           "arm"_a, "frame_ids"_a, "position_lower"_a, "position_upper"_a,
-           "configuration"_a = nb::none(), "velocity_limit"_a = nb::none(),
-           nb::keep_alive<1, 2>())
+           "arm"_a, "frame_ids"_a, "robot_limits"_a, "configuration"_a = nb::none(),
+           "velocity_limit"_a = nb::none(), nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
-           "upper"_a = nb::none(), "unconstrained"_a = false)
+           "upper"_a = nb::none(), "report"_a = false)
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);
+  // SciPy's exported dgesvd (a capsule of scipy.linalg.cython_lapack.__pyx_capi__).
+  m.def(
+      "use_dgesvd",
+      [](nb::handle routine) {
+        void* address = PyCapsule_GetPointer(routine.ptr(), PyCapsule_GetName(routine.ptr()));
+        if (address == nullptr) throw nb::python_error();
+        qpik::set_dgesvd(reinterpret_cast<qpik::Dgesvd*>(address));
+      },
+      "routine"_a);
 }

@@ -8,19 +8,33 @@
 
 namespace qpik {
 
+namespace {
+
+// Rows of every task's error: 6 for a frame's pose, n for a joint-space task.
+int stacked_rows(const std::vector<int>& frame_ids, int n) {
+  int rows = 0;
+  for (int frame_id : frame_ids) rows += frame_id >= 0 ? 6 : n;
+  return rows;
+}
+
+}  // namespace
+
 StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes,
-                       const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper)
+                       RobotLimits limits)
     : lower(arm.dof()),
       upper(arm.dof()),
       configuration_lower(arm.dof()),
       configuration_upper(arm.dof()),
       arm_(arm),
       boxes_(std::move(boxes)),
-      position_lower_(position_lower),
-      position_upper_(position_upper),
+      limits_(std::move(limits)),
       qp_(arm.dof()), J_(6, arm.dof()), A_(6, arm.dof()), H_(arm.dof(), arm.dof()),
       c_(arm.dof()),
-      cholesky_(arm.dof()) {
+      cholesky_(arm.dof()),
+      answers_(arm.dof(), 3),
+      images_(std::max(6, arm.dof()), 3),  // a frame task's 6 rows, or n
+      stacked_(stacked_rows(frame_ids, arm.dof()), arm.dof()),
+      svd_(stacked_rows(frame_ids, arm.dof()), arm.dof()) {
   const int n = arm.dof();
   for (int frame_id : frame_ids) {
     StepTask task;
@@ -75,12 +89,12 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
       // Joint-limit bands (joint_limit_task.py): e_i = u_i - q_i above the band's upper
       // edge u_i = q_max - margin r_i, l_i - q_i below its lower edge, else 0; J = diag(active).
       for (int i = 0; i < q.size(); ++i) {
-        const double span = position_upper_[i] - position_lower_[i];
+        const double span = limits_.upper[i] - limits_.lower[i];
         const bool limited = std::isfinite(span);
         const double band_lower =
-            limited ? position_lower_[i] + task.margin * span : -std::numeric_limits<double>::infinity();
+            limited ? limits_.lower[i] + task.margin * span : -std::numeric_limits<double>::infinity();
         const double band_upper =
-            limited ? position_upper_[i] - task.margin * span : std::numeric_limits<double>::infinity();
+            limited ? limits_.upper[i] - task.margin * span : std::numeric_limits<double>::infinity();
         const bool above = q[i] > band_upper, below = q[i] < band_lower;
         task.error[i] = above ? band_upper - q[i] : below ? band_lower - q[i] : 0.0;
         task.jacobian(i, i) = above || below ? 1.0 : 0.0;
@@ -118,6 +132,72 @@ bool StepKernel::unconstrained(Eigen::Ref<Eigen::VectorXd> dq) {
   if (cholesky_.info() != Eigen::Success) return false;
   dq = -c_;
   cholesky_.solveInPlace(dq);
+  return true;
+}
+
+bool StepKernel::within(const Eigen::Ref<const Eigen::VectorXd>& q_next,
+                        const Eigen::Ref<const Eigen::VectorXd>& velocity) const {
+  // limit_violations' four tests, each false on an infinite limit as there.
+  const double tolerance = limits_.tolerance;
+  for (int i = 0; i < q_next.size(); ++i) {
+    const double v_max = limits_.velocity[i];
+    if (limits_.lower[i] - q_next[i] > tolerance || q_next[i] - limits_.upper[i] > tolerance ||
+        -v_max - velocity[i] > tolerance || velocity[i] - v_max > tolerance) {
+      return false;
+    }
+  }
+  return true;
+}
+
+bool StepKernel::report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+                        const Eigen::Ref<const Eigen::VectorXd>& dq, StepReport& out) {
+  const int n = static_cast<int>(q.size());
+  out.free.resize(n);
+  if (!unconstrained(out.free)) return false;
+  out.free_velocity = out.free / dt;
+  out.free_q_next = q + out.free;
+  out.velocity_difference = (dq / dt - out.free_velocity).norm();
+  out.within_limits = within(q + dq, dq / dt);
+  out.free_within_limits = within(out.free_q_next, out.free_velocity);
+  // AnswerErrors' table: r = e - J d per answer d in (0, dq, free); the predicted error
+  // sums r^2 over the rows with a cost, the residual (W (J d - alpha e))^2 over all.
+  answers_.col(0).setZero();
+  answers_.col(1) = dq;
+  answers_.col(2) = out.free;
+  out.errors.resize(static_cast<Eigen::Index>(tasks_.size()), 3);
+  out.residuals.resize(static_cast<Eigen::Index>(tasks_.size()), 3);
+  int costed = 0;  // rows of stacked_ filled
+  for (std::size_t k = 0; k < tasks_.size(); ++k) {
+    const StepTask& task = tasks_[k];
+    const int rows = static_cast<int>(task.error.size());
+    auto images = images_.topRows(rows);
+    if (task.frame_id >= 0) {
+      images.noalias() = task.jacobian * answers_;
+    } else if (task.frame_id == kPosture) {
+      images = answers_;
+    } else {
+      images = task.jacobian.diagonal().asDiagonal() * answers_;
+    }
+    Eigen::RowVector3d error2 = Eigen::RowVector3d::Zero(), residual2 = Eigen::RowVector3d::Zero();
+    for (int i = 0; i < rows; ++i) {
+      const double w = task.cost[i];
+      const Eigen::RowVector3d rest = task.error[i] - images.row(i).array();
+      if (w > 0.0) error2 += rest.cwiseAbs2();
+      residual2 += (w * (images.row(i).array() - task.gain * task.error[i])).matrix().cwiseAbs2();
+      // The task's row of the stacked Jacobian, when it has a cost.
+      if (w <= 0.0) continue;
+      auto stacked = stacked_.row(costed++);
+      if (task.frame_id >= 0) {
+        stacked = task.jacobian.row(i);
+      } else {
+        stacked.setZero();
+        stacked[i] = task.frame_id == kPosture ? 1.0 : task.jacobian(i, i);
+      }
+    }
+    out.errors.row(k) = error2.cwiseSqrt();
+    out.residuals.row(k) = residual2;
+  }
+  if (!svd_.compute(stacked_, costed, out.singular_values)) out.singular_values.resize(0);
   return true;
 }
 

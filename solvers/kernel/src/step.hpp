@@ -11,6 +11,7 @@
 
 #include "arm.hpp"
 #include "box_qp.hpp"
+#include "lapack.hpp"
 
 namespace qpik {
 
@@ -45,12 +46,30 @@ struct StepBoxes {
   Eigen::VectorXd velocity_limit;
 };
 
+// The robot's own limits: the joint-limit task's bands and what the comparison
+// reports an answer breaking (qpik/solvers/comparison.py limit_violations).
+struct RobotLimits {
+  Eigen::VectorXd lower, upper, velocity;
+  double tolerance = 0.0;  // violations up to this are not reported
+};
+
+// The numbers of a compared one-level step's reports, for the answers 0, dq and the
+// pseudo-inverse's dq (the columns of qpik/solvers/levels.py AnswerErrors).
+struct StepReport {
+  Eigen::VectorXd free, free_velocity, free_q_next;  // the pseudo-inverse answer
+  double velocity_difference = 0.0;                   // ||dq / dt - free / dt||
+  // Per task and answer: ||e - J dq|| over the rows with a cost, ||W (J dq - alpha e)||^2.
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> errors, residuals;
+  // The stacked tasks' Jacobian's singular values over the rows with a cost (descending).
+  Eigen::VectorXd singular_values;
+  // Whether q + dq and dq / dt stay within the robot's limits, to their tolerance.
+  bool within_limits = true, free_within_limits = true;
+};
+
 class StepKernel {
  public:
-  // frame_ids: per task, a frame id, kPosture or kJointLimit; lower and upper the
-  // robot's position limits (the joint-limit task's bands).
-  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes,
-             const Eigen::VectorXd& position_lower, const Eigen::VectorXd& position_upper);
+  // frame_ids: per task, a frame id, kPosture or kJointLimit.
+  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes, RobotLimits limits);
 
   std::vector<StepTask>& tasks() { return tasks_; }
 
@@ -74,13 +93,18 @@ class StepKernel {
   // is not positive definite.
   bool unconstrained(Eigen::Ref<Eigen::VectorXd> dq);
 
+  // The reports of the last solve's answer dq at (q, dt) against the unconstrained
+  // minimiser's. False when H is not positive definite (no pseudo-inverse answer).
+  bool report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+              const Eigen::Ref<const Eigen::VectorXd>& dq, StepReport& out);
+
   void reset() { qp_.reset(); }
 
  private:
   Arm& arm_;
   std::vector<StepTask> tasks_;
   StepBoxes boxes_;
-  Eigen::VectorXd position_lower_, position_upper_;
+  RobotLimits limits_;
   BoxQP qp_;
   pinocchio::SE3 pose_;
   Matrix6x J_;
@@ -88,6 +112,15 @@ class StepKernel {
   Eigen::MatrixXd H_;
   Eigen::VectorXd c_;
   Eigen::LLT<Eigen::MatrixXd> cholesky_;  // sized once, for unconstrained()
+  // For report(): the answers as columns (n x 3), their images J D, and the
+  // tasks' rows with a cost stacked on top (as the singularity report stacks them).
+  Eigen::Matrix<double, Eigen::Dynamic, 3> answers_;
+  Eigen::Matrix<double, Eigen::Dynamic, 3> images_;
+  Eigen::MatrixXd stacked_;
+  SingularValues svd_;
+
+  bool within(const Eigen::Ref<const Eigen::VectorXd>& q_next,
+              const Eigen::Ref<const Eigen::VectorXd>& velocity) const;
 };
 
 }  // namespace qpik
