@@ -360,8 +360,9 @@ class DiffIK:
     ) -> StepResult | None:
         """The step on the compiled kernel, or None when it does not cover it.
 
-        The kernel computes what :meth:`_prepare` and :meth:`_solve` do for frame
-        and posture tasks within box limits (see :meth:`_kernel_plan`); the
+        The kernel computes what :meth:`_prepare` and :meth:`_solve` do for frame,
+        posture and joint-limit tasks within box limits, weighted or strict (see
+        :meth:`_kernel_plan`); the
         result, its reports and the comparison are built from its errors,
         Jacobians, bounds and ``dq`` as the Python step builds them from its own.
         A step it declines (bad input, contradicting limits) goes to the Python
@@ -374,8 +375,7 @@ class DiffIK:
         if row_limits or damping is None:
             return None
         priorities = tuple([task.priority for task in tasks])
-        if chosen_mode == "strict" and min(priorities) != max(priorities):
-            return None
+        one_level = min(priorities) == max(priorities)
         plan = self._kernel_plan(tasks, box_limits)
         if plan is None:
             return None
@@ -392,9 +392,10 @@ class DiffIK:
         # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
         comparing = self.compare if compare is None else compare
+        # Several levels in strict mode: the kernel's cascade, each level's tasks' indices.
+        levels = plan.levels(priorities) if chosen_mode == "strict" and not one_level else None
         # One priority level: the pseudo-inverse answer is the QP's unconstrained
         # minimiser, which the kernel solves with H's Cholesky and reports on with the step.
-        one_level = min(priorities) == max(priorities)
         (
             code,
             dq,
@@ -407,7 +408,8 @@ class DiffIK:
             own_lower,
             own_upper,
             report,
-        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing and one_level)
+            cascade,
+        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing and one_level, levels)
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
             if code != _KERNEL_DECLINES_INPUT and code != _KERNEL_DECLINES_BOUNDS:
@@ -435,7 +437,31 @@ class DiffIK:
                 for task, error, jacobian in zip(tasks, errors, jacobians)  # noqa: B905 (sizes checked)
             ]
         )
-        level = LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us)
+        top_singular_values = None
+        if cascade is None:
+            level_solves: tuple[LevelSolve, ...] = (
+                LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us),
+            )
+        else:
+            assert levels is not None  # a cascade comes with its levels
+            outcomes, top_singular_values = cascade
+            level_solves = tuple(
+                [
+                    LevelSolve(
+                        priorities[members[0]],
+                        members,
+                        freedom,
+                        "solved" if freedom else "no freedom left",
+                        level_iterations,
+                        level_time_us,
+                    )
+                    for members, (freedom, level_iterations, level_time_us) in zip(
+                        levels,
+                        outcomes,
+                        strict=True,
+                    )
+                ]
+            )
         answer_errors = None
         singular_values = None
         if report is not None:
@@ -474,11 +500,12 @@ class DiffIK:
             box=box,
             tolerance=self.backend.tolerance,
             evaluated=evaluated,
-            level_solves=(level,),
+            level_solves=level_solves,
             inequalities=None,
             collision_rows=None,
             collision_scale=1.0,
             answer_errors=answer_errors,
+            primary_singular_values=top_singular_values,
             jacobian_singular_values=singular_values,
         )
         if relaxed or outside:
@@ -863,6 +890,8 @@ class _KernelPlan:
     """The compiled kernel's step for one list of tasks and box limits."""
 
     __slots__ = (
+        "_levels",
+        "_priorities",
         "configuration",
         "frames",
         "kernel",
@@ -890,6 +919,20 @@ class _KernelPlan:
         self.configuration = configuration
         self.kernel = kernel
         self.frames = tuple([getattr(task, "frame", None) for task in tasks])
+        self._priorities: tuple[int, ...] = ()
+        self._levels: tuple[tuple[int, ...], ...] = ()
+
+    def levels(self, priorities: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
+        """Per priority level, highest first, its tasks' indices (order given)."""
+        if priorities != self._priorities:
+            self._levels = tuple(
+                [
+                    tuple([k for k, p in enumerate(priorities) if p == level])
+                    for level in sorted(set(priorities))
+                ]
+            )
+            self._priorities = priorities
+        return self._levels
 
     def same_frames(self, tasks: Sequence[Task]) -> bool:
         """Whether each frame task still names the frame the kernel was set up for."""

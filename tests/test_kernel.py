@@ -36,6 +36,7 @@ from qpik.solvers import (
     solve_ik,
 )
 from qpik.solvers.backends import make_backend
+from qpik.solvers.problem import Problem
 
 compiled = kernel.compiled
 needs_kernel = pytest.mark.skipif(compiled is None, reason=kernel.status())
@@ -96,19 +97,24 @@ def _reports(result: Any) -> dict[str, Any]:
     return read
 
 
-def assert_same_results(a: Any, b: Any, tolerance: float = 1e-9) -> None:
+def assert_same_results(a: Any, b: Any, tolerance: float = 1e-9, dt: float = 1.0) -> None:
     """Every number of two steps' results and reports equal to ``tolerance``.
 
     The pseudo-inverse comparison's own numbers to 1e-7: its answer is the least-squares
     one at the step's damping (1e-6 here), whose conditioning magnifies the rounding of
     the Jacobians (1e-16) to about 1e-9 relative near a singularity (seen: xArm7, a
-    joint limit violated by 384 rad, 1.3e-9 apart).
+    joint limit violated by 384 rad, 1.3e-9 apart). The velocity to ``tolerance / dt``
+    (a strict cascade's ``dt``): it is ``dq / dt``, and below the top level a bound is a
+    row, which DAQP holds to its primal tolerance (seen: 1e-10 inside, the kernel's
+    answer on it), magnified by ``1 / dt``.
     """
     left, right = dict(_leaves(_reports(a))), dict(_leaves(_reports(b)))
     assert left.keys() == right.keys()
     for path, x in left.items():
         y = right[path]
         within = max(tolerance, 1e-7) if path.startswith("['comparison']") else tolerance
+        if path == "['velocity']":
+            within = tolerance / dt
         if isinstance(x, (np.ndarray, float)) and not isinstance(x, bool):
             x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
             assert x.shape == y.shape, path
@@ -153,6 +159,38 @@ def test_box_qp_matches_daqp_on_random_problems() -> None:
             reference = 0.5 * expected @ H @ expected + c @ expected
             # DAQP may stand 1e-9 outside a bound (its primal tolerance), a hair lower.
             assert objective <= reference + (1e-9 + 1e-15 * condition) * (1.0 + abs(reference))
+
+
+@needs_kernel
+def test_row_qp_matches_daqp_on_strict_levels() -> None:
+    """A strict cascade's lower-level QPs: rows ``[Z; -Z]`` of a random orthonormal basis."""
+    rng = np.random.default_rng(3)
+    daqp = make_backend("daqp")
+    qp = compiled.RowQP()
+    for trial in range(1500):
+        n = int(rng.integers(2, 9))
+        r = int(rng.integers(1, n + 1))
+        Z = np.linalg.qr(rng.normal(size=(n, n)))[0][:, :r]
+        P = rng.normal(size=(int(rng.integers(1, 8)), r)) * rng.choice([1e-3, 1.0])
+        H = P.T @ P + rng.choice([1e-6, 1e-4, 1e-2]) * np.eye(r)
+        c = rng.normal(size=r) * rng.choice([1e-3, 1e-1, 1.0])
+        span = rng.uniform(0.001, 0.1, n)
+        dq = rng.uniform(-1.0, 1.0, n) * span
+        if trial % 4 == 0:
+            dq[0] = span[0]  # a bound active at the higher levels' answer
+        G = np.vstack([Z, -Z])
+        h = np.maximum(np.concatenate([span - dq, dq + span]), 0.0)
+        x, iterations = qp.solve(H, c, G, h)
+        expected = daqp.solve(Problem(H, c, G, h))
+        assert iterations > 0 and expected.x is not None
+        assert np.all(G @ x <= h + 1e-15)  # on its rows to rounding
+        # DAQP stands within its primal tolerance (1e-9) of a row: seen 4e-10 apart.
+        eigenvalues = np.linalg.eigvalsh(H)
+        condition = eigenvalues[-1] / eigenvalues[0]
+        assert np.allclose(x, expected.x, rtol=0.0, atol=1e-9 + 1e-13 * condition), trial
+        objective = 0.5 * x @ H @ x + c @ x
+        reference = 0.5 * expected.x @ H @ expected.x + c @ expected.x
+        assert objective <= reference + 1e-9 * (1.0 + abs(reference))
 
 
 @needs_kernel
@@ -290,12 +328,52 @@ def test_joint_limit_tasks_equal_the_python_step(pin_robot: PinocchioRobot) -> N
 
 
 @needs_kernel
+@pytest.mark.parametrize("compare", [False, True], ids=["plain", "compare"])
+def test_strict_cascade_equals_the_python_step(pin_robot: PinocchioRobot, compare: bool) -> None:
+    """Two and three levels, starts at and outside limits, levels left no freedom.
+
+    The frame task fills 6 of the arm's joints: on a 6-joint arm the posture below it
+    has no freedom left; a position-only frame leaves the lower levels some.
+
+    To 1e-6: a lower level's answer can be sensitive to the top level's. With bounds
+    active below the top, ``z`` solves ``Z_W z = h_W - ...`` for the rows of the
+    null-space basis at those joints, which can be ill-conditioned. Measured on 1,400
+    such steps over the bundled robots: 1,397 within 1e-9, the worst 3.7e-7 (xArm7,
+    four bounds active at the second level, from top answers 7e-12 apart: the box QP's
+    and DAQP's, both exact, at cond(H) = 6.5e5). Each level's QP itself agrees to
+    1e-16 when both are handed the same problem.
+    """
+    fast, reference = _pair(pin_robot, mode="strict", compare=compare)
+    rng = np.random.default_rng(23)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4), position_cost=[1.0, 2.0, 0.5])
+    reach = FrameTask(pin_robot.tip_frame, np.eye(4), orientation_cost=0.0)
+    posture = PostureTask(pin_robot.middle(), cost=np.linspace(0.5, 1.0, pin_robot.dof), priority=1)
+    bands = JointLimitTask(margin=0.3, priority=2)
+    for tick in range(30):
+        q = pin_robot.random(rng)
+        if tick % 5 == 0:
+            q[tick % pin_robot.dof] = pin_robot.upper[tick % pin_robot.dof] + (tick % 3) * 1e-3
+        target = pin_robot.fk(pin_robot.random(rng))
+        frame.set_target(target)
+        reach.set_target(target)
+        posture.set_target(pin_robot.random(rng))
+        tasks = [[frame, posture], [reach, posture, bands], [bands, reach, posture]][tick % 3]
+        dt = float(rng.choice([0.002, 0.01, 0.1]))
+        a = fast.step(q, tasks, dt)
+        b = reference.step(q, tasks, dt)
+        assert fast._plan is not None and fast._plan.tasks == tuple(tasks)
+        assert [level.freedom for level in a.level_solves] == [
+            level.freedom for level in b.level_solves
+        ]
+        assert_same_results(a, b, tolerance=1e-6, dt=dt)
+
+
+@needs_kernel
 def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
-    """A strict cascade, a damping rule, another task kind, row limits: the Python step."""
+    """A damping rule, another task kind, row limits: the Python step."""
     rng = np.random.default_rng(2)
     frame = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
     cases: list[tuple[dict[str, Any], list[Any]]] = [
-        ({"mode": "strict"}, [frame, PostureTask(panda.middle(), priority=1)]),
         ({"damping": SingularValueDamping()}, [frame]),
         ({}, [frame, PoseTaskSubclass(panda.tip_frame, panda.fk(panda.middle()))]),
         (

@@ -30,6 +30,7 @@ nanobind_add_module(qpik_kernel NB_STATIC
   src/box_qp.cpp
   src/ik_search.cpp
   src/lapack.cpp
+  src/row_qp.cpp
   src/step.cpp)
 target_link_libraries(qpik_kernel PRIVATE pinocchio::pinocchio)
 # The wheels' shared libraries are found where the Python `pin` package loads them from.

@@ -1,7 +1,7 @@
-// Singular values through LAPACK's dgesvd, the routine numpy and SciPy call:
-// SciPy exports it to compiled code (scipy.linalg.cython_lapack), and the
-// module takes its address at import (qpik/solvers/kernel/__init__.py), so the
-// kernel links no LAPACK of its own and its values are qpik/solvers/linalg.py's.
+// The singular value decomposition through LAPACK's dgesvd, the routine numpy and
+// SciPy call: SciPy exports it to compiled code (scipy.linalg.cython_lapack), and
+// the module takes its address at import (qpik/solvers/kernel/__init__.py), so the
+// kernel links no LAPACK of its own and decomposes as qpik/solvers/linalg.py does.
 // Eigen's JacobiSVD takes about 10 us on a 13x7 matrix, dgesvd about 3.
 #pragma once
 
@@ -18,16 +18,14 @@ void set_dgesvd(Dgesvd* routine);
 
 class SingularValues {
  public:
-  SingularValues(int max_rows, int cols);
-
-  // The min(rows, cols) singular values of the top `rows` rows of A (column major,
-  // max_rows x cols, overwritten), descending. False without the routine, when it
-  // fails, or for rows == 0.
-  bool compute(Eigen::MatrixXd& A, int rows, Eigen::VectorXd& values);
+  // The min(rows, cols) singular values of the top `rows` rows and first `cols`
+  // columns of A (column major, overwritten), descending; with Vt, also the complete
+  // V^T (cols x cols). False without the routine, when it fails, or for an empty matrix.
+  bool compute(Eigen::MatrixXd& A, int rows, int cols, Eigen::VectorXd& values,
+               Eigen::MatrixXd* Vt = nullptr);
 
  private:
-  int max_rows_, cols_;
-  Eigen::VectorXd work_;  // sized on the first call, for the largest problem
+  Eigen::VectorXd work_;  // grows to the largest problem's optimal size
 };
 
 }  // namespace qpik

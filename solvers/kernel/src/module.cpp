@@ -16,6 +16,7 @@
 #include "box_qp.hpp"
 #include "ik_search.hpp"
 #include "lapack.hpp"
+#include "row_qp.hpp"
 #include "step.hpp"
 
 namespace nb = nanobind;
@@ -132,20 +133,24 @@ nb::object report_tuple(qpik::StepReport& report) {
 
 // One step for the tasks (the Python objects, in the kernel's order). Returns
 // (code, dq, velocity, q_next, errors, jacobians, lower, upper,
-// configuration_lower, configuration_upper, report or None): code the QP's iterations,
-// or negative when the Python step must decide (then the rest is None); a posture's
-// Jacobian None (J = I); the report (report_tuple) when asked for and H is positive definite.
+// configuration_lower, configuration_upper, report or None, cascade or None): code the
+// QP's iterations, or negative when the Python step must decide (then the rest is None);
+// a posture's Jacobian None (J = I); the report (report_tuple) when asked for and H is
+// positive definite. With `levels` (per priority level, highest first, its tasks'
+// indices) the step is the strict cascade, and `cascade` is (per level (freedom,
+// iterations, solve time [us]), the top level's singular values or None).
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
-               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report) {
+               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
+               std::optional<std::vector<std::vector<int>>> levels) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
   const auto decline = [&none](int code) {
-    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none);
+    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none, none);
   };
   if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
   for (std::size_t k = 0; k < own.size(); ++k) {
@@ -165,8 +170,29 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     return decline(kContradictingBounds);
   }
   Eigen::VectorXd dq(n);
-  const int iterations = kernel.solve(q, kernel.lower, kernel.upper, damping, dq);
-  if (iterations < 0) return decline(iterations);
+  nb::object cascade = none;
+  int iterations = 0;
+  if (levels) {
+    for (const std::vector<int>& level : *levels) {
+      for (int k : level) {
+        if (k < 0 || k >= static_cast<int>(own.size())) return decline(kTaskMismatch);
+      }
+    }
+    std::vector<qpik::LevelOutcome> outcomes;
+    Eigen::VectorXd top_singular_values;
+    iterations = kernel.solve_strict(q, kernel.lower, kernel.upper, damping, *levels, dq, outcomes,
+                                     top_singular_values);
+    if (iterations < 0) return decline(iterations);
+    nb::list solved;
+    for (const qpik::LevelOutcome& outcome : outcomes) {
+      solved.append(nb::make_tuple(outcome.freedom, outcome.iterations, outcome.solve_time_us));
+    }
+    cascade = nb::make_tuple(
+        solved, top_singular_values.size() > 0 ? to_numpy(std::move(top_singular_values)) : none);
+  } else {
+    iterations = kernel.solve(q, kernel.lower, kernel.upper, damping, dq);
+    if (iterations < 0) return decline(iterations);
+  }
   nb::list errors, jacobians;
   for (const qpik::StepTask& task : own) {
     errors.append(to_numpy(Eigen::VectorXd(task.error)));
@@ -186,7 +212,8 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       errors, jacobians, to_numpy(Eigen::VectorXd(kernel.lower)),
       to_numpy(Eigen::VectorXd(kernel.upper)),
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
-      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported);
+      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported,
+      cascade);
 }
 
 using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
@@ -243,6 +270,18 @@ NB_MODULE(qpik_kernel, m) {
           "H"_a, "c"_a, "lower"_a, "upper"_a)
       .def("reset", &qpik::BoxQP::reset);
 
+  nb::class_<qpik::RowQP>(m, "RowQP")
+      .def(nb::init<>())
+      .def(
+          "solve",
+          [](qpik::RowQP& qp, const Eigen::MatrixXd& H, const Eigen::VectorXd& c,
+             const Eigen::MatrixXd& G, const Eigen::VectorXd& h) {
+            Eigen::VectorXd x(H.rows());
+            const int iterations = qp.solve(H, c, G, h, x);
+            return nb::make_tuple(x, iterations);
+          },
+          "H"_a, "c"_a, "G"_a, "h"_a);
+
   nb::class_<qpik::IKSettings>(m, "IKSettings")
       .def(nb::init<>())
       .def_rw("frame_id", &qpik::IKSettings::frame_id)
@@ -289,7 +328,7 @@ NB_MODULE(qpik_kernel, m) {
            "arm"_a, "frame_ids"_a, "robot_limits"_a, "configuration"_a = nb::none(),
            "velocity_limit"_a = nb::none(), nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
-           "upper"_a = nb::none(), "report"_a = false)
+           "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <chrono>
 #include <limits>
 
 namespace qpik {
@@ -33,8 +34,7 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
       cholesky_(arm.dof()),
       answers_(arm.dof(), 3),
       images_(std::max(6, arm.dof()), 3),  // a frame task's 6 rows, or n
-      stacked_(stacked_rows(frame_ids, arm.dof()), arm.dof()),
-      svd_(stacked_rows(frame_ids, arm.dof()), arm.dof()) {
+      stacked_(stacked_rows(frame_ids, arm.dof()), arm.dof()) {
   const int n = arm.dof();
   for (int frame_id : frame_ids) {
     StepTask task;
@@ -77,12 +77,7 @@ bool StepKernel::bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt) {
   return true;
 }
 
-int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
-                      const Eigen::Ref<const Eigen::VectorXd>& lower,
-                      const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
-                      Eigen::Ref<Eigen::VectorXd> dq) {
-  H_.setZero();
-  c_.setZero();
+void StepKernel::evaluate(const Eigen::Ref<const Eigen::VectorXd>& q) {
   Eigen::Matrix3d Jlog;
   for (StepTask& task : tasks_) {
     if (task.frame_id == kJointLimit) {
@@ -98,33 +93,157 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
         const bool above = q[i] > band_upper, below = q[i] < band_lower;
         task.error[i] = above ? band_upper - q[i] : below ? band_lower - q[i] : 0.0;
         task.jacobian(i, i) = above || below ? 1.0 : 0.0;
+      }
+    } else if (task.frame_id == kPosture) {
+      task.error = task.target_q - q;  // J = I, not written
+    } else {
+      // Frame: e = [p_t - p; log3(R_t R^T)], J = [J_v; Jlog3(R_t R^T) J_w] (frame_task.py).
+      arm_.pose_and_jacobian(q, task.frame_id, pose_, J_);
+      task.error.head<3>() = task.target_pose.topRightCorner<3, 1>() - pose_.translation();
+      const Eigen::Matrix3d E =
+          task.target_pose.topLeftCorner<3, 3>() * pose_.rotation().transpose();
+      task.error.tail<3>() = pinocchio::log3(E);
+      pinocchio::Jlog3(E, Jlog);
+      task.jacobian.topRows<3>() = J_.topRows<3>();
+      task.jacobian.bottomRows<3>().noalias() = Jlog * J_.bottomRows<3>();
+    }
+  }
+}
+
+void StepKernel::objective(const std::vector<int>& members, double damping) {
+  H_.setZero();
+  c_.setZero();
+  for (int k : members) {
+    const StepTask& task = tasks_[k];
+    if (task.frame_id == kJointLimit) {
+      for (int i = 0; i < H_.rows(); ++i) {
         const double weight = task.cost[i] * task.jacobian(i, i);
         H_(i, i) += weight * weight;
         c_[i] -= weight * (task.gain * task.cost[i] * task.error[i]);
       }
-      continue;
-    }
-    if (task.frame_id < 0) {
-      // Posture: e = q_t - q, J = I, so A = W and W J^T W e is a product of diagonals.
-      task.error = task.target_q - q;
+    } else if (task.frame_id == kPosture) {
+      // A = W, so W J^T W e is a product of diagonals.
       H_.diagonal().array() += task.cost.array().square();
       c_.array() -= task.gain * task.cost.array().square() * task.error.array();
-      continue;
+    } else {
+      A_.noalias() = task.cost.asDiagonal() * task.jacobian;
+      H_.noalias() += A_.transpose() * A_;
+      c_.noalias() -= A_.transpose() * (task.gain * task.cost.cwiseProduct(task.error));
     }
-    // Frame: e = [p_t - p; log3(R_t R^T)], J = [J_v; Jlog3(R_t R^T) J_w] (frame_task.py).
-    arm_.pose_and_jacobian(q, task.frame_id, pose_, J_);
-    task.error.head<3>() = task.target_pose.topRightCorner<3, 1>() - pose_.translation();
-    const Eigen::Matrix3d E = task.target_pose.topLeftCorner<3, 3>() * pose_.rotation().transpose();
-    task.error.tail<3>() = pinocchio::log3(E);
-    pinocchio::Jlog3(E, Jlog);
-    task.jacobian.topRows<3>() = J_.topRows<3>();
-    task.jacobian.bottomRows<3>().noalias() = Jlog * J_.bottomRows<3>();
-    A_.noalias() = task.cost.asDiagonal() * task.jacobian;
-    H_.noalias() += A_.transpose() * A_;
-    c_.noalias() -= A_.transpose() * (task.gain * task.cost.cwiseProduct(task.error));
   }
   H_.diagonal().array() += damping;
+}
+
+int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
+                      const Eigen::Ref<const Eigen::VectorXd>& lower,
+                      const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
+                      Eigen::Ref<Eigen::VectorXd> dq) {
+  evaluate(q);
+  everyone_.resize(tasks_.size());
+  for (std::size_t k = 0; k < tasks_.size(); ++k) everyone_[k] = static_cast<int>(k);
+  objective(everyone_, damping);
   return qp_.solve(H_, c_, lower, upper, dq);
+}
+
+void StepKernel::stack(const std::vector<int>& members, Eigen::MatrixXd& A, Eigen::VectorXd& b) const {
+  const int n = static_cast<int>(H_.rows());
+  int rows = 0;
+  for (int k : members) rows += static_cast<int>(tasks_[k].error.size());
+  A.setZero(rows, n);
+  b.resize(rows);
+  int row = 0;
+  for (int k : members) {
+    const StepTask& task = tasks_[k];
+    const int size = static_cast<int>(task.error.size());
+    // The task's residual (A, b) = (W J, alpha W e), as Task.write_qp_residual writes it.
+    if (task.frame_id >= 0) {
+      A.middleRows(row, size).noalias() = task.cost.asDiagonal() * task.jacobian;
+    } else {
+      for (int i = 0; i < size; ++i) {
+        A(row + i, i) = task.frame_id == kPosture ? task.cost[i] : task.cost[i] * task.jacobian(i, i);
+      }
+    }
+    b.segment(row, size) = task.gain * task.cost.cwiseProduct(task.error);
+    row += size;
+  }
+}
+
+int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
+                             const Eigen::Ref<const Eigen::VectorXd>& lower,
+                             const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
+                             const std::vector<std::vector<int>>& levels,
+                             Eigen::Ref<Eigen::VectorXd> dq, std::vector<LevelOutcome>& outcomes,
+                             Eigen::VectorXd& top_singular_values) {
+  using Clock = std::chrono::steady_clock;
+  const double eps = std::numeric_limits<double>::epsilon();
+  const int n = static_cast<int>(q.size());
+  outcomes.clear();
+  evaluate(q);
+  // The top level: the weighted QP of its tasks within the bounds (solve_weighted).
+  objective(levels[0], damping);
+  Clock::time_point start = Clock::now();
+  const int top = qp_.solve(H_, c_, lower, upper, dq);
+  if (top < 0) return top;
+  outcomes.push_back({n, top, std::chrono::duration<double, std::micro>(Clock::now() - start).count()});
+  int iterations = top;
+  // Each lower level in what the higher ones leave free, dq + Z_p z (solve_strict and
+  // NullSpaceChain): Z_{p+1} = Z_p V_p[:, rank:], with A_p Z_p = U_p S_p V_p^T.
+  basis_.setIdentity(n, n);
+  for (std::size_t p = 1; p < levels.size(); ++p) {
+    stack(levels[p - 1], level_A_, level_b_);
+    if (basis_.cols() > 0) {
+      projected_.noalias() = level_A_ * basis_;
+      const int m = static_cast<int>(projected_.rows()), r = static_cast<int>(projected_.cols());
+      if (!svd_.compute(projected_, m, r, values_, &vt_)) return -5;
+      if (p == 1) top_singular_values = values_;
+      // level_rank_tolerance: max(m, n) eps ||A_p||_F, relative to the level itself.
+      const double tolerance =
+          std::max(static_cast<double>(level_A_.rows()), static_cast<double>(n)) * eps *
+          level_A_.norm();
+      int rank = 0;
+      for (Eigen::Index i = 0; i < values_.size(); ++i) rank += values_[i] > tolerance ? 1 : 0;
+      next_basis_.noalias() = basis_ * vt_.bottomRows(r - rank).transpose();
+      basis_ = next_basis_;
+    }
+    const int r = static_cast<int>(basis_.cols());
+    if (r == 0) {
+      outcomes.push_back({0, 0, 0.0});
+      continue;
+    }
+    start = Clock::now();
+    stack(levels[p], level_A_, level_b_);
+    projected_.noalias() = level_A_ * basis_;
+    level_H_.noalias() = projected_.transpose() * projected_;
+    level_H_.diagonal().array() += damping;
+    residual_.noalias() = level_A_ * dq;
+    residual_ -= level_b_;
+    level_c_.noalias() = projected_.transpose() * residual_;
+    level_c_.noalias() += damping * (basis_.transpose() * dq);
+    // Every bound as rows on z: Z_i z <= upper_i - dq_i, -Z_i z <= dq_i - lower_i (finite
+    // sides, upper ones first), each side clipped at 0 so that z = 0 stays feasible.
+    int rows = 0;
+    for (int i = 0; i < n; ++i) rows += (std::isfinite(upper[i]) ? 1 : 0) + (std::isfinite(lower[i]) ? 1 : 0);
+    level_G_.resize(rows, r);
+    level_h_.resize(rows);
+    int row = 0;
+    for (int i = 0; i < n; ++i) {
+      if (!std::isfinite(upper[i])) continue;
+      level_G_.row(row) = basis_.row(i);
+      level_h_[row++] = std::max(upper[i] - dq[i], 0.0);
+    }
+    for (int i = 0; i < n; ++i) {
+      if (!std::isfinite(lower[i])) continue;
+      level_G_.row(row) = -basis_.row(i);
+      level_h_[row++] = std::max(dq[i] - lower[i], 0.0);
+    }
+    z_.resize(r);
+    const int taken = row_qp_.solve(level_H_, level_c_, level_G_, level_h_, z_);
+    if (taken < 0) return taken == -3 ? -6 : taken;
+    dq.noalias() += basis_ * z_;
+    iterations += taken;
+    outcomes.push_back({r, taken, std::chrono::duration<double, std::micro>(Clock::now() - start).count()});
+  }
+  return iterations;
 }
 
 bool StepKernel::unconstrained(Eigen::Ref<Eigen::VectorXd> dq) {
@@ -197,7 +316,9 @@ bool StepKernel::report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
     out.errors.row(k) = error2.cwiseSqrt();
     out.residuals.row(k) = residual2;
   }
-  if (!svd_.compute(stacked_, costed, out.singular_values)) out.singular_values.resize(0);
+  if (!svd_.compute(stacked_, costed, static_cast<int>(stacked_.cols()), out.singular_values)) {
+    out.singular_values.resize(0);
+  }
   return true;
 }
 

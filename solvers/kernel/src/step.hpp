@@ -12,6 +12,7 @@
 #include "arm.hpp"
 #include "box_qp.hpp"
 #include "lapack.hpp"
+#include "row_qp.hpp"
 
 namespace qpik {
 
@@ -66,6 +67,14 @@ struct StepReport {
   bool within_limits = true, free_within_limits = true;
 };
 
+// One level of a strict cascade as solved: the variables it could move (n at
+// the top, 0: no freedom left), its QP's iterations and time.
+struct LevelOutcome {
+  int freedom = 0;
+  int iterations = 0;
+  double solve_time_us = 0.0;
+};
+
 class StepKernel {
  public:
   // frame_ids: per task, a frame id, kPosture or kJointLimit.
@@ -79,6 +88,17 @@ class StepKernel {
   int solve(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& lower,
             const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
             Eigen::Ref<Eigen::VectorXd> dq);
+
+  // The strict cascade (qpik/solvers/priorities.py solve_strict) of the levels, each
+  // its tasks' indices, highest first: the top level's QP within [lower, upper], then
+  // each lower one in the higher ones' null space with the bounds as rows. Returns the
+  // iterations summed (negative: a QP or an SVD failed), writes dq, one outcome per
+  // level and the top level's weighted Jacobian's singular values.
+  int solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
+                   const Eigen::Ref<const Eigen::VectorXd>& lower,
+                   const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
+                   const std::vector<std::vector<int>>& levels, Eigen::Ref<Eigen::VectorXd> dq,
+                   std::vector<LevelOutcome>& outcomes, Eigen::VectorXd& top_singular_values);
 
   // The boxes at (q, dt): configuration_lower/upper the configuration limit's own
   // box (when it is one of them), lower/upper the intersection. Returns false
@@ -118,6 +138,19 @@ class StepKernel {
   Eigen::Matrix<double, Eigen::Dynamic, 3> images_;
   Eigen::MatrixXd stacked_;
   SingularValues svd_;
+
+  // Each task's error and Jacobian at q.
+  void evaluate(const Eigen::Ref<const Eigen::VectorXd>& q);
+  // H_ and c_ of the weighted QP of the tasks `members` (their last evaluation).
+  void objective(const std::vector<int>& members, double damping);
+  // The stacked residual (A, b) = (W J, alpha W e) of the tasks `members`.
+  void stack(const std::vector<int>& members, Eigen::MatrixXd& A, Eigen::VectorXd& b) const;
+
+  // The strict cascade's buffers (sized when the levels' sizes change).
+  std::vector<int> everyone_;
+  RowQP row_qp_;
+  Eigen::MatrixXd basis_, next_basis_, projected_, level_A_, vt_, level_H_, level_G_;
+  Eigen::VectorXd level_b_, values_, level_c_, level_h_, residual_, z_;
 
   bool within(const Eigen::Ref<const Eigen::VectorXd>& q_next,
               const Eigen::Ref<const Eigen::VectorXd>& velocity) const;

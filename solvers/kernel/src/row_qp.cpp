@@ -1,0 +1,105 @@
+#include "row_qp.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace qpik {
+
+namespace {
+// A multiplier of the wrong sign by less than this (relative to the problem's scale)
+// is rounding, not a reason to leave its face (as in BoxQP).
+constexpr double kMultiplierTolerance = 1e-13;
+// A row that the faces' minimiser oversteps by less than this (relative to its side)
+// does not block it: the answer stands on that row to rounding either way.
+constexpr double kFeasibilityTolerance = 1e-13;
+// A working row whose QR pivot falls below this (relative to the largest) depends on
+// the others.
+constexpr double kDependentRows = 1e-12;
+}  // namespace
+
+int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
+                 const Eigen::Ref<const Eigen::VectorXd>& c,
+                 const Eigen::Ref<const Eigen::MatrixXd>& G,
+                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x) {
+  const int r = static_cast<int>(H.rows());
+  const int m = static_cast<int>(G.rows());
+  working_.clear();
+  in_working_.assign(m, 0);
+  x.setZero();
+  const double tolerance = kMultiplierTolerance * std::max(1.0, c.cwiseAbs().maxCoeff());
+  const int max_iterations = 4 * (m + r) + 10;
+  for (int iteration = 1; iteration <= max_iterations; ++iteration) {
+    // The minimiser on the working rows' faces: x = Y R^-T h_W + N y with
+    // (N^T H N) y = -N^T (c + H Y R^-T h_W), and its multipliers
+    // lambda = -R^-1 Y^T (H x + c) (so that H x + c + G_W^T lambda = 0).
+    const int k = static_cast<int>(working_.size());
+    if (k >= 1) {
+      rows_.resize(r, k);
+      for (int a = 0; a < k; ++a) rows_.col(a) = G.row(working_[a]).transpose();
+      qr_.compute(rows_);
+      Q_ = qr_.householderQ();
+      const auto R = qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>();
+      const double largest = qr_.matrixQR().diagonal().head(k).cwiseAbs().maxCoeff();
+      for (int a = 0; a < k; ++a) {
+        if (!(std::abs(qr_.matrixQR()(a, a)) > kDependentRows * largest)) return -3;
+      }
+      multipliers_.resize(k);
+      for (int a = 0; a < k; ++a) multipliers_[a] = h[working_[a]];
+      R.transpose().solveInPlace(multipliers_);  // R^-T h_W
+      particular_.noalias() = Q_.leftCols(k) * multipliers_;
+    } else {
+      Q_.setIdentity(r, r);
+      particular_.setZero(r);
+    }
+    const int free = r - k;
+    target_ = particular_;
+    if (free > 0) {
+      const auto N = Q_.rightCols(free);
+      NHN_.noalias() = N.transpose() * H * N;
+      reduced_.compute(NHN_);
+      if (reduced_.info() != Eigen::Success) return -1;
+      gradient_.noalias() = H * particular_;
+      gradient_ += c;
+      y_.noalias() = -(N.transpose() * gradient_);
+      reduced_.solveInPlace(y_);
+      target_.noalias() += N * y_;
+    }
+    if (k >= 1) {
+      gradient_.noalias() = H * target_;
+      gradient_ += c;
+      multipliers_.noalias() = -(Q_.leftCols(k).transpose() * gradient_);
+      qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>().solveInPlace(multipliers_);
+    }
+    // Ratio test: the first row outside the working set that the way to it crosses.
+    step_ = target_ - x;
+    double alpha = 1.0;
+    int blocking = -1;
+    for (int i = 0; i < m; ++i) {
+      if (in_working_[i]) continue;
+      if (G.row(i).dot(target_) - h[i] <= kFeasibilityTolerance * (1.0 + std::abs(h[i]))) continue;
+      const double rate = G.row(i).dot(step_);
+      if (!(rate > 0.0)) continue;
+      const double t = std::max(0.0, h[i] - G.row(i).dot(x)) / rate;
+      if (t < alpha) alpha = t, blocking = i;
+    }
+    if (blocking >= 0) {
+      x += alpha * step_;
+      working_.push_back(blocking);
+      in_working_[blocking] = 1;
+      continue;
+    }
+    x = target_;
+    // On the faces' minimiser: leave the row whose multiplier is the most negative, or stop.
+    int release = -1;
+    double worst = -tolerance;
+    for (int a = 0; a < k; ++a) {
+      if (multipliers_[a] < worst) worst = multipliers_[a], release = a;
+    }
+    if (release < 0) return iteration;
+    in_working_[working_[release]] = 0;
+    working_.erase(working_.begin() + release);
+  }
+  return -2;
+}
+
+}  // namespace qpik

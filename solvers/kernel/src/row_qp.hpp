@@ -1,0 +1,43 @@
+// The QP of a strict cascade's lower level (qpik/solvers/priorities.py):
+//   min 1/2 x^T H x + c^T x   s.t.   G x <= h,   H positive definite, h >= 0,
+// so that x = 0 (the higher levels' answer) is feasible.
+#pragma once
+
+#include <Eigen/Cholesky>
+#include <Eigen/QR>
+#include <Eigen/Core>
+#include <vector>
+
+namespace qpik {
+
+// A primal active-set method on the rows (Nocedal & Wright, Numerical
+// Optimization, 2nd ed., Algorithm 16.3), started at the feasible x = 0. Each
+// iteration solves for the minimiser on the working set's faces exactly, in the
+// null-space form (Section 16.2): with G_W^T = [Y N] [R; 0], the faces are
+// x = Y R^-T h_W + N y, and y minimises the reduced objective. The working rows
+// then hold to rounding however badly H is conditioned (the range-space form,
+// through H^-1, left them 1e-6 off at cond(H) = 1e10). The answer is the
+// problem's unique minimiser to rounding, as DAQP's is, computed from the final
+// working set alone.
+//
+// Its buffers grow to the largest problem seen: a solve allocates only when the
+// sizes grow.
+class RowQP {
+ public:
+  // Writes the minimiser to x (r) and returns the iterations taken, or a
+  // negative value: -1 when H is not positive definite, -2 when the iteration
+  // cap was reached, -3 when the working rows are linearly dependent.
+  int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
+            const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
+            Eigen::Ref<Eigen::VectorXd> x);
+
+ private:
+  Eigen::HouseholderQR<Eigen::MatrixXd> qr_;  // of G_W^T
+  Eigen::LLT<Eigen::MatrixXd> reduced_;       // of N^T H N
+  Eigen::MatrixXd rows_, Q_, NHN_;
+  Eigen::VectorXd particular_, gradient_, multipliers_, target_, step_, y_;
+  std::vector<int> working_;
+  std::vector<char> in_working_;
+};
+
+}  // namespace qpik
