@@ -37,7 +37,7 @@ from .comparison import (
     PseudoInverseAnswer,
     compare_with_pseudo_inverse,
 )
-from .damping import Damping, as_damping
+from .damping import Damping, ErrorAdaptiveDamping, SingularValueDamping, as_damping
 from .errors import NoSolution
 from .kinematics import Kinematics
 from .levels import AnswerErrors, EvaluatedTask, Level, LevelSolve
@@ -371,9 +371,15 @@ class DiffIK:
         robot = self.robot
         q, outside, dt, tasks, box_limits, row_limits, v_prev = checked
         chosen_mode = self.mode if mode is None else _check_mode(mode)
-        damping = self._constant_damping
-        if row_limits or damping is None:
+        if row_limits:
             return None
+        damping = self._constant_damping
+        rule = None
+        if damping is None:  # the kernel computes the rule's damping on the primary tasks
+            rule = _kernel_damping_rule(self._damping)
+            if rule is None:
+                return None
+            damping = 0.0
         priorities = tuple([task.priority for task in tasks])
         one_level = min(priorities) == max(priorities)
         plan = self._kernel_plan(tasks, box_limits)
@@ -394,6 +400,8 @@ class DiffIK:
         comparing = self.compare if compare is None else compare
         # Several levels in strict mode: the kernel's cascade, each level's tasks' indices.
         levels = plan.levels(priorities) if chosen_mode == "strict" and not one_level else None
+        # A damping rule reads the primary tasks' residual (all of them on one level).
+        top = plan.levels(priorities)[0] if rule is not None and not one_level else None
         # One priority level: the pseudo-inverse answer is the QP's unconstrained
         # minimiser, which the kernel solves with H's Cholesky and reports on with the step.
         (
@@ -409,7 +417,10 @@ class DiffIK:
             own_upper,
             report,
             cascade,
-        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing and one_level, levels)
+            damping,
+        ) = plan.kernel.step(
+            q, dt, damping, tasks, *given, comparing and one_level, levels, rule, top
+        )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
             if code != _KERNEL_DECLINES_INPUT and code != _KERNEL_DECLINES_BOUNDS:
@@ -938,6 +949,22 @@ class _KernelPlan:
         """Whether each frame task still names the frame the kernel was set up for."""
         frames = [getattr(task, "frame", None) for task in tasks]
         return frames == list(self.frames)
+
+
+def _kernel_damping_rule(damping: Damping) -> tuple[int, float, float, float] | None:
+    """The compiled kernel's form of a damping rule (src/step.hpp DampingRule), or None.
+
+    The rules it knows are these classes themselves (not subclasses, whose
+    ``compute`` it would not know).
+    """
+    kind = type(damping)
+    if kind is ErrorAdaptiveDamping:
+        assert isinstance(damping, ErrorAdaptiveDamping)
+        return (1, damping.scale, damping.base, MIN_DAMPING)
+    if kind is SingularValueDamping:
+        assert isinstance(damping, SingularValueDamping)
+        return (2, damping.rule.epsilon, damping.rule.lambda_max, MIN_DAMPING)
+    return None
 
 
 #: The compiled kernel's answers that hand a step to the Python one without a

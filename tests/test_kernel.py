@@ -26,6 +26,7 @@ from qpik.solvers import (
     AccelerationLimit,
     ConfigurationLimit,
     DiffIK,
+    ErrorAdaptiveDamping,
     FrameTask,
     FrameVelocityLimit,
     JointLimitTask,
@@ -309,6 +310,13 @@ class PoseTaskSubclass(FrameTask):
     """A FrameTask subclass: the kernel cannot know what a subclass computes."""
 
 
+class DampingSubclass(ErrorAdaptiveDamping):
+    """A rule of the user's: the kernel cannot know what its ``compute`` does."""
+
+    def compute(self, A: np.ndarray, b: np.ndarray) -> float:
+        return 2e-4 + super().compute(A, b)
+
+
 @needs_kernel
 def test_joint_limit_tasks_equal_the_python_step(pin_robot: PinocchioRobot) -> None:
     """Starts inside the bands (and outside a limit): the task active on some joints."""
@@ -369,12 +377,41 @@ def test_strict_cascade_equals_the_python_step(pin_robot: PinocchioRobot, compar
 
 
 @needs_kernel
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_damping_rules_equal_the_python_step(pin_robot: PinocchioRobot, mode: str) -> None:
+    """Levenberg-Marquardt and singular-value damping on the primary tasks, near singularities.
+
+    Configurations near a singularity (the singular-value rule's region) come from
+    scaling a random one towards the zero configuration, where most arms are straight.
+    """
+    rng = np.random.default_rng(31)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4))
+    posture = PostureTask(pin_robot.middle(), cost=0.1, priority=1)
+    rules = [ErrorAdaptiveDamping(scale=1e-2, base=1e-6), SingularValueDamping(0.2, 0.1)]
+    for rule in rules:
+        fast, reference = _pair(pin_robot, damping=rule, mode=mode, compare=True)
+        damped = 0
+        for tick in range(20):
+            q = pin_robot.random(rng) * (0.02 if tick % 2 else 1.0)
+            q = np.clip(q, pin_robot.lower, pin_robot.upper)
+            frame.set_target(pin_robot.fk(pin_robot.random(rng)))
+            posture.priority = tick % 3 // 2
+            a = fast.step(q, [frame, posture], 0.01)
+            b = reference.step(q, [frame, posture], 0.01)
+            assert fast._plan is not None and fast._plan.tasks == (frame, posture)
+            assert np.isclose(a.damping, b.damping, rtol=1e-12, atol=0.0)
+            damped += a.damping > 1e-6
+            assert_same_results(a, b, tolerance=1e-6 if mode == "strict" else 1e-9, dt=0.01)
+        assert damped > 0  # the rule did damp some steps
+
+
+@needs_kernel
 def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
-    """A damping rule, another task kind, row limits: the Python step."""
+    """A damping rule of the user's, another task kind, row limits: the Python step."""
     rng = np.random.default_rng(2)
     frame = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
     cases: list[tuple[dict[str, Any], list[Any]]] = [
-        ({"damping": SingularValueDamping()}, [frame]),
+        ({"damping": DampingSubclass(1e-3)}, [frame]),
         ({}, [frame, PoseTaskSubclass(panda.tip_frame, panda.fk(panda.middle()))]),
         (
             {

@@ -138,19 +138,26 @@ nb::object report_tuple(qpik::StepReport& report) {
 // a posture's Jacobian None (J = I); the report (report_tuple) when asked for and H is
 // positive definite. With `levels` (per priority level, highest first, its tasks'
 // indices) the step is the strict cascade, and `cascade` is (per level (freedom,
-// iterations, solve time [us]), the top level's singular values or None).
+// iterations, solve time [us]), the top level's singular values or None). With a
+// damping `rule` (kind, first, second, floor: DampingRule's kind, then its scale and
+// base or its epsilon and lambda_max) the damping is the rule's on the tasks `top`
+// (the primary ones; None: every task) and `damping` is ignored; the last item is the
+// damping used.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
                std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
-               std::optional<std::vector<std::vector<int>>> levels) {
+               std::optional<std::vector<std::vector<int>>> levels,
+               std::optional<std::tuple<int, double, double, double>> rule,
+               std::optional<std::vector<int>> top) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
   const auto decline = [&none](int code) {
-    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none, none);
+    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none, none,
+                          none);
   };
   if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
   for (std::size_t k = 0; k < own.size(); ++k) {
@@ -169,19 +176,45 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   } else if (!kernel.bounds(q, dt)) {
     return decline(kContradictingBounds);
   }
+  qpik::DampingRule damping_rule;
+  if (rule) {
+    damping_rule.kind = std::get<0>(*rule);
+    if (damping_rule.kind == qpik::DampingRule::kErrorAdaptive) {
+      damping_rule.scale = std::get<1>(*rule);
+      damping_rule.base = std::get<2>(*rule);
+    } else if (damping_rule.kind == qpik::DampingRule::kSingularValue) {
+      damping_rule.epsilon = std::get<1>(*rule);
+      damping_rule.lambda_max = std::get<2>(*rule);
+    } else if (damping_rule.kind != qpik::DampingRule::kConstant) {
+      return decline(kTaskMismatch);
+    }
+    damping_rule.floor = std::get<3>(*rule);
+  }
+  const auto known = [&own](const std::vector<int>& members) {
+    for (int k : members) {
+      if (k < 0 || k >= static_cast<int>(own.size())) return false;
+    }
+    return !members.empty();
+  };
+  std::vector<int> primary;
+  if (top) {
+    if (!known(*top)) return decline(kTaskMismatch);
+    primary = *top;
+  } else {
+    for (std::size_t k = 0; k < own.size(); ++k) primary.push_back(static_cast<int>(k));
+  }
   Eigen::VectorXd dq(n);
   nb::object cascade = none;
   int iterations = 0;
   if (levels) {
+    if (levels->empty()) return decline(kTaskMismatch);
     for (const std::vector<int>& level : *levels) {
-      for (int k : level) {
-        if (k < 0 || k >= static_cast<int>(own.size())) return decline(kTaskMismatch);
-      }
+      if (!known(level)) return decline(kTaskMismatch);
     }
     std::vector<qpik::LevelOutcome> outcomes;
     Eigen::VectorXd top_singular_values;
-    iterations = kernel.solve_strict(q, kernel.lower, kernel.upper, damping, *levels, dq, outcomes,
-                                     top_singular_values);
+    iterations = kernel.solve_strict(q, kernel.lower, kernel.upper, damping_rule, damping,
+                                     *levels, dq, outcomes, top_singular_values);
     if (iterations < 0) return decline(iterations);
     nb::list solved;
     for (const qpik::LevelOutcome& outcome : outcomes) {
@@ -190,7 +223,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     cascade = nb::make_tuple(
         solved, top_singular_values.size() > 0 ? to_numpy(std::move(top_singular_values)) : none);
   } else {
-    iterations = kernel.solve(q, kernel.lower, kernel.upper, damping, dq);
+    iterations = kernel.solve(q, kernel.lower, kernel.upper, damping_rule, primary, damping, dq);
     if (iterations < 0) return decline(iterations);
   }
   nb::list errors, jacobians;
@@ -213,7 +246,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       to_numpy(Eigen::VectorXd(kernel.upper)),
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported,
-      cascade);
+      cascade, damping);
 }
 
 using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
@@ -328,7 +361,8 @@ NB_MODULE(qpik_kernel, m) {
            "arm"_a, "frame_ids"_a, "robot_limits"_a, "configuration"_a = nb::none(),
            "velocity_limit"_a = nb::none(), nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
-           "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none())
+           "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
+           "rule"_a = nb::none(), "top"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -134,11 +134,37 @@ void StepKernel::objective(const std::vector<int>& members, double damping) {
   H_.diagonal().array() += damping;
 }
 
+bool StepKernel::damping(const DampingRule& rule, const std::vector<int>& top, double given,
+                         double& out) {
+  double lambda = given;
+  if (rule.kind == DampingRule::kErrorAdaptive) {
+    stack(top, level_A_, level_b_);
+    lambda = rule.base + rule.scale * level_b_.squaredNorm();
+  } else if (rule.kind == DampingRule::kSingularValue) {
+    stack(top, level_A_, level_b_);
+    const int rows = static_cast<int>(level_A_.rows()), n = static_cast<int>(level_A_.cols());
+    lambda = 0.0;
+    if (rows > 0) {
+      if (!svd_.compute(level_A_, rows, n, values_)) return false;
+      const double sigma_min = values_[values_.size() - 1];
+      if (sigma_min < rule.epsilon) {
+        const double ratio = sigma_min / rule.epsilon;
+        const double root = rule.lambda_max * std::sqrt(1.0 - ratio * ratio);
+        lambda = root * root;
+      }
+    }
+  }
+  out = lambda > rule.floor ? lambda : rule.floor;
+  return true;
+}
+
 int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
                       const Eigen::Ref<const Eigen::VectorXd>& lower,
-                      const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
+                      const Eigen::Ref<const Eigen::VectorXd>& upper, const DampingRule& rule,
+                      const std::vector<int>& top, double& damping,
                       Eigen::Ref<Eigen::VectorXd> dq) {
   evaluate(q);
+  if (!this->damping(rule, top, damping, damping)) return -5;
   everyone_.resize(tasks_.size());
   for (std::size_t k = 0; k < tasks_.size(); ++k) everyone_[k] = static_cast<int>(k);
   objective(everyone_, damping);
@@ -170,7 +196,8 @@ void StepKernel::stack(const std::vector<int>& members, Eigen::MatrixXd& A, Eige
 
 int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
                              const Eigen::Ref<const Eigen::VectorXd>& lower,
-                             const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
+                             const Eigen::Ref<const Eigen::VectorXd>& upper,
+                             const DampingRule& rule, double& damping,
                              const std::vector<std::vector<int>>& levels,
                              Eigen::Ref<Eigen::VectorXd> dq, std::vector<LevelOutcome>& outcomes,
                              Eigen::VectorXd& top_singular_values) {
@@ -179,6 +206,7 @@ int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
   const int n = static_cast<int>(q.size());
   outcomes.clear();
   evaluate(q);
+  if (!this->damping(rule, levels[0], damping, damping)) return -5;
   // The top level: the weighted QP of its tasks within the bounds (solve_weighted).
   objective(levels[0], damping);
   Clock::time_point start = Clock::now();

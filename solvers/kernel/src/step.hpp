@@ -67,6 +67,18 @@ struct StepReport {
   bool within_limits = true, free_within_limits = true;
 };
 
+// The damping rule of a step (qpik/solvers/damping.py), from its primary residual
+// (A_0, b_0): a constant, lambda = base + scale ||b_0||^2, or the closed-form
+// rule on sigma_min(A_0), lambda = lambda_max^2 (1 - (sigma_min / epsilon)^2) below
+// epsilon; at least `floor` (DiffIK's MIN_DAMPING).
+struct DampingRule {
+  enum Kind { kConstant = 0, kErrorAdaptive = 1, kSingularValue = 2 };
+  int kind = kConstant;
+  double scale = 0.0, base = 0.0;          // kErrorAdaptive
+  double epsilon = 0.0, lambda_max = 0.0;  // kSingularValue
+  double floor = 0.0;
+};
+
 // One level of a strict cascade as solved: the variables it could move (n at
 // the top, 0: no freedom left), its QP's iterations and time.
 struct LevelOutcome {
@@ -85,9 +97,11 @@ class StepKernel {
   // Fills each task's error and Jacobian at q, builds the QP and solves it
   // within [lower, upper]; returns the QP's iterations (negative: it failed,
   // see BoxQP::solve) and writes dq.
+  // With a damping rule, the damping is the rule's on the primary tasks (top) and is
+  // written to `damping`; returns -5 when its SVD failed.
   int solve(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& lower,
-            const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
-            Eigen::Ref<Eigen::VectorXd> dq);
+            const Eigen::Ref<const Eigen::VectorXd>& upper, const DampingRule& rule,
+            const std::vector<int>& top, double& damping, Eigen::Ref<Eigen::VectorXd> dq);
 
   // The strict cascade (qpik/solvers/priorities.py solve_strict) of the levels, each
   // its tasks' indices, highest first: the top level's QP within [lower, upper], then
@@ -96,14 +110,20 @@ class StepKernel {
   // level and the top level's weighted Jacobian's singular values.
   int solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
                    const Eigen::Ref<const Eigen::VectorXd>& lower,
-                   const Eigen::Ref<const Eigen::VectorXd>& upper, double damping,
-                   const std::vector<std::vector<int>>& levels, Eigen::Ref<Eigen::VectorXd> dq,
+                   const Eigen::Ref<const Eigen::VectorXd>& upper, const DampingRule& rule,
+                   double& damping, const std::vector<std::vector<int>>& levels,
+                   Eigen::Ref<Eigen::VectorXd> dq,
                    std::vector<LevelOutcome>& outcomes, Eigen::VectorXd& top_singular_values);
 
   // The boxes at (q, dt): configuration_lower/upper the configuration limit's own
   // box (when it is one of them), lower/upper the intersection. Returns false
   // when they contradict each other on a joint (the Python step relaxes them).
   bool bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt);
+
+  // The damping of the step whose tasks were last evaluated: `given` for a constant
+  // rule, else the rule on the primary residual of the tasks `top` (at least its floor).
+  // False when the SVD it needs failed.
+  bool damping(const DampingRule& rule, const std::vector<int>& top, double given, double& out);
 
   const StepBoxes& boxes() const { return boxes_; }
   Eigen::VectorXd lower, upper, configuration_lower, configuration_upper;
