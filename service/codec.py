@@ -13,9 +13,10 @@ infinity reaches a handler through a field that forgot to check.
 The JSON itself is orjson's (on a panda step: a reply encoded 6x faster, a
 request decoded 4x faster than by the standard library's ``json``, guards
 included), held to the semantics the codec had on ``json`` where the two
-differ: orjson writes a NaN as ``null`` (:func:`encode` looks for one whenever
-a ``null`` went out), keeps integers up to 64 bits exact (:func:`decode` turns
-those beyond float64's exact ones into floats) and nests up to 1024 levels
+differ: orjson writes a NaN as ``null`` (:func:`encode` looks for one when the
+nulls that went out outnumber the body's Nones), keeps integers up to 64 bits
+exact (:func:`decode` turns those beyond float64's exact ones into floats) and
+nests up to 1024 levels
 (:func:`decode` stops at :data:`MAX_JSON_DEPTH`); what orjson cannot write
 (a ``numpy.float64``, a key that is not a string) goes through ``json``.
 tests/test_codec.py holds the two to the same values.
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+from operator import countOf
 from typing import Any
 
 import numpy as np
@@ -89,10 +91,11 @@ def encode(body: dict[str, Any], *, arrays: bool = False) -> bytes:
         # key that is not a string, a lone surrogate) goes through json, as it always did.
         return (_JSON_ARRAY_ENCODER if arrays else _JSON_ENCODER).encode(body).encode()
     # orjson writes a NaN or an infinity as null: only a body with a null can hold one.
-    if b"null" in text:
+    nulls = text.count(b"null")
+    if nulls:
         if arrays:  # the arrays' entries are not walked by _finite: json refuses a NaN there
             return _JSON_ARRAY_ENCODER.encode(body).encode()
-        if not _finite(body):
+        if not _holds_nones(body, nulls) and not _finite(body):
             where, value = _non_finite(body)
             raise ValueError(f"reply{where} is {value!r}, which is not JSON")
     return text
@@ -146,6 +149,43 @@ def _finite(value: Any) -> bool:
         elif kind is dict and not _finite(item):
             return False
     return True
+
+
+def _holds_nones(body: dict[str, Any], count: int) -> bool:
+    """Return whether ``body`` holds ``count`` Nones, looking one level of nesting at a time.
+
+    Each None and each NaN or infinity of a body is one ``null`` of its orjson text (a
+    string may hold more), so when the text's ``count`` nulls are all Nones, the body holds
+    no NaN and no infinity. The Nones of a reply sit near its top (a step's two ``collision``
+    fields, ``comparison`` without one), so the search ends there, before the levels that
+    hold most of the floats, where :func:`_finite` walks them all (encoding a step reply:
+    10.6 against 13.8 us, 3.4 against 7.5 without its comparison). Nones are counted by
+    ``==``, as no JSON value but None equals None; the body has no cycle, or orjson would
+    not have written it.
+    """
+    found = 0
+    level: list[Any] = [body]
+    while level:
+        for node in level:
+            found += countOf(node.values() if type(node) is dict else node, None)
+        if found >= count:
+            return True
+        nested = []
+        for node in level:
+            for item in node.values() if type(node) is dict else node:
+                kind = type(item)
+                if kind is dict:
+                    nested.append(item)
+                elif (kind is list or kind is tuple) and item:
+                    if type(item[0]) is float:
+                        try:  # numbers only (the common vector): no None and nothing nested
+                            sum(item, 0.0)
+                            continue
+                        except TypeError:
+                            pass
+                    nested.append(item)
+        level = nested
+    return False
 
 
 def _non_finite(value: Any) -> tuple[str, float]:

@@ -256,6 +256,56 @@ def test_encode_refuses_nan_and_infinity_anywhere_naming_where(bad, where, build
         encode(build(bad))
 
 
+#: JSON values with NaN, infinities, Nones in every kind of place, and strings holding "null".
+WITH_NON_FINITE = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(2**63), max_value=2**63)
+    | st.floats()
+    | st.sampled_from(["null", "a null", "nan"])
+    | st.text(max_size=4),
+    lambda inner: (
+        st.lists(inner, max_size=5)
+        | st.lists(st.floats() | st.none(), max_size=5)  # vectors, with a None or a NaN
+        | st.tuples(inner, inner)
+        | st.dictionaries(st.text(max_size=3), inner, max_size=5)
+    ),
+    max_leaves=30,
+)
+
+
+def _nones(value: Any) -> int:
+    """How many Nones ``value`` holds at any depth: the plain count."""
+    if value is None:
+        return 1
+    if isinstance(value, dict):
+        return sum(_nones(item) for item in value.values())
+    if isinstance(value, (list, tuple)):
+        return sum(_nones(item) for item in value)
+    return 0
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.dictionaries(st.text(max_size=3), WITH_NON_FINITE, max_size=6), st.integers(0, 4))
+def test_encode_refuses_exactly_the_bodies_json_refuses_and_counts_nones_as_a_walk(value, extra):
+    # The search for the Nones that stands in for the walk (codec._holds_nones), against
+    # the plain count, for every count around the body's own.
+    from qpik.service.codec import _holds_nones
+
+    nones = _nones(value)
+    for count in range(max(0, nones - extra), nones + extra + 1):
+        assert _holds_nones(value, count) == (nones >= count), (value, count)
+    try:
+        json.dumps(value, allow_nan=False)
+    except ValueError:
+        with pytest.raises(ValueError, match=r"^reply\[.*\] is -?(nan|inf), which is not JSON"):
+            encode(value)
+    else:
+        assert typed(json.loads(encode(value))) == typed(
+            json.loads(json.dumps(value))  # tuples as lists
+        )
+
+
 def test_encode_writes_finite_floats_whose_sum_overflows():
     body = {"a": [1e308, 1e308, -1e308], "b": None}
     assert encode(body) == b'{"a":[1e+308,1e+308,-1e+308],"b":null}'
