@@ -46,11 +46,13 @@ from .limits import (
     BoxLimit,
     CollisionLimit,
     ConfigurationLimit,
+    FrameVelocityLimit,
     Limit,
     RowLimit,
     VelocityLimit,
 )
 from .limits.collision_limit import CollisionRows
+from .limits.frame_velocity_limit import FACES
 from .priorities import Outcome, solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import InequalityRows, Mode, StepResult
@@ -371,8 +373,6 @@ class DiffIK:
         robot = self.robot
         q, outside, dt, tasks, box_limits, row_limits, v_prev = checked
         chosen_mode = self.mode if mode is None else _check_mode(mode)
-        if row_limits:
-            return None
         damping = self._constant_damping
         rule = None
         if damping is None:  # the kernel computes the rule's damping on the primary tasks
@@ -382,9 +382,10 @@ class DiffIK:
             damping = 0.0
         priorities = tuple([task.priority for task in tasks])
         one_level = min(priorities) == max(priorities)
-        plan = self._kernel_plan(tasks, box_limits)
+        plan = self._kernel_plan(tasks, box_limits, row_limits)
         if plan is None:
             return None
+        speeds = [limit.face_speed for limit in plan.speed_limits] if plan.speed_limits else None
         n = self._dof
         damping = damping if damping > MIN_DAMPING else MIN_DAMPING
         box: BoxBounds | None = None
@@ -418,12 +419,13 @@ class DiffIK:
             report,
             cascade,
             damping,
+            rows,
         ) = plan.kernel.step(
-            q, dt, damping, tasks, *given, comparing and one_level, levels, rule, top
+            q, dt, damping, tasks, *given, comparing and one_level, levels, rule, top, speeds
         )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
-            if code != _KERNEL_DECLINES_INPUT and code != _KERNEL_DECLINES_BOUNDS:
+            if code not in _KERNEL_DECLINES:
                 logger.info("step: the compiled kernel's QP returned %d; Python solves", code)
                 plan.kernel.reset()
             return None
@@ -512,7 +514,9 @@ class DiffIK:
             tolerance=self.backend.tolerance,
             evaluated=evaluated,
             level_solves=level_solves,
-            inequalities=None,
+            inequalities=None
+            if rows is None or speeds is None
+            else plan.inequalities(rows, speeds),
             collision_rows=None,
             collision_scale=1.0,
             answer_errors=answer_errors,
@@ -544,26 +548,38 @@ class DiffIK:
         return result
 
     def _kernel_plan(
-        self, tasks: Sequence[Task], box_limits: tuple[BoxLimit, ...]
+        self,
+        tasks: Sequence[Task],
+        box_limits: tuple[BoxLimit, ...],
+        row_limits: tuple[tuple[int, RowLimit], ...],
     ) -> _KernelPlan | None:
-        """The compiled kernel's set-up for ``tasks`` and ``box_limits``; None if not covered.
+        """The compiled kernel's set-up for ``tasks`` and the limits; None if not covered.
 
         Covered: every task a :class:`FrameTask`, a :class:`PostureTask` or a
-        :class:`JointLimitTask` (the classes themselves, not subclasses, whose
-        numbers the kernel would not know). With at most one :class:`ConfigurationLimit` and one
+        :class:`JointLimitTask`, every row limit a :class:`FrameVelocityLimit`
+        (the classes themselves, not subclasses, whose numbers the kernel would
+        not know). With at most one :class:`ConfigurationLimit` and one
         :class:`VelocityLimit` as the box limits the kernel computes the bounds
         itself; with any other box limit among them the step computes (and
         relaxes) them as the Python step does and hands them over. Made once per
         list of tasks and limits.
         """
         plan = self._plan
+        rows = tuple([limit for _, limit in row_limits])
         if (
             plan is not None
             and plan.tasks == tuple(tasks)
             and plan.limits == box_limits
+            and plan.speed_limits == rows
             and plan.same_frames(tasks)
         ):
             return plan
+        speed_limits: list[FrameVelocityLimit] = []
+        for row_limit in rows:
+            if type(row_limit) is not FrameVelocityLimit:
+                return None
+            assert isinstance(row_limit, FrameVelocityLimit)
+            speed_limits.append(row_limit)
         configuration: ConfigurationLimit | None = None
         velocity: VelocityLimit | None = None
         own_bounds = True
@@ -614,10 +630,11 @@ class DiffIK:
                 configuration.gain * configuration.upper,
             ),
             None if velocity is None else velocity.velocity_limit,
+            [robot.frame_id(limit.frame, field="frame") for limit in speed_limits],
         )
         names = tuple([limit.name for limit in box_limits])
         self._plan = plan = _KernelPlan(
-            tuple(tasks), box_limits, names, configuration, kernel, own_bounds
+            tuple(tasks), box_limits, names, configuration, kernel, own_bounds, tuple(speed_limits)
         )
         return plan
 
@@ -910,6 +927,7 @@ class _KernelPlan:
         "members",
         "names",
         "own_bounds",
+        "speed_limits",
         "tasks",
     )
 
@@ -921,8 +939,10 @@ class _KernelPlan:
         configuration: ConfigurationLimit | None,
         kernel: Any,
         own_bounds: bool,
+        speed_limits: tuple[FrameVelocityLimit, ...],
     ) -> None:
         self.own_bounds = own_bounds  # whether the kernel computes the bounds itself
+        self.speed_limits = speed_limits  # the row limits, whose rows the kernel computes
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
         self.limits = limits
@@ -944,6 +964,20 @@ class _KernelPlan:
             )
             self._priorities = priorities
         return self._levels
+
+    def inequalities(
+        self, rows: tuple[np.ndarray, np.ndarray], speeds: list[float]
+    ) -> InequalityRows:
+        """The kernel's rows ``(G, h)``, named as ``DiffIK._rows`` names them (active ones)."""
+        names = tuple(
+            [
+                limit.name
+                for limit, speed in zip(self.speed_limits, speeds, strict=True)
+                if speed != math.inf
+            ]
+        )
+        stops = tuple([FACES * (k + 1) for k in range(len(names))])
+        return InequalityRows(rows[0], rows[1], names, stops)
 
     def same_frames(self, tasks: Sequence[Task]) -> bool:
         """Whether each frame task still names the frame the kernel was set up for."""
@@ -968,10 +1002,10 @@ def _kernel_damping_rule(damping: Damping) -> tuple[int, float, float, float] | 
 
 
 #: The compiled kernel's answers that hand a step to the Python one without a
-#: failure: a task's data that does not fit (the Python step names the field),
-#: and box limits that contradict each other on a joint (the Python step relaxes them).
-_KERNEL_DECLINES_INPUT = -4
-_KERNEL_DECLINES_BOUNDS = -3
+#: failure: a task's data that does not fit (the Python step names the field), box
+#: limits that contradict each other on a joint (the Python step relaxes them), and
+#: rows that the start clipped into the bounds breaks (no feasible start for its QP).
+_KERNEL_DECLINES = (-3, -4, -7)
 
 #: The kernel's task kinds besides a frame id (solvers/kernel/src/step.hpp).
 _KERNEL_POSTURE = -1

@@ -24,6 +24,7 @@ from qpik.robots.errors import InvalidInput, UnknownFrame
 from qpik.robots.spatial import inverse_transform
 from qpik.solvers import (
     AccelerationLimit,
+    CollisionLimit,
     ConfigurationLimit,
     DiffIK,
     ErrorAdaptiveDamping,
@@ -310,6 +311,10 @@ class PoseTaskSubclass(FrameTask):
     """A FrameTask subclass: the kernel cannot know what a subclass computes."""
 
 
+class SpeedLimitSubclass(FrameVelocityLimit):
+    """A row limit of the user's: the kernel cannot know what its rows are."""
+
+
 class DampingSubclass(ErrorAdaptiveDamping):
     """A rule of the user's: the kernel cannot know what its ``compute`` does."""
 
@@ -406,6 +411,42 @@ def test_damping_rules_equal_the_python_step(pin_robot: PinocchioRobot, mode: st
 
 
 @needs_kernel
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_frame_velocity_rows_equal_the_python_step(pin_robot: PinocchioRobot, mode: str) -> None:
+    """Two frames' speed limits, one switched off (inf): rows active, at every level.
+
+    To 1e-9 (1e-6 in strict mode, as the cascade's test says why): a row the answer
+    stands on is held by DAQP to its primal tolerance, by the kernel to rounding.
+    """
+    frames = [pin_robot.tip_frame, pin_robot.model.frames[pin_robot.model.nframes // 2].name]
+    slow = FrameVelocityLimit(pin_robot, max_linear_speed=0.05)
+    other = FrameVelocityLimit(pin_robot, frames[1], max_linear_speed=math.inf)
+    limits = [ConfigurationLimit(pin_robot), VelocityLimit(pin_robot), slow, other]
+    fast, reference = _pair(pin_robot, limits=limits, mode=mode, compare=True)
+    rng = np.random.default_rng(37)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4))
+    posture = PostureTask(pin_robot.middle(), cost=0.1, priority=1)
+    touched = 0
+    for tick in range(20):
+        q = np.clip(pin_robot.random(rng), pin_robot.lower, pin_robot.upper)
+        frame.set_target(pin_robot.fk(pin_robot.random(rng)))
+        other.max_linear_speed = math.inf if tick % 2 else 0.3
+        dt = float(rng.choice([0.01, 0.1]))
+        a = fast.step(q, [frame, posture], dt)
+        b = reference.step(q, [frame, posture], dt)
+        assert fast._plan is not None and fast._plan.speed_limits == (slow, other)
+        assert a.inequalities is not None and b.inequalities is not None
+        assert a.inequalities.limit_names == b.inequalities.limit_names
+        assert a.inequalities.stops == b.inequalities.stops
+        np.testing.assert_allclose(a.inequalities.G, b.inequalities.G, rtol=0.0, atol=1e-14)
+        np.testing.assert_array_equal(a.inequalities.h, b.inequalities.h)
+        assert_same_results(a, b, tolerance=1e-6 if mode == "strict" else 1e-9, dt=dt)
+        assert a.active_rows == b.active_rows
+        touched += bool(a.active_rows)
+    assert touched > 0  # the speed limit held some steps
+
+
+@needs_kernel
 def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
     """A damping rule of the user's, another task kind, row limits: the Python step."""
     rng = np.random.default_rng(2)
@@ -417,7 +458,16 @@ def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) ->
             {
                 "limits": [
                     ConfigurationLimit(panda),
-                    FrameVelocityLimit(panda, max_linear_speed=0.2),
+                    SpeedLimitSubclass(panda, max_linear_speed=0.2),
+                ]
+            },
+            [frame],
+        ),
+        (
+            {
+                "limits": [
+                    ConfigurationLimit(panda),
+                    CollisionLimit(panda, [Sphere([0.3, 0.0, 0.5], 0.1)]),
                 ]
             },
             [frame],

@@ -53,6 +53,9 @@ def dodecahedron_normals() -> np.ndarray:
 
 _NORMALS = dodecahedron_normals()
 
+#: The rows of one active limit: one per face.
+FACES = _NORMALS.shape[0]
+
 
 class FrameVelocityLimit(RowLimit):
     """``||v_frame|| <= max_linear_speed``, kept by 12 rows ``a_i^T J_v dq <= rho v dt``.
@@ -92,24 +95,29 @@ class FrameVelocityLimit(RowLimit):
             self.max_linear_speed = as_scalar(
                 max_linear_speed, "max_linear_speed", minimum=0.0, strict_minimum=True
             )
-        self._face_speed = INSCRIBED_FRACTION * self.max_linear_speed
-        self._last: tuple[float, np.ndarray] | None = None
+        self._last: tuple[float, float, np.ndarray] | None = None
 
     def __repr__(self) -> str:
         return (
             f"FrameVelocityLimit(frame={self.frame!r}, max_linear_speed={self.max_linear_speed!r})"
         )
 
+    @property
+    def face_speed(self) -> float:
+        """The rows' speed ``rho v`` [m/s] (``inf``: no rows)."""
+        return INSCRIBED_FRACTION * self.max_linear_speed
+
     def compute_constraint(
         self, kinematics: Kinematics, dt: float, velocity_previous: np.ndarray | None
     ) -> Constraint:
         """Return ``a_i^T J_v dq <= rho v dt`` (12 rows; none when ``v`` is ``inf``) [m]."""
-        if self._face_speed == math.inf:
+        speed = self.face_speed
+        if speed == math.inf:
             return Constraint()
         _, jacobian = kinematics.frame(self.frame)
         last = self._last
-        if last is None or last[0] != dt:  # a control loop steps with one dt: keep its h
-            h = np.full(_NORMALS.shape[0], self._face_speed * dt)
-            h.setflags(write=False)  # shared by every step of this dt
-            last = self._last = (dt, h)
-        return Constraint(_NORMALS @ jacobian[:3], last[1])
+        if last is None or last[0] != dt or last[1] != speed:  # a control loop: one dt, keep h
+            h = np.full(_NORMALS.shape[0], speed * dt)
+            h.setflags(write=False)  # shared by every step of this dt and speed
+            last = self._last = (dt, speed, h)
+        return Constraint(_NORMALS @ jacobian[:3], last[2])

@@ -142,7 +142,8 @@ nb::object report_tuple(qpik::StepReport& report) {
 // damping `rule` (kind, first, second, floor: DampingRule's kind, then its scale and
 // base or its epsilon and lambda_max) the damping is the rule's on the tasks `top`
 // (the primary ones; None: every task) and `damping` is ignored; the last item is the
-// damping used.
+// damping used. With `face_speeds` (per FrameVelocityLimit the kernel was made with,
+// rho v; inf: inactive) the QP has their rows too, and `rows` is (G, h), else None.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
@@ -151,13 +152,14 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
                std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
                std::optional<std::vector<std::vector<int>>> levels,
                std::optional<std::tuple<int, double, double, double>> rule,
-               std::optional<std::vector<int>> top) {
+               std::optional<std::vector<int>> top,
+               std::optional<std::vector<double>> face_speeds) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
   const auto decline = [&none](int code) {
     return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none, none,
-                          none);
+                          none, none);
   };
   if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
   for (std::size_t k = 0; k < own.size(); ++k) {
@@ -203,6 +205,13 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   } else {
     for (std::size_t k = 0; k < own.size(); ++k) primary.push_back(static_cast<int>(k));
   }
+  nb::object rows = none;
+  if (face_speeds) {
+    kernel.rows(q, dt, *face_speeds);
+  } else {
+    kernel.G.resize(0, n);
+    kernel.h.resize(0);
+  }
   Eigen::VectorXd dq(n);
   nb::object cascade = none;
   int iterations = 0;
@@ -246,7 +255,10 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       to_numpy(Eigen::VectorXd(kernel.upper)),
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
       configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported,
-      cascade, damping);
+      cascade, damping,
+      kernel.G.rows() > 0
+          ? nb::make_tuple(to_numpy(RowMatrix(kernel.G)), to_numpy(Eigen::VectorXd(kernel.h)))
+          : rows);
 }
 
 using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen::VectorXd>>;
@@ -352,17 +364,19 @@ NB_MODULE(qpik_kernel, m) {
       .def("__init__",
            [](qpik::StepKernel* self, qpik::Arm& arm, const std::vector<int>& frame_ids,
               const RobotLimitArgs& robot_limits, const ConfigurationBox& configuration,
-              const std::optional<Eigen::VectorXd>& velocity_limit) {
+              const std::optional<Eigen::VectorXd>& velocity_limit,
+              const std::vector<int>& speed_frames) {
              qpik::RobotLimits limits;
              std::tie(limits.lower, limits.upper, limits.velocity, limits.tolerance) = robot_limits;
              new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit),
-                                         std::move(limits));
+                                         std::move(limits), speed_frames);
            },
            "arm"_a, "frame_ids"_a, "robot_limits"_a, "configuration"_a = nb::none(),
-           "velocity_limit"_a = nb::none(), nb::keep_alive<1, 2>())
+           "velocity_limit"_a = nb::none(), "speed_frames"_a = std::vector<int>(),
+           nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
            "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
-           "rule"_a = nb::none(), "top"_a = nb::none())
+           "rule"_a = nb::none(), "top"_a = nb::none(), "face_speeds"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -102,4 +102,46 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
   return -2;
 }
 
+int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
+                 const Eigen::Ref<const Eigen::VectorXd>& c,
+                 const Eigen::Ref<const Eigen::VectorXd>& lower,
+                 const Eigen::Ref<const Eigen::VectorXd>& upper,
+                 const Eigen::Ref<const Eigen::MatrixXd>& G,
+                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x) {
+  const int n = static_cast<int>(H.rows());
+  const int m = static_cast<int>(G.rows());
+  start_.resize(n);
+  int bounds = 0;
+  for (int i = 0; i < n; ++i) {
+    start_[i] = std::min(std::max(0.0, lower[i]), upper[i]);
+    bounds += (std::isfinite(upper[i]) ? 1 : 0) + (std::isfinite(lower[i]) ? 1 : 0);
+  }
+  shifted_G_.setZero(m + bounds, n);
+  shifted_h_.resize(m + bounds);
+  shifted_G_.topRows(m) = G;
+  shifted_h_.head(m).noalias() = h - G * start_;
+  for (int i = 0; i < m; ++i) {
+    if (shifted_h_[i] < 0.0) return -4;
+  }
+  int row = m;
+  for (int i = 0; i < n; ++i) {
+    if (std::isfinite(upper[i])) {
+      shifted_G_(row, i) = 1.0;
+      shifted_h_[row++] = upper[i] - start_[i];
+    }
+    if (std::isfinite(lower[i])) {
+      shifted_G_(row, i) = -1.0;
+      shifted_h_[row++] = start_[i] - lower[i];
+    }
+  }
+  shifted_c_ = c;
+  shifted_c_.noalias() += H * start_;
+  shifted_x_.resize(n);
+  const int iterations = solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_);
+  if (iterations < 0) return iterations;
+  // On a bound to the bit, as the bound's row holds y to rounding.
+  x = (start_ + shifted_x_).cwiseMax(lower).cwiseMin(upper);
+  return iterations;
+}
+
 }  // namespace qpik

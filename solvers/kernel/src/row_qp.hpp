@@ -31,11 +31,22 @@ class RowQP {
             const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
             Eigen::Ref<Eigen::VectorXd> x);
 
+  // The same with bounds, lower <= x <= upper, from the start x0 = 0 clipped into
+  // them: the rows in y = x - x0 with every finite bound as one more row. Returns
+  // -4 when x0 breaks a row (no feasible start known: the caller solves otherwise).
+  int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
+            const Eigen::Ref<const Eigen::VectorXd>& lower,
+            const Eigen::Ref<const Eigen::VectorXd>& upper,
+            const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
+            Eigen::Ref<Eigen::VectorXd> x);
+
  private:
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;  // of G_W^T
   Eigen::LLT<Eigen::MatrixXd> reduced_;       // of N^T H N
   Eigen::MatrixXd rows_, Q_, NHN_;
   Eigen::VectorXd particular_, gradient_, multipliers_, target_, step_, y_;
+  Eigen::MatrixXd shifted_G_;  // for the bounded solve
+  Eigen::VectorXd start_, shifted_c_, shifted_h_, shifted_x_;
   std::vector<int> working_;
   std::vector<char> in_working_;
 };

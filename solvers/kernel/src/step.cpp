@@ -18,10 +18,14 @@ int stacked_rows(const std::vector<int>& frame_ids, int n) {
   return rows;
 }
 
+// RowQP's failures as the step reports them, apart from the binding's own -3 and -4:
+// -6 dependent working rows, -7 no feasible start (RowQP's -3 and -4).
+int row_failure(int code) { return code == -3 ? -6 : code == -4 ? -7 : code; }
+
 }  // namespace
 
 StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes,
-                       RobotLimits limits)
+                       RobotLimits limits, std::vector<int> speed_frames)
     : lower(arm.dof()),
       upper(arm.dof()),
       configuration_lower(arm.dof()),
@@ -34,8 +38,21 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
       cholesky_(arm.dof()),
       answers_(arm.dof(), 3),
       images_(std::max(6, arm.dof()), 3),  // a frame task's 6 rows, or n
-      stacked_(stacked_rows(frame_ids, arm.dof()), arm.dof()) {
+      stacked_(stacked_rows(frame_ids, arm.dof()), arm.dof()),
+      speed_frames_(std::move(speed_frames)) {
   const int n = arm.dof();
+  // dodecahedron_normals(): (0, s1, s2) and its two cyclic shifts, s1 = +-1, s2 = +-phi,
+  // over sqrt(1 + phi^2), in that order.
+  const double phi = (1.0 + std::sqrt(5.0)) / 2.0, norm = std::sqrt(1.0 + phi * phi);
+  int face = 0;
+  for (double s1 : {1.0, -1.0}) {
+    for (double s2 : {phi, -phi}) {
+      const Eigen::RowVector3d v(0.0, s1, s2);
+      normals_.row(face++) = Eigen::RowVector3d(v[0], v[1], v[2]) / norm;
+      normals_.row(face++) = Eigen::RowVector3d(v[2], v[0], v[1]) / norm;
+      normals_.row(face++) = Eigen::RowVector3d(v[1], v[2], v[0]) / norm;
+    }
+  }
   for (int frame_id : frame_ids) {
     StepTask task;
     task.frame_id = frame_id;
@@ -75,6 +92,22 @@ bool StepKernel::bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt) {
     if (lower[i] > upper[i]) return false;
   }
   return true;
+}
+
+void StepKernel::rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+                      const std::vector<double>& face_speeds) {
+  int active = 0;
+  for (double speed : face_speeds) active += std::isfinite(speed) ? 1 : 0;
+  G.resize(12 * active, q.size());
+  h.resize(12 * active);
+  int row = 0;
+  for (std::size_t k = 0; k < speed_frames_.size() && k < face_speeds.size(); ++k) {
+    if (!std::isfinite(face_speeds[k])) continue;  // inactive: no rows this step
+    arm_.pose_and_jacobian(q, speed_frames_[k], pose_, J_);
+    G.middleRows(row, 12).noalias() = normals_ * J_.topRows<3>();
+    h.segment(row, 12).setConstant(face_speeds[k] * dt);
+    row += 12;
+  }
 }
 
 void StepKernel::evaluate(const Eigen::Ref<const Eigen::VectorXd>& q) {
@@ -168,6 +201,7 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
   everyone_.resize(tasks_.size());
   for (std::size_t k = 0; k < tasks_.size(); ++k) everyone_[k] = static_cast<int>(k);
   objective(everyone_, damping);
+  if (G.rows() > 0) return row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq));
   return qp_.solve(H_, c_, lower, upper, dq);
 }
 
@@ -210,7 +244,8 @@ int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
   // The top level: the weighted QP of its tasks within the bounds (solve_weighted).
   objective(levels[0], damping);
   Clock::time_point start = Clock::now();
-  const int top = qp_.solve(H_, c_, lower, upper, dq);
+  const int top = G.rows() > 0 ? row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq))
+                               : qp_.solve(H_, c_, lower, upper, dq);
   if (top < 0) return top;
   outcomes.push_back({n, top, std::chrono::duration<double, std::micro>(Clock::now() - start).count()});
   int iterations = top;
@@ -249,7 +284,8 @@ int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
     level_c_.noalias() += damping * (basis_.transpose() * dq);
     // Every bound as rows on z: Z_i z <= upper_i - dq_i, -Z_i z <= dq_i - lower_i (finite
     // sides, upper ones first), each side clipped at 0 so that z = 0 stays feasible.
-    int rows = 0;
+    // The row limits' rows too: G Z z <= h - G dq (_shifted_rows), after the bounds'.
+    int rows = static_cast<int>(G.rows());
     for (int i = 0; i < n; ++i) rows += (std::isfinite(upper[i]) ? 1 : 0) + (std::isfinite(lower[i]) ? 1 : 0);
     level_G_.resize(rows, r);
     level_h_.resize(rows);
@@ -264,9 +300,14 @@ int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
       level_G_.row(row) = -basis_.row(i);
       level_h_[row++] = std::max(dq[i] - lower[i], 0.0);
     }
+    if (G.rows() > 0) {
+      level_G_.bottomRows(G.rows()).noalias() = G * basis_;
+      level_h_.tail(G.rows()).noalias() = h - G * dq;
+      level_h_.tail(G.rows()) = level_h_.tail(G.rows()).cwiseMax(0.0);
+    }
     z_.resize(r);
     const int taken = row_qp_.solve(level_H_, level_c_, level_G_, level_h_, z_);
-    if (taken < 0) return taken == -3 ? -6 : taken;
+    if (taken < 0) return row_failure(taken);
     dq.noalias() += basis_ * z_;
     iterations += taken;
     outcomes.push_back({r, taken, std::chrono::duration<double, std::micro>(Clock::now() - start).count()});

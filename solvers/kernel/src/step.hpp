@@ -89,8 +89,18 @@ struct LevelOutcome {
 
 class StepKernel {
  public:
-  // frame_ids: per task, a frame id, kPosture or kJointLimit.
-  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes, RobotLimits limits);
+  // frame_ids: per task, a frame id, kPosture or kJointLimit; speed_frames: per
+  // FrameVelocityLimit, its frame's id.
+  StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes boxes, RobotLimits limits,
+             std::vector<int> speed_frames = {});
+
+  // The row limits' rows G dq <= h at (q, dt): FrameVelocityLimit's
+  // a_i^T J_v dq <= rho v dt for the dodecahedron's 12 face normals a_i
+  // (frame_velocity_limit.py), per limit whose face speed rho v is finite.
+  void rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+            const std::vector<double>& face_speeds);
+  Eigen::MatrixXd G;  // (12 per active limit, n); no rows: the QP is the box QP
+  Eigen::VectorXd h;
 
   std::vector<StepTask>& tasks() { return tasks_; }
 
@@ -98,7 +108,8 @@ class StepKernel {
   // within [lower, upper]; returns the QP's iterations (negative: it failed,
   // see BoxQP::solve) and writes dq.
   // With a damping rule, the damping is the rule's on the primary tasks (top) and is
-  // written to `damping`; returns -5 when its SVD failed.
+  // written to `damping`. Failures: BoxQP's -1 and -2, -5 an SVD failed, -6 the row
+  // QP's working rows were dependent, -7 the start clipped into the bounds breaks a row.
   int solve(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& lower,
             const Eigen::Ref<const Eigen::VectorXd>& upper, const DampingRule& rule,
             const std::vector<int>& top, double& damping, Eigen::Ref<Eigen::VectorXd> dq);
@@ -165,6 +176,9 @@ class StepKernel {
   void objective(const std::vector<int>& members, double damping);
   // The stacked residual (A, b) = (W J, alpha W e) of the tasks `members`.
   void stack(const std::vector<int>& members, Eigen::MatrixXd& A, Eigen::VectorXd& b) const;
+
+  std::vector<int> speed_frames_;
+  Eigen::Matrix<double, 12, 3> normals_;  // the dodecahedron's unit face normals
 
   // The strict cascade's buffers (sized when the levels' sizes change).
   std::vector<int> everyone_;
