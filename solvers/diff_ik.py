@@ -399,12 +399,12 @@ class DiffIK:
         # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
         comparing = self.compare if compare is None else compare
-        # Several levels in strict mode: the kernel's cascade, each level's tasks' indices.
-        levels = plan.levels(priorities) if chosen_mode == "strict" and not one_level else None
-        # A damping rule reads the primary tasks' residual (all of them on one level).
-        top = plan.levels(priorities)[0] if rule is not None and not one_level else None
-        # One priority level: the pseudo-inverse answer is the QP's unconstrained
-        # minimiser, which the kernel solves with H's Cholesky and reports on with the step.
+        # Several levels: each level's tasks' indices, for the cascade in strict mode, a
+        # damping rule (the primary tasks') and the comparison (its recursion). On one
+        # level the pseudo-inverse answer is the QP's unconstrained minimiser, from H's
+        # Cholesky; the kernel reports on either answer with the step.
+        levels = None if one_level else plan.levels(priorities)
+        strict = chosen_mode == "strict" and not one_level
         (
             code,
             dq,
@@ -420,9 +420,7 @@ class DiffIK:
             cascade,
             damping,
             rows,
-        ) = plan.kernel.step(
-            q, dt, damping, tasks, *given, comparing and one_level, levels, rule, top, speeds
-        )
+        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds)
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
             if code not in _KERNEL_DECLINES:
@@ -456,7 +454,7 @@ class DiffIK:
                 LevelSolve(min(priorities), plan.members, n, "solved", iterations, solve_time_us),
             )
         else:
-            assert levels is not None  # a cascade comes with its levels
+            assert levels is not None  # a cascade has several levels
             outcomes, top_singular_values = cascade
             level_solves = tuple(
                 [
@@ -488,7 +486,10 @@ class DiffIK:
                 singular_values,
                 within_limits,
                 free_within_limits,
+                top_values,
             ) = report
+            if top_values is not None:  # several levels: A_0's values, as the chain's SVD
+                top_singular_values = top_values
             answer_errors = AnswerErrors(evaluated, n, (predicted, residuals))
             answer_errors.add(dq)
         elif comparing:
@@ -532,7 +533,8 @@ class DiffIK:
                 free,
                 free_velocity,
                 free_q_next,
-                (plan.members,),
+                (plan.members,) if levels is None else levels,
+                top_values,
                 answer_errors=answer_errors,
                 within_limits=free_within_limits,
             )

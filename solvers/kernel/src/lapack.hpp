@@ -20,9 +20,10 @@ class SingularValues {
  public:
   // The min(rows, cols) singular values of the top `rows` rows and first `cols`
   // columns of A (column major, overwritten), descending; with Vt, also the complete
-  // V^T (cols x cols). False without the routine, when it fails, or for an empty matrix.
+  // V^T (cols x cols); with U, also the thin U (rows x min(rows, cols)). False without
+  // the routine, when it fails, or for an empty matrix.
   bool compute(Eigen::MatrixXd& A, int rows, int cols, Eigen::VectorXd& values,
-               Eigen::MatrixXd* Vt = nullptr);
+               Eigen::MatrixXd* Vt = nullptr, Eigen::MatrixXd* U = nullptr);
 
  private:
   Eigen::VectorXd work_;  // grows to the largest problem's optimal size

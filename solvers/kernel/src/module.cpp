@@ -111,8 +111,9 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
 }
 
 // A compared step's report: (free, free velocity, free q_next, velocity difference,
-// errors, residuals, singular values or None, within limits, free within limits),
-// errors and residuals per task a list over the answers (0, dq, free).
+// errors, residuals, singular values or None, within limits, free within limits, the
+// top level's singular values or None), errors and residuals per task a list over the
+// answers (0, dq, free).
 nb::object report_tuple(qpik::StepReport& report) {
   nb::list errors, residuals;
   for (Eigen::Index k = 0; k < report.errors.rows(); ++k) {
@@ -128,7 +129,10 @@ nb::object report_tuple(qpik::StepReport& report) {
                         to_numpy(Eigen::VectorXd(report.free_velocity)),
                         to_numpy(Eigen::VectorXd(report.free_q_next)), report.velocity_difference,
                         errors, residuals, singular_values, report.within_limits,
-                        report.free_within_limits);
+                        report.free_within_limits,
+                        report.top_values.size() > 0
+                            ? to_numpy(Eigen::VectorXd(report.top_values))
+                            : nb::none());
 }
 
 // One step for the tasks (the Python objects, in the kernel's order). Returns
@@ -136,13 +140,13 @@ nb::object report_tuple(qpik::StepReport& report) {
 // configuration_lower, configuration_upper, report or None, cascade or None): code the
 // QP's iterations, or negative when the Python step must decide (then the rest is None);
 // a posture's Jacobian None (J = I); the report (report_tuple) when asked for and H is
-// positive definite. With `levels` (per priority level, highest first, its tasks'
-// indices) the step is the strict cascade, and `cascade` is (per level (freedom,
-// iterations, solve time [us]), the top level's singular values or None). With a
-// damping `rule` (kind, first, second, floor: DampingRule's kind, then its scale and
-// base or its epsilon and lambda_max) the damping is the rule's on the tasks `top`
-// (the primary ones; None: every task) and `damping` is ignored; the last item is the
-// damping used. With `face_speeds` (per FrameVelocityLimit the kernel was made with,
+// positive definite. `levels`: with several priority levels, each level's tasks'
+// indices, highest first (None: one level). With `strict` the step is their cascade,
+// and `cascade` is (per level (freedom, iterations, solve time [us]), the top level's
+// singular values or None). With a damping `rule` (kind, first, second, floor:
+// DampingRule's kind, then its scale and base or its epsilon and lambda_max) the
+// damping is the rule's on the primary tasks and `damping` is ignored; the item after
+// `cascade` is the damping used. With `face_speeds` (per FrameVelocityLimit the kernel was made with,
 // rho v; inf: inactive) the QP has their rows too, and `rows` is (G, h), else None.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
@@ -150,9 +154,8 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
                std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
-               std::optional<std::vector<std::vector<int>>> levels,
+               std::optional<std::vector<std::vector<int>>> levels, bool strict,
                std::optional<std::tuple<int, double, double, double>> rule,
-               std::optional<std::vector<int>> top,
                std::optional<std::vector<double>> face_speeds) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
@@ -198,10 +201,14 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     }
     return !members.empty();
   };
+  const std::vector<std::vector<int>> no_levels;
+  const std::vector<std::vector<int>>& grouped = levels ? *levels : no_levels;
+  for (const std::vector<int>& level : grouped) {
+    if (!known(level)) return decline(kTaskMismatch);
+  }
   std::vector<int> primary;
-  if (top) {
-    if (!known(*top)) return decline(kTaskMismatch);
-    primary = *top;
+  if (!grouped.empty()) {
+    primary = grouped[0];
   } else {
     for (std::size_t k = 0; k < own.size(); ++k) primary.push_back(static_cast<int>(k));
   }
@@ -215,15 +222,11 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   Eigen::VectorXd dq(n);
   nb::object cascade = none;
   int iterations = 0;
-  if (levels) {
-    if (levels->empty()) return decline(kTaskMismatch);
-    for (const std::vector<int>& level : *levels) {
-      if (!known(level)) return decline(kTaskMismatch);
-    }
+  if (strict && grouped.size() > 1) {
     std::vector<qpik::LevelOutcome> outcomes;
     Eigen::VectorXd top_singular_values;
     iterations = kernel.solve_strict(q, kernel.lower, kernel.upper, damping_rule, damping,
-                                     *levels, dq, outcomes, top_singular_values);
+                                     grouped, dq, outcomes, top_singular_values);
     if (iterations < 0) return decline(iterations);
     nb::list solved;
     for (const qpik::LevelOutcome& outcome : outcomes) {
@@ -243,7 +246,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   nb::object reported = none;
   if (report) {
     qpik::StepReport numbers;
-    if (kernel.report(q, dt, dq, numbers)) reported = report_tuple(numbers);
+    if (kernel.report(q, dt, dq, grouped, damping, numbers)) reported = report_tuple(numbers);
   }
   const bool configuration = kernel.boxes().configuration && !given;
   // numpy's dq / dt and q + dq, the same operations to the bit.
@@ -376,7 +379,7 @@ NB_MODULE(qpik_kernel, m) {
            nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
            "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
-           "rule"_a = nb::none(), "top"_a = nb::none(), "face_speeds"_a = nb::none())
+           "strict"_a = false, "rule"_a = nb::none(), "face_speeds"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -337,11 +337,75 @@ bool StepKernel::within(const Eigen::Ref<const Eigen::VectorXd>& q_next,
   return true;
 }
 
+bool StepKernel::prioritized(const std::vector<std::vector<int>>& levels, double damping,
+                             Eigen::VectorXd& free, Eigen::VectorXd& top_values) {
+  const double eps = std::numeric_limits<double>::epsilon();
+  const int n = static_cast<int>(H_.rows());
+  // The closed form's lambda is sqrt(the QP's damping), squared again as there.
+  const double lam = std::sqrt(damping), lam2 = lam * lam;
+  free.setZero(n);
+  basis_.setIdentity(n, n);
+  const std::size_t last = levels.size() - 1;
+  for (std::size_t k = 0; k < levels.size(); ++k) {
+    const int r = static_cast<int>(basis_.cols());
+    if (r == 0) continue;  // no freedom left: this level cannot move dq
+    stack(levels[k], level_A_, level_b_);
+    projected_.noalias() = level_A_ * basis_;
+    residual_ = level_b_;
+    residual_.noalias() -= level_A_ * free;
+    const int m = static_cast<int>(projected_.rows());
+    if (k == last) {
+      // The last level's null space is not needed: its damped least squares from the
+      // normal equations of the smaller side (step_checked).
+      if (m <= r) {
+        normal_.noalias() = projected_ * projected_.transpose();
+        normal_.diagonal().array() += lam2;
+        normal_cholesky_.compute(normal_);
+        if (normal_cholesky_.info() != Eigen::Success) return false;
+        level_step_.noalias() = projected_.transpose() * normal_cholesky_.solve(residual_);
+      } else {
+        normal_.noalias() = projected_.transpose() * projected_;
+        normal_.diagonal().array() += lam2;
+        normal_cholesky_.compute(normal_);
+        if (normal_cholesky_.info() != Eigen::Success) return false;
+        level_step_ = normal_cholesky_.solve(projected_.transpose() * residual_);
+      }
+    } else {
+      // The truncated, damped pseudo-inverse through the level's SVD, whose null space
+      // is the next level's freedom (NullSpaceChain, level_rank_tolerance).
+      if (!svd_.compute(projected_, m, r, values_, &vt_, &u_)) return false;
+      if (k == 0) top_values = values_;
+      const double tolerance =
+          std::max(static_cast<double>(m), static_cast<double>(n)) * eps * level_A_.norm();
+      int rank = 0;
+      for (Eigen::Index i = 0; i < values_.size(); ++i) rank += values_[i] > tolerance ? 1 : 0;
+      gains_.resize(rank);
+      for (int i = 0; i < rank; ++i) {
+        const double x = values_[i];
+        gains_[i] = lam2 > 0.0 ? x / (x * x + lam2) : 1.0 / x;
+      }
+      level_step_.noalias() =
+          vt_.topRows(rank).transpose() *
+          gains_.cwiseProduct(u_.leftCols(rank).transpose() * residual_);
+      next_basis_.noalias() = basis_ * vt_.bottomRows(r - rank).transpose();
+    }
+    free.noalias() += basis_ * level_step_;
+    if (k != last) basis_ = next_basis_;
+  }
+  return true;
+}
+
 bool StepKernel::report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
-                        const Eigen::Ref<const Eigen::VectorXd>& dq, StepReport& out) {
+                        const Eigen::Ref<const Eigen::VectorXd>& dq,
+                        const std::vector<std::vector<int>>& levels, double damping,
+                        StepReport& out) {
   const int n = static_cast<int>(q.size());
   out.free.resize(n);
-  if (!unconstrained(out.free)) return false;
+  out.top_values.resize(0);
+  if (levels.size() > 1 ? !prioritized(levels, damping, out.free, out.top_values)
+                        : !unconstrained(out.free)) {
+    return false;
+  }
   out.free_velocity = out.free / dt;
   out.free_q_next = q + out.free;
   out.velocity_difference = (dq / dt - out.free_velocity).norm();
@@ -355,6 +419,11 @@ bool StepKernel::report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
   out.errors.resize(static_cast<Eigen::Index>(tasks_.size()), 3);
   out.residuals.resize(static_cast<Eigen::Index>(tasks_.size()), 3);
   int costed = 0;  // rows of stacked_ filled
+  // The singularity report's Jacobian: the primary tasks' rows with a cost.
+  primary_.assign(tasks_.size(), levels.empty() ? 1 : 0);
+  if (!levels.empty()) {
+    for (int k : levels[0]) primary_[k] = 1;
+  }
   for (std::size_t k = 0; k < tasks_.size(); ++k) {
     const StepTask& task = tasks_[k];
     const int rows = static_cast<int>(task.error.size());
@@ -373,7 +442,7 @@ bool StepKernel::report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
       if (w > 0.0) error2 += rest.cwiseAbs2();
       residual2 += (w * (images.row(i).array() - task.gain * task.error[i])).matrix().cwiseAbs2();
       // The task's row of the stacked Jacobian, when it has a cost.
-      if (w <= 0.0) continue;
+      if (w <= 0.0 || !primary_[k]) continue;
       auto stacked = stacked_.row(costed++);
       if (task.frame_id >= 0) {
         stacked = task.jacobian.row(i);

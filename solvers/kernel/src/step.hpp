@@ -65,6 +65,9 @@ struct StepReport {
   Eigen::VectorXd singular_values;
   // Whether q + dq and dq / dt stay within the robot's limits, to their tolerance.
   bool within_limits = true, free_within_limits = true;
+  // With several levels: the top level's weighted Jacobian's singular values (from the
+  // recursion's SVD of it), else empty.
+  Eigen::VectorXd top_values;
 };
 
 // The damping rule of a step (qpik/solvers/damping.py), from its primary residual
@@ -144,10 +147,19 @@ class StepKernel {
   // is not positive definite.
   bool unconstrained(Eigen::Ref<Eigen::VectorXd> dq);
 
-  // The reports of the last solve's answer dq at (q, dt) against the unconstrained
-  // minimiser's. False when H is not positive definite (no pseudo-inverse answer).
+  // The closed-form answer to the levels (each its tasks' indices, highest first) of the
+  // last evaluation: the recursive null-space projection of closed_form.prioritized_dq,
+  // damped by sqrt(damping), its last level by the normal equations. Writes the top
+  // level's singular values; false when an SVD or a Cholesky failed.
+  bool prioritized(const std::vector<std::vector<int>>& levels, double damping,
+                   Eigen::VectorXd& free, Eigen::VectorXd& top_values);
+
+  // The reports of the last solve's answer dq at (q, dt) against the pseudo-inverse's:
+  // with one level (`levels` empty) the unconstrained minimiser of the solve's objective,
+  // else prioritized(). False when that answer could not be computed.
   bool report(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
-              const Eigen::Ref<const Eigen::VectorXd>& dq, StepReport& out);
+              const Eigen::Ref<const Eigen::VectorXd>& dq,
+              const std::vector<std::vector<int>>& levels, double damping, StepReport& out);
 
   void reset() { qp_.reset(); }
 
@@ -185,6 +197,10 @@ class StepKernel {
   RowQP row_qp_;
   Eigen::MatrixXd basis_, next_basis_, projected_, level_A_, vt_, level_H_, level_G_;
   Eigen::VectorXd level_b_, values_, level_c_, level_h_, residual_, z_;
+  Eigen::MatrixXd u_, normal_;  // prioritized(): a level's U, its normal equations
+  Eigen::LLT<Eigen::MatrixXd> normal_cholesky_;
+  Eigen::VectorXd gains_, level_step_;
+  std::vector<char> primary_;  // report(): whether each task is a primary one
 
   bool within(const Eigen::Ref<const Eigen::VectorXd>& q_next,
               const Eigen::Ref<const Eigen::VectorXd>& velocity) const;
