@@ -152,39 +152,38 @@ def _finite(value: Any) -> bool:
 
 
 def _holds_nones(body: dict[str, Any], count: int) -> bool:
-    """Return whether ``body`` holds ``count`` Nones, looking one level of nesting at a time.
+    """Return whether ``body`` holds ``count`` Nones, searching its objects before its lists.
 
     Each None and each NaN or infinity of a body is one ``null`` of its orjson text (a
     string may hold more), so when the text's ``count`` nulls are all Nones, the body holds
-    no NaN and no infinity. The Nones of a reply sit near its top (a step's two ``collision``
-    fields, ``comparison`` without one), so the search ends there, before the levels that
-    hold most of the floats, where :func:`_finite` walks them all (encoding a step reply:
-    10.6 against 13.8 us, 3.4 against 7.5 without its comparison). Nones are counted by
-    ``==``, as no JSON value but None equals None; the body has no cycle, or orjson would
-    not have written it.
+    no NaN and no infinity. A reply's Nones are fields of its objects (a step's two
+    ``collision`` fields, ``comparison`` without one), so the search goes down the objects
+    first and ends there, before the lists that hold most of the floats, where
+    :func:`_finite` walks them all (encoding a step reply: 7.5 against 13.8 us, 3.5 against
+    7.5 without its comparison). Nones are counted by ``==``, as no JSON value but None
+    equals None; the body has no cycle, or orjson would not have written it.
     """
     found = 0
-    level: list[Any] = [body]
-    while level:
-        for node in level:
-            found += countOf(node.values() if type(node) is dict else node, None)
+    objects: list[Any] = [body]
+    lists: list[Any] = []
+    while objects or lists:
+        node = objects.pop() if objects else lists.pop()
+        items = node.values() if type(node) is dict else node
+        found += countOf(items, None)
         if found >= count:
             return True
-        nested = []
-        for node in level:
-            for item in node.values() if type(node) is dict else node:
-                kind = type(item)
-                if kind is dict:
-                    nested.append(item)
-                elif (kind is list or kind is tuple) and item:
-                    if type(item[0]) is float:
-                        try:  # numbers only (the common vector): no None and nothing nested
-                            sum(item, 0.0)
-                            continue
-                        except TypeError:
-                            pass
-                    nested.append(item)
-        level = nested
+        if type(node) is not dict and type(node[0]) is float:
+            try:  # numbers only (the common vector): nothing nested
+                sum(node, 0.0)
+                continue
+            except TypeError:
+                pass
+        for item in items:
+            kind = type(item)
+            if kind is dict:
+                objects.append(item)
+            elif (kind is list or kind is tuple) and item:
+                lists.append(item)
     return False
 
 
