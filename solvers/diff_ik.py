@@ -362,13 +362,13 @@ class DiffIK:
     ) -> StepResult | None:
         """The step on the compiled kernel, or None when it does not cover it.
 
-        The kernel computes what :meth:`_prepare` and :meth:`_solve` do for frame,
-        posture and joint-limit tasks within box limits, weighted or strict (see
-        :meth:`_kernel_plan`); the
-        result, its reports and the comparison are built from its errors,
-        Jacobians, bounds and ``dq`` as the Python step builds them from its own.
-        A step it declines (bad input, contradicting limits) goes to the Python
-        step, which raises or relaxes as it always does.
+        The kernel computes what :meth:`_prepare`, :meth:`_solve` and the
+        comparison do for the tasks and limits :meth:`_kernel_plan` covers, with
+        a damping rule of this module's, weighted or strict; the result, its
+        reports and the comparison are built from its numbers as the Python step
+        builds them from its own. A step it declines (bad input, contradicting
+        limits, a failed QP) goes to the Python step, which raises, relaxes or
+        recovers as it always does.
         """
         robot = self.robot
         q, outside, dt, tasks, box_limits, row_limits, v_prev = checked

@@ -114,7 +114,7 @@ def test_the_stack_holds_each_task_in_priority_order_and_fills_the_qp(robot, rng
 
 
 def test_the_layout_is_kept_while_rows_and_priorities_stay_and_rebuilt_when_they_change(panda, rng):
-    ik = DiffIK(panda, compare=False)
+    ik = DiffIK(panda, compare=False, kernel="python")  # the Python step's workspace
     q = interior(panda, rng)
     frame = FrameTask(panda.tip_frame, panda.fk(panda.random(rng)))
     posture = PostureTask(panda.middle(), cost=1e-2)
