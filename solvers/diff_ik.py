@@ -405,22 +405,9 @@ class DiffIK:
         # Cholesky; the kernel reports on either answer with the step.
         levels = None if one_level else plan.levels(priorities)
         strict = chosen_mode == "strict" and not one_level
-        (
-            code,
-            dq,
-            velocity,
-            q_next,
-            errors,
-            jacobians,
-            lower,
-            upper,
-            own_lower,
-            own_upper,
-            report,
-            cascade,
-            damping,
-            rows,
-        ) = plan.kernel.step(q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds)
+        code, motion, errors, jacobians, bounds, report, cascade, damping, rows = plan.kernel.step(
+            q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds
+        )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
             if code not in _KERNEL_DECLINES:
@@ -428,18 +415,19 @@ class DiffIK:
                 plan.kernel.reset()
             return None
         iterations = code
+        dq, velocity, q_next = motion  # views of the kernel's one array (src/module.cpp)
         if box is None:
             # Each limit's own box for the report: the configuration limit's as the kernel
             # computed it, the velocity limit's (kept per dt) from the limit.
             boxes = tuple(
                 [
-                    Bounds(own_lower, own_upper)
+                    Bounds(bounds[2], bounds[3])
                     if limit is plan.configuration
                     else limit.compute_bounds(q, dt, v_prev)
                     for limit in box_limits
                 ]
             )
-            box = BoxBounds(lower, upper, robot.joint_names, plan.names, boxes, ())
+            box = BoxBounds(bounds[0], bounds[1], robot.joint_names, plan.names, boxes, ())
         relaxed = box.relaxed
         eye = identity(n)  # a posture's Jacobian, shared and read-only as the task's own
         evaluated = tuple(
@@ -477,9 +465,7 @@ class DiffIK:
         singular_values = None
         if report is not None:
             (
-                free,
-                free_velocity,
-                free_q_next,
+                pinv_motion,
                 difference,
                 predicted,
                 residuals,
@@ -490,6 +476,7 @@ class DiffIK:
             ) = report
             if top_values is not None:  # several levels: A_0's values, as the chain's SVD
                 top_singular_values = top_values
+            free, free_velocity, free_q_next = pinv_motion
             answer_errors = AnswerErrors(evaluated, n, (predicted, residuals))
             answer_errors.add(dq)
         elif comparing:

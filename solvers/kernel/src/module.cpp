@@ -110,7 +110,7 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
   return true;
 }
 
-// A compared step's report: (free, free velocity, free q_next, velocity difference,
+// A compared step's report: ([free; free velocity; free q_next] (3 x n), velocity difference,
 // errors, residuals, singular values or None, within limits, free within limits, the
 // top level's singular values or None), errors and residuals per task a list over the
 // answers (0, dq, free).
@@ -125,9 +125,11 @@ nb::object report_tuple(qpik::StepReport& report) {
   if (report.singular_values.size() > 0) {
     singular_values = to_numpy(Eigen::VectorXd(report.singular_values));
   }
-  return nb::make_tuple(to_numpy(Eigen::VectorXd(report.free)),
-                        to_numpy(Eigen::VectorXd(report.free_velocity)),
-                        to_numpy(Eigen::VectorXd(report.free_q_next)), report.velocity_difference,
+  RowMatrix free(3, report.free.size());
+  free.row(0) = report.free;
+  free.row(1) = report.free_velocity;
+  free.row(2) = report.free_q_next;
+  return nb::make_tuple(to_numpy(std::move(free)), report.velocity_difference,
                         errors, residuals, singular_values, report.within_limits,
                         report.free_within_limits,
                         report.top_values.size() > 0
@@ -136,8 +138,9 @@ nb::object report_tuple(qpik::StepReport& report) {
 }
 
 // One step for the tasks (the Python objects, in the kernel's order). Returns
-// (code, dq, velocity, q_next, errors, jacobians, lower, upper,
-// configuration_lower, configuration_upper, report or None, cascade or None): code the
+// (code, [dq; velocity; q_next] (3 x n), errors, jacobians, [lower; upper;
+// configuration_lower; configuration_upper] (4 x n, or 2 x n without the kernel's
+// configuration box), report or None, cascade or None, damping, rows or None): code the
 // QP's iterations, or negative when the Python step must decide (then the rest is None);
 // a posture's Jacobian None (J = I); the report (report_tuple) when asked for and H is
 // positive definite. `levels`: with several priority levels, each level's tasks'
@@ -161,8 +164,7 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
   const auto decline = [&none](int code) {
-    return nb::make_tuple(code, none, none, none, none, none, none, none, none, none, none, none,
-                          none, none);
+    return nb::make_tuple(code, none, none, none, none, none, none, none, none);
   };
   if (nb::len(tasks) != own.size()) return decline(kTaskMismatch);
   for (std::size_t k = 0; k < own.size(); ++k) {
@@ -249,16 +251,23 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     if (kernel.report(q, dt, dq, grouped, damping, numbers)) reported = report_tuple(numbers);
   }
   const bool configuration = kernel.boxes().configuration && !given;
-  // numpy's dq / dt and q + dq, the same operations to the bit.
-  Eigen::VectorXd velocity = dq / dt;
-  Eigen::VectorXd q_next = q + dq;
+  // One array per block of rows, which Python unpacks into views: an array handed
+  // over costs about 0.4 us, a view of one 0.1. numpy's dq / dt and q + dq, the same
+  // operations to the bit.
+  RowMatrix motion(3, n);
+  motion.row(0) = dq;
+  motion.row(1) = dq / dt;
+  motion.row(2) = q + dq;
+  RowMatrix bounds(configuration ? 4 : 2, n);
+  bounds.row(0) = kernel.lower;
+  bounds.row(1) = kernel.upper;
+  if (configuration) {
+    bounds.row(2) = kernel.configuration_lower;
+    bounds.row(3) = kernel.configuration_upper;
+  }
   return nb::make_tuple(
-      iterations, to_numpy(std::move(dq)), to_numpy(std::move(velocity)), to_numpy(std::move(q_next)),
-      errors, jacobians, to_numpy(Eigen::VectorXd(kernel.lower)),
-      to_numpy(Eigen::VectorXd(kernel.upper)),
-      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_lower)) : none,
-      configuration ? to_numpy(Eigen::VectorXd(kernel.configuration_upper)) : none, reported,
-      cascade, damping,
+      iterations, to_numpy(std::move(motion)), errors, jacobians, to_numpy(std::move(bounds)),
+      reported, cascade, damping,
       kernel.G.rows() > 0
           ? nb::make_tuple(to_numpy(RowMatrix(kernel.G)), to_numpy(Eigen::VectorXd(kernel.h)))
           : rows);
