@@ -186,10 +186,11 @@ def test_row_qp_matches_daqp_on_strict_levels() -> None:
         expected = daqp.solve(Problem(H, c, G, h))
         assert iterations > 0 and expected.x is not None
         assert np.all(G @ x <= h + 1e-15)  # on its rows to rounding
-        # DAQP stands within its primal tolerance (1e-9) of a row: seen 4e-10 apart.
+        # DAQP stands within its primal tolerance (1e-9) of a row (seen: 4e-10 outside,
+        # 7e-10 apart); ten times that, and the rounding H's conditioning magnifies.
         eigenvalues = np.linalg.eigvalsh(H)
         condition = eigenvalues[-1] / eigenvalues[0]
-        assert np.allclose(x, expected.x, rtol=0.0, atol=1e-9 + 1e-13 * condition), trial
+        assert np.allclose(x, expected.x, rtol=0.0, atol=1e-8 + 1e-13 * condition), trial
         objective = 0.5 * x @ H @ x + c @ x
         reference = 0.5 * expected.x @ H @ expected.x + c @ expected.x
         assert objective <= reference + 1e-9 * (1.0 + abs(reference))
