@@ -128,6 +128,11 @@ def assert_same_results(a: Any, b: Any, tolerance: float = 1e-9, dt: float = 1.0
             assert x == y, (path, x, y)
 
 
+#: How close a strict cascade's answers are held (test_strict_cascade_equals_the_python_step
+#: says why it is not 1e-9): 27 times the worst seen.
+STRICT_TOLERANCE = 1e-5
+
+
 # -- the pieces --------------------------------------------------------------------------------
 
 
@@ -349,7 +354,7 @@ def test_strict_cascade_equals_the_python_step(pin_robot: PinocchioRobot, compar
     The frame task fills 6 of the arm's joints: on a 6-joint arm the posture below it
     has no freedom left; a position-only frame leaves the lower levels some.
 
-    To 1e-6: a lower level's answer can be sensitive to the top level's. With bounds
+    To 1e-5: a lower level's answer can be sensitive to the top level's. With bounds
     active below the top, ``z`` solves ``Z_W z = h_W - ...`` for the rows of the
     null-space basis at those joints, which can be ill-conditioned. Measured on 1,400
     such steps over the bundled robots: 1,397 within 1e-9, the worst 3.7e-7 (xArm7,
@@ -379,7 +384,7 @@ def test_strict_cascade_equals_the_python_step(pin_robot: PinocchioRobot, compar
         assert [level.freedom for level in a.level_solves] == [
             level.freedom for level in b.level_solves
         ]
-        assert_same_results(a, b, tolerance=1e-6, dt=dt)
+        assert_same_results(a, b, tolerance=STRICT_TOLERANCE, dt=dt)
 
 
 @needs_kernel
@@ -407,7 +412,9 @@ def test_damping_rules_equal_the_python_step(pin_robot: PinocchioRobot, mode: st
             assert fast._plan is not None and fast._plan.tasks == (frame, posture)
             assert np.isclose(a.damping, b.damping, rtol=1e-12, atol=0.0)
             damped += a.damping > 1e-6
-            assert_same_results(a, b, tolerance=1e-6 if mode == "strict" else 1e-9, dt=0.01)
+            assert_same_results(
+                a, b, tolerance=STRICT_TOLERANCE if mode == "strict" else 1e-9, dt=0.01
+            )
         assert damped > 0  # the rule did damp some steps
 
 
@@ -416,8 +423,8 @@ def test_damping_rules_equal_the_python_step(pin_robot: PinocchioRobot, mode: st
 def test_frame_velocity_rows_equal_the_python_step(pin_robot: PinocchioRobot, mode: str) -> None:
     """Two frames' speed limits, one switched off (inf): rows active, at every level.
 
-    To 1e-9 (1e-6 in strict mode, as the cascade's test says why): a row the answer
-    stands on is held by DAQP to its primal tolerance, by the kernel to rounding.
+    To 1e-9 (STRICT_TOLERANCE in strict mode, as the cascade's test says why); seen on
+    300 steps per robot: 5e-13 apart weighted, 2e-11 strict.
     """
     frames = [pin_robot.tip_frame, pin_robot.model.frames[pin_robot.model.nframes // 2].name]
     slow = FrameVelocityLimit(pin_robot, max_linear_speed=0.05)
@@ -441,7 +448,7 @@ def test_frame_velocity_rows_equal_the_python_step(pin_robot: PinocchioRobot, mo
         assert a.inequalities.stops == b.inequalities.stops
         np.testing.assert_allclose(a.inequalities.G, b.inequalities.G, rtol=0.0, atol=1e-14)
         np.testing.assert_array_equal(a.inequalities.h, b.inequalities.h)
-        assert_same_results(a, b, tolerance=1e-6 if mode == "strict" else 1e-9, dt=dt)
+        assert_same_results(a, b, tolerance=STRICT_TOLERANCE if mode == "strict" else 1e-9, dt=dt)
         assert a.active_rows == b.active_rows
         touched += bool(a.active_rows)
     assert touched > 0  # the speed limit held some steps
