@@ -415,7 +415,8 @@ class DiffIK:
                 plan.kernel.reset()
             return None
         iterations = code
-        dq, velocity, q_next = motion  # views of the kernel's one array (src/module.cpp)
+        # Views of the kernel's one array (src/module.cpp); indexing costs a third of unpacking.
+        dq, velocity, q_next = motion[0], motion[1], motion[2]
         if box is None:
             # Each limit's own box for the report: the configuration limit's as the kernel
             # computed it, the velocity limit's (kept per dt) from the limit.
@@ -476,7 +477,7 @@ class DiffIK:
             ) = report
             if top_values is not None:  # several levels: A_0's values, as the chain's SVD
                 top_singular_values = top_values
-            free, free_velocity, free_q_next = pinv_motion
+            free, free_velocity, free_q_next = pinv_motion[0], pinv_motion[1], pinv_motion[2]
             answer_errors = AnswerErrors(evaluated, n, (predicted, residuals))
             answer_errors.add(dq)
         elif comparing:
@@ -554,17 +555,16 @@ class DiffIK:
         list of tasks and limits.
         """
         plan = self._plan
-        rows = tuple([limit for _, limit in row_limits])
         if (
             plan is not None
             and plan.tasks == tuple(tasks)
             and plan.limits == box_limits
-            and plan.speed_limits == rows
+            and plan.row_limits == row_limits
             and plan.same_frames(tasks)
         ):
             return plan
         speed_limits: list[FrameVelocityLimit] = []
-        for row_limit in rows:
+        for _, row_limit in row_limits:
             if type(row_limit) is not FrameVelocityLimit:
                 return None
             assert isinstance(row_limit, FrameVelocityLimit)
@@ -623,7 +623,14 @@ class DiffIK:
         )
         names = tuple([limit.name for limit in box_limits])
         self._plan = plan = _KernelPlan(
-            tuple(tasks), box_limits, names, configuration, kernel, own_bounds, tuple(speed_limits)
+            tuple(tasks),
+            box_limits,
+            row_limits,
+            tuple(speed_limits),
+            names,
+            configuration,
+            kernel,
+            own_bounds,
         )
         return plan
 
@@ -916,6 +923,7 @@ class _KernelPlan:
         "members",
         "names",
         "own_bounds",
+        "row_limits",
         "speed_limits",
         "tasks",
     )
@@ -924,14 +932,16 @@ class _KernelPlan:
         self,
         tasks: tuple[Task, ...],
         limits: tuple[BoxLimit, ...],
+        row_limits: tuple[tuple[int, RowLimit], ...],
+        speed_limits: tuple[FrameVelocityLimit, ...],
         names: tuple[str, ...],
         configuration: ConfigurationLimit | None,
         kernel: Any,
         own_bounds: bool,
-        speed_limits: tuple[FrameVelocityLimit, ...],
     ) -> None:
         self.own_bounds = own_bounds  # whether the kernel computes the bounds itself
-        self.speed_limits = speed_limits  # the row limits, whose rows the kernel computes
+        self.row_limits = row_limits  # as DiffIK._check_limits gave them
+        self.speed_limits = speed_limits  # the same limits, whose rows the kernel computes
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
         self.limits = limits
