@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-from qpik.robots import PinocchioRobot, Robot
+from qpik.robots import PairDistance, PinocchioRobot, Robot
 from qpik.robots.errors import InvalidInput, UnknownFrame
 
 from . import kernel as kernels
@@ -51,8 +51,9 @@ from .limits import (
     RowLimit,
     VelocityLimit,
 )
-from .limits.collision_limit import CollisionRows
+from .limits.collision_limit import STILL_ROW, CollisionRows
 from .limits.frame_velocity_limit import FACES
+from .limits.limit import Constraint
 from .priorities import Outcome, solve_strict, solve_weighted
 from .problem import BoxBounds, Problem, RelaxedLimit
 from .step_result import InequalityRows, Mode, StepResult
@@ -396,6 +397,11 @@ class DiffIK:
             self._bounds(problem, q, dt, v_prev, box_limits)
             box = problem.box
             given = (problem.lower, problem.upper)
+        # The collision limit's pairs near q (its distance query, through the robot's
+        # geometry); the kernel makes their rows.
+        collision = plan.collision
+        pairs = () if collision is None else collision.pairs_near(q)
+        measured = plan.collision_pairs(pairs) if pairs else None
         # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
         comparing = self.compare if compare is None else compare
@@ -406,7 +412,7 @@ class DiffIK:
         levels = None if one_level else plan.levels(priorities)
         strict = chosen_mode == "strict" and not one_level
         code, motion, errors, jacobians, bounds, report, cascade, damping, rows = plan.kernel.step(
-            q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds
+            q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds, measured
         )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
@@ -417,6 +423,29 @@ class DiffIK:
         iterations = code
         # Views of the kernel's one array (src/module.cpp); indexing costs a third of unpacking.
         dq, velocity, q_next = motion[0], motion[1], motion[2]
+        inequalities = None
+        collision_rows = None
+        if rows is not None:
+            G, h, kept = rows
+            kept_pairs = (
+                ()
+                if kept is None
+                else tuple([pair for pair, keep in zip(pairs, kept, strict=True) if keep])
+            )
+            inequalities = plan.inequalities(G, h, speeds, len(kept_pairs))
+            if collision is not None:
+                constraint = (
+                    Constraint(G[-len(kept_pairs) :], h[-len(kept_pairs) :])
+                    if kept_pairs
+                    else Constraint()
+                )
+                collision_rows = CollisionRows(collision, kept_pairs, constraint)
+        elif collision is not None:
+            collision_rows = CollisionRows(collision, (), Constraint())
+        if collision is not None and collision_rows is not None and collision_rows.pairs:
+            if collision.verify(collision_rows, q, dq) != 1.0:
+                # The true distances shorten the step: the Python step takes it, and scales it.
+                return None
         if box is None:
             # Each limit's own box for the report: the configuration limit's as the kernel
             # computed it, the velocity limit's (kept per dt) from the limit.
@@ -503,10 +532,8 @@ class DiffIK:
             tolerance=self.backend.tolerance,
             evaluated=evaluated,
             level_solves=level_solves,
-            inequalities=None
-            if rows is None or speeds is None
-            else plan.inequalities(rows, speeds),
-            collision_rows=None,
+            inequalities=inequalities,
+            collision_rows=collision_rows,
             collision_scale=1.0,
             answer_errors=answer_errors,
             primary_singular_values=top_singular_values,
@@ -523,15 +550,16 @@ class DiffIK:
                 free_q_next,
                 (plan.members,) if levels is None else levels,
                 top_values,
+                collision,
                 answer_errors=answer_errors,
                 within_limits=free_within_limits,
             )
             result.comparison = Comparison(pinv, difference, result, robot, within_limits)
         elif comparing:
-            rows = tuple([item.error.shape[0] for item in evaluated])
-            layout = self._workspace.stack(evaluated, rows, priorities)
+            sizes = tuple([item.error.shape[0] for item in evaluated])
+            layout = self._workspace.stack(evaluated, sizes, priorities)
             chain = NullSpaceChain(layout.matrices)
-            self._compare(result, chain, layout.levels, None, answer_errors)
+            self._compare(result, chain, layout.levels, collision, answer_errors)
             if chain.has_svd(0):
                 result.primary_singular_values = chain.svd(0).s
         result.time_us = (time.perf_counter_ns() - start) * 1e-3
@@ -564,11 +592,18 @@ class DiffIK:
         ):
             return plan
         speed_limits: list[FrameVelocityLimit] = []
+        collision: CollisionLimit | None = None
         for _, row_limit in row_limits:
-            if type(row_limit) is not FrameVelocityLimit:
+            # The kernel stacks the collision rows after the speed limits': the order
+            # DiffIK._rows stacks them in when the collision limit comes last.
+            if type(row_limit) is CollisionLimit and row_limit is row_limits[-1][1]:
+                assert isinstance(row_limit, CollisionLimit)
+                collision = row_limit
+            elif type(row_limit) is FrameVelocityLimit:
+                assert isinstance(row_limit, FrameVelocityLimit)
+                speed_limits.append(row_limit)
+            else:
                 return None
-            assert isinstance(row_limit, FrameVelocityLimit)
-            speed_limits.append(row_limit)
         configuration: ConfigurationLimit | None = None
         velocity: VelocityLimit | None = None
         own_bounds = True
@@ -627,6 +662,7 @@ class DiffIK:
             box_limits,
             row_limits,
             tuple(speed_limits),
+            collision,
             names,
             configuration,
             kernel,
@@ -922,7 +958,10 @@ class _KernelPlan:
         "limits",
         "members",
         "names",
+        "_links",
+        "collision",
         "own_bounds",
+        "robot",
         "row_limits",
         "speed_limits",
         "tasks",
@@ -934,6 +973,7 @@ class _KernelPlan:
         limits: tuple[BoxLimit, ...],
         row_limits: tuple[tuple[int, RowLimit], ...],
         speed_limits: tuple[FrameVelocityLimit, ...],
+        collision: CollisionLimit | None,
         names: tuple[str, ...],
         configuration: ConfigurationLimit | None,
         kernel: Any,
@@ -941,7 +981,12 @@ class _KernelPlan:
     ) -> None:
         self.own_bounds = own_bounds  # whether the kernel computes the bounds itself
         self.row_limits = row_limits  # as DiffIK._check_limits gave them
-        self.speed_limits = speed_limits  # the same limits, whose rows the kernel computes
+        # The same limits, whose rows the kernel computes: the collision limit's from the
+        # pairs measured here (collision_pairs).
+        self.speed_limits = speed_limits
+        self.collision = collision
+        self.robot = collision.robot if collision is not None else None
+        self._links: dict[str, int] = {}
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
         self.limits = limits
@@ -965,18 +1010,47 @@ class _KernelPlan:
         return self._levels
 
     def inequalities(
-        self, rows: tuple[np.ndarray, np.ndarray], speeds: list[float]
-    ) -> InequalityRows:
-        """The kernel's rows ``(G, h)``, named as ``DiffIK._rows`` names them (active ones)."""
-        names = tuple(
-            [
-                limit.name
-                for limit, speed in zip(self.speed_limits, speeds, strict=True)
-                if speed != math.inf
-            ]
+        self, G: np.ndarray, h: np.ndarray, speeds: list[float] | None, collision_rows: int
+    ) -> InequalityRows | None:
+        """The kernel's rows, named as ``DiffIK._rows`` names them (None: no rows)."""
+        names: list[str] = []
+        stops: list[int] = []
+        for limit, speed in zip(self.speed_limits, speeds or (), strict=True):
+            if speed != math.inf:
+                names.append(limit.name)
+                stops.append(FACES * len(names))
+        if collision_rows:
+            assert self.collision is not None
+            names.append(self.collision.name)
+            stops.append((stops[-1] if stops else 0) + collision_rows)
+        return InequalityRows(G, h, tuple(names), tuple(stops)) if names else None
+
+    def collision_pairs(self, pairs: tuple[PairDistance, ...]) -> tuple[Any, ...]:
+        """The pairs as the kernel takes them (src/step.hpp CollisionPairs) and the settings.
+
+        The arrays ``CollisionLimit.damper_rows`` makes of them; each link by its frame id,
+        an obstacle by -1.
+        """
+        limit = self.collision
+        assert limit is not None and self.robot is not None
+        labels = limit.obstacle_labels
+        links = self._links
+        for pair in pairs:
+            for name in (pair.a, pair.b):
+                if name not in links and name not in labels:
+                    links[name] = self.robot.frame_id(name, field="link")
+        return (
+            [links[pair.a] for pair in pairs],
+            [-1 if pair.b in labels else links[pair.b] for pair in pairs],
+            np.array([pair.point_a for pair in pairs]),
+            np.array([pair.point_b for pair in pairs]),
+            np.array([pair.normal for pair in pairs]),
+            np.array([pair.distance for pair in pairs]),
+            limit.gain,
+            limit.minimum_distance,
+            limit.recovery_speed,
+            STILL_ROW,
         )
-        stops = tuple([FACES * (k + 1) for k in range(len(names))])
-        return InequalityRows(rows[0], rows[1], names, stops)
 
     def same_frames(self, tasks: Sequence[Task]) -> bool:
         """Whether each frame task still names the frame the kernel was set up for."""

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from qpik.robots import Box, PinocchioRobot, Sphere, load
+from qpik.robots import Box, HalfSpace, PinocchioRobot, Sphere, load
 from qpik.robots.errors import InvalidInput, UnknownFrame
 from qpik.robots.spatial import inverse_transform
 from qpik.solvers import (
@@ -454,6 +454,92 @@ def test_frame_velocity_rows_equal_the_python_step(pin_robot: PinocchioRobot, mo
     assert touched > 0  # the speed limit held some steps
 
 
+def _translation(offset: np.ndarray) -> np.ndarray:
+    transform = np.eye(4)
+    transform[:3, 3] = offset
+    return transform
+
+
+#: A table, a ball above it and the floor, and each arm's start above the table
+#: (tests/test_collision_limit.py's scene).
+COLLISION_SCENE = (
+    HalfSpace([0.0, 0.0, 1.0], -0.1, name="floor"),
+    Sphere([0.45, 0.0, 0.45], 0.08, name="ball"),
+    Box(_translation(np.array([0.5, 0.0, 0.1])), [0.3, 0.6, 0.05], name="table"),
+)
+COLLISION_STARTS = {
+    "panda": [0.0, 0.0, 0.0, -1.5708, 0.0, 1.8675, 0.0],
+    "ur5": [2.673, -1.744, -1.335, -1.633, 1.571, -2.039],
+}
+
+
+class _CountingKernel:
+    """A step kernel that counts the steps it answered (not declined)."""
+
+    def __init__(self, kernel: Any) -> None:
+        self.kernel = kernel
+        self.answered = 0
+
+    def step(self, *args: Any) -> Any:
+        out = self.kernel.step(*args)
+        self.answered += out[0] >= 0
+        return out
+
+    def reset(self) -> None:
+        self.kernel.reset()
+
+
+@needs_kernel
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+@pytest.mark.parametrize("mode", ["weighted", "strict"])
+def test_collision_rows_equal_the_python_step(name: str, mode: str) -> None:
+    """A target down through the ball: pairs near, rows active, reports equal.
+
+    Each step starts from the Python step's ``q``. The kernel makes the rows of the
+    pairs the limit measured and solves with them; a step whose start is below the
+    minimum distance, or that the true distances shorten, goes to the Python step.
+    """
+    robot = load(name)
+    limit = CollisionLimit(robot, COLLISION_SCENE)
+    speed = FrameVelocityLimit(robot, max_linear_speed=1.0)
+    limits = [ConfigurationLimit(robot), VelocityLimit(robot), speed, limit]
+    fast, reference = _pair(robot, limits=limits, mode=mode, compare=True)
+    q = np.array(COLLISION_STARTS[name])
+    start = robot.fk(q)
+    frame = FrameTask(robot.tip_frame, start)
+    posture = PostureTask(q.copy(), cost=1e-2, priority=1)
+    fast.step(q, [frame, posture], 0.01)
+    assert fast._plan is not None and fast._plan.collision is limit
+    counter = _CountingKernel(fast._plan.kernel)
+    fast._plan.kernel = counter
+    held = 0
+    for tick in range(60):
+        target = start.copy()  # down through the ball, swaying
+        target[:3, 3] = [0.45, 0.1 * math.cos(tick / 8), 0.57 - 0.01 * tick]
+        frame.set_target(target)
+        a = fast.step(q, [frame, posture], 0.01)
+        b = reference.step(q, [frame, posture], 0.01)
+        assert_same_results(a, b, tolerance=STRICT_TOLERANCE if mode == "strict" else 1e-9, dt=0.01)
+        assert a.collision_rows is not None and b.collision_rows is not None
+        assert [(p.a, p.b) for p in a.collision_rows.pairs] == [
+            (p.a, p.b) for p in b.collision_rows.pairs
+        ]
+        assert a.active_rows == b.active_rows
+        assert a.collision is not None and b.collision is not None
+        assert a.collision.binding == b.collision.binding
+        assert a.collision.step_scale == b.collision.step_scale
+        assert math.isclose(a.collision.min_distance, b.collision.min_distance, abs_tol=1e-9)
+        assert a.comparison is not None and b.comparison is not None
+        after_a, after_b = a.comparison.pinv.collision, b.comparison.pinv.collision
+        assert after_a is not None and after_b is not None
+        assert math.isclose(after_a.min_distance, after_b.min_distance, abs_tol=1e-7)
+        assert len(after_a.penetrating) == len(after_b.penetrating)
+        held += any(active.limit == "collision" for active in a.active_rows)
+        q = b.q_next
+    assert held > 0  # the collision rows held some steps
+    assert counter.answered > 40  # most steps on the kernel
+
+
 @needs_kernel
 def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) -> None:
     """A damping rule of the user's, another task kind, row limits: the Python step."""
@@ -471,11 +557,12 @@ def test_steps_the_kernel_does_not_cover_run_on_python(panda: PinocchioRobot) ->
             },
             [frame],
         ),
-        (
+        (  # the collision rows before another row limit's: stacked otherwise by the kernel
             {
                 "limits": [
                     ConfigurationLimit(panda),
                     CollisionLimit(panda, [Sphere([0.3, 0.0, 0.5], 0.1)]),
+                    FrameVelocityLimit(panda, max_linear_speed=0.5),
                 ]
             },
             [frame],
@@ -518,12 +605,6 @@ def test_kernel_choice_is_checked() -> None:
 
 
 # -- solve_ik ------------------------------------------------------------------------------
-
-
-def _translation(offset: np.ndarray) -> np.ndarray:
-    transform = np.eye(4)
-    transform[:3, 3] = offset
-    return transform
 
 
 @needs_kernel

@@ -215,17 +215,22 @@ class CollisionLimit(RowLimit):
         """Return one damper row per geometry pair within the detection distance [m]."""
         return self.compute_rows(kinematics, dt).constraint
 
-    def compute_rows(self, kinematics: Kinematics, dt: float) -> CollisionRows:
-        """Return the rows and, per row, its pair (see the module docstring)."""
-        pairs = tuple(
+    @property
+    def obstacle_labels(self) -> frozenset[str]:
+        """Each obstacle's name (``obstacles[i]`` if unnamed): a pair's ``b`` that is no link."""
+        return self._obstacle_labels
+
+    def pairs_near(self, q: np.ndarray) -> tuple[PairDistance, ...]:
+        """The geometry pairs within the detection distance at ``q``: the rows' pairs."""
+        return tuple(
             self.robot.unchecked_distances(
-                kinematics.q,
-                self.obstacles,
-                self.self_collision,
-                self.detection_distance,
-                per_geometry=True,
+                q, self.obstacles, self.self_collision, self.detection_distance, per_geometry=True
             )
         )
+
+    def compute_rows(self, kinematics: Kinematics, dt: float) -> CollisionRows:
+        """Return the rows and, per row, its pair (see the module docstring)."""
+        pairs = self.pairs_near(kinematics.q)
         if not pairs:
             return CollisionRows(self, (), Constraint())
         G, h = self.damper_rows(kinematics, pairs, dt)

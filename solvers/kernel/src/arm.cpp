@@ -20,6 +20,22 @@ void Arm::pose_and_jacobian(const Eigen::Ref<const Eigen::VectorXd>& q, int fram
   jacobian.setZero();
   pinocchio::computeFrameJacobian(model_, data_, q, static_cast<pinocchio::FrameIndex>(frame_id),
                                   pinocchio::LOCAL_WORLD_ALIGNED, jacobian);
+  to_base(frame_id, pose, jacobian);
+}
+
+void Arm::prepare(const Eigen::Ref<const Eigen::VectorXd>& q) {
+  pinocchio::computeJointJacobians(model_, data_, q);
+  pinocchio::updateFramePlacements(model_, data_);
+}
+
+void Arm::frame_jacobian(int frame_id, pinocchio::SE3& pose, Matrix6x& jacobian) {
+  jacobian.setZero();
+  pinocchio::getFrameJacobian(model_, data_, static_cast<pinocchio::FrameIndex>(frame_id),
+                              pinocchio::LOCAL_WORLD_ALIGNED, jacobian);
+  to_base(frame_id, pose, jacobian);
+}
+
+void Arm::to_base(int frame_id, pinocchio::SE3& pose, Matrix6x& jacobian) {
   const pinocchio::SE3& world = data_.oMf[static_cast<std::size_t>(frame_id)];
   if (base_is_world_) {
     pose = world;

@@ -28,7 +28,16 @@ class Arm {
   void pose_and_jacobian(const Eigen::Ref<const Eigen::VectorXd>& q, int frame_id,
                          pinocchio::SE3& pose, Matrix6x& jacobian);
 
+  // Many frames at one q: prepare(q) computes the placements and every joint's
+  // Jacobian once, then frame_jacobian gives each frame's pose and Jacobian as
+  // pose_and_jacobian does (one forward pass instead of one per frame).
+  void prepare(const Eigen::Ref<const Eigen::VectorXd>& q);
+  void frame_jacobian(int frame_id, pinocchio::SE3& pose, Matrix6x& jacobian);
+
  private:
+  // The frame's placement in data_ (world) and its world-aligned Jacobian, in the base.
+  void to_base(int frame_id, pinocchio::SE3& pose, Matrix6x& jacobian);
+
   pinocchio::Model model_;
   pinocchio::Data data_;
   bool base_is_world_;

@@ -110,6 +110,13 @@ bool read_task(nb::handle source, qpik::StepTask& task, int n) {
   return true;
 }
 
+// Per pair, whether the collision limit keeps its row (a list of bools).
+nb::list kept_list(const std::vector<char>& kept) {
+  nb::list out;
+  for (char keep : kept) out.append(nb::bool_(keep != 0));
+  return out;
+}
+
 // A compared step's report: ([free; free velocity; free q_next] (3 x n), velocity difference,
 // errors, residuals, singular values or None, within limits, free within limits, the
 // top level's singular values or None), errors and residuals per task a list over the
@@ -149,8 +156,11 @@ nb::object report_tuple(qpik::StepReport& report) {
 // singular values or None). With a damping `rule` (kind, first, second, floor:
 // DampingRule's kind, then its scale and base or its epsilon and lambda_max) the
 // damping is the rule's on the primary tasks and `damping` is ignored; the item after
-// `cascade` is the damping used. With `face_speeds` (per FrameVelocityLimit the kernel was made with,
-// rho v; inf: inactive) the QP has their rows too, and `rows` is (G, h), else None.
+// `cascade` is the damping used. With `face_speeds` (per FrameVelocityLimit the kernel
+// was made with, rho v; inf: inactive) the QP has their rows too; with `collision`
+// (frame_a, frame_b, point_a, point_b, normal, distance, gain, minimum_distance,
+// recovery_speed, still: CollisionPairs) the collision limit's rows after them. `rows`
+// is (G, h, kept: per pair whether it has a row, or None), or None without rows.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
@@ -159,7 +169,8 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
                std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
                std::optional<std::vector<std::vector<int>>> levels, bool strict,
                std::optional<std::tuple<int, double, double, double>> rule,
-               std::optional<std::vector<double>> face_speeds) {
+               std::optional<std::vector<double>> face_speeds,
+               std::optional<nb::tuple> collision) {
   std::vector<qpik::StepTask>& own = kernel.tasks();
   const int n = static_cast<int>(q.size());
   const nb::object none = nb::none();
@@ -215,12 +226,42 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     for (std::size_t k = 0; k < own.size(); ++k) primary.push_back(static_cast<int>(k));
   }
   nb::object rows = none;
-  if (face_speeds) {
-    kernel.rows(q, dt, *face_speeds);
-  } else {
-    kernel.G.resize(0, n);
-    kernel.h.resize(0);
+  std::vector<char> kept;
+  qpik::CollisionPairs pairs;
+  if (collision) {
+    try {
+      const nb::tuple& given_pairs = *collision;
+      if (nb::len(given_pairs) != 10) return decline(kTaskMismatch);
+      pairs.frame_a = nb::cast<std::vector<int>>(given_pairs[0]);
+      pairs.frame_b = nb::cast<std::vector<int>>(given_pairs[1]);
+      using Points = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+      pairs.point_a = nb::cast<Points>(given_pairs[2]);
+      pairs.point_b = nb::cast<Points>(given_pairs[3]);
+      pairs.normal = nb::cast<Points>(given_pairs[4]);
+      pairs.distance = nb::cast<Eigen::VectorXd>(given_pairs[5]);
+      pairs.gain = nb::cast<double>(given_pairs[6]);
+      pairs.minimum_distance = nb::cast<double>(given_pairs[7]);
+      pairs.recovery_speed = nb::cast<double>(given_pairs[8]);
+      pairs.still = nb::cast<double>(given_pairs[9]);
+    } catch (const nb::cast_error&) {
+      return decline(kTaskMismatch);
+    }
+    const std::size_t m = pairs.frame_a.size();
+    if (pairs.frame_b.size() != m || static_cast<std::size_t>(pairs.point_a.rows()) != m ||
+        static_cast<std::size_t>(pairs.point_b.rows()) != m ||
+        static_cast<std::size_t>(pairs.normal.rows()) != m ||
+        static_cast<std::size_t>(pairs.distance.size()) != m) {
+      return decline(kTaskMismatch);
+    }
+    for (std::size_t i = 0; i < m; ++i) {
+      if (pairs.frame_a[i] < 0 || pairs.frame_a[i] >= kernel.frames() ||
+          pairs.frame_b[i] >= kernel.frames()) {
+        return decline(kTaskMismatch);
+      }
+    }
   }
+  kernel.rows(q, dt, face_speeds ? *face_speeds : std::vector<double>(),
+              collision ? &pairs : nullptr, kept);
   Eigen::VectorXd dq(n);
   nb::object cascade = none;
   int iterations = 0;
@@ -268,8 +309,9 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   return nb::make_tuple(
       iterations, to_numpy(std::move(motion)), errors, jacobians, to_numpy(std::move(bounds)),
       reported, cascade, damping,
-      kernel.G.rows() > 0
-          ? nb::make_tuple(to_numpy(RowMatrix(kernel.G)), to_numpy(Eigen::VectorXd(kernel.h)))
+      kernel.G.rows() > 0 || collision
+          ? nb::make_tuple(to_numpy(RowMatrix(kernel.G)), to_numpy(Eigen::VectorXd(kernel.h)),
+                           collision ? nb::object(kept_list(kept)) : none)
           : rows);
 }
 
@@ -388,7 +430,8 @@ NB_MODULE(qpik_kernel, m) {
            nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
            "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
-           "strict"_a = false, "rule"_a = nb::none(), "face_speeds"_a = nb::none())
+           "strict"_a = false, "rule"_a = nb::none(), "face_speeds"_a = nb::none(),
+           "collision"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);
 
   m.def("monotonic_seconds", &qpik::monotonic_seconds);

@@ -94,12 +94,54 @@ bool StepKernel::bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt) {
   return true;
 }
 
+int StepKernel::link(int frame_id) {
+  for (std::size_t k = 0; k < link_frames_.size(); ++k) {
+    if (link_frames_[k] == frame_id) return static_cast<int>(k);
+  }
+  link_frames_.push_back(frame_id);
+  link_poses_.emplace_back();
+  link_jacobians_.emplace_back(6, arm_.dof());
+  arm_.frame_jacobian(frame_id, link_poses_.back(), link_jacobians_.back());
+  return static_cast<int>(link_frames_.size()) - 1;
+}
+
 void StepKernel::rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
-                      const std::vector<double>& face_speeds) {
+                      const std::vector<double>& face_speeds, const CollisionPairs* pairs,
+                      std::vector<char>& kept) {
+  const int n = static_cast<int>(q.size());
   int active = 0;
   for (double speed : face_speeds) active += std::isfinite(speed) ? 1 : 0;
-  G.resize(12 * active, q.size());
-  h.resize(12 * active);
+  // The pairs' rows first, into pair_rows_: which of them are kept decides G's size.
+  const int m = pairs == nullptr ? 0 : static_cast<int>(pairs->distance.size());
+  kept.assign(m, 0);
+  int keep = 0;
+  if (m > 0) {
+    arm_.prepare(q);
+    link_frames_.clear();
+    link_poses_.clear();
+    link_jacobians_.clear();
+    pair_rows_.resize(m, n);
+    Eigen::Matrix<double, 1, 6> wrench;
+    for (int i = 0; i < m; ++i) {
+      const Eigen::RowVector3d normal = pairs->normal.row(i);
+      // [n; r x n]^T J of the witness point r from the link's origin (_normal_rates).
+      const auto rate = [&](int frame_id, const Eigen::RowVector3d& point) {
+        const int k = link(frame_id);
+        const Eigen::RowVector3d lever = point - link_poses_[k].translation().transpose();
+        wrench.head<3>() = normal;
+        wrench.tail<3>() = lever.cross(normal);
+        return Eigen::RowVectorXd(wrench * link_jacobians_[k]);
+      };
+      pair_rows_.row(i) = rate(pairs->frame_a[i], pairs->point_a.row(i));
+      if (pairs->frame_b[i] >= 0) pair_rows_.row(i) -= rate(pairs->frame_b[i], pairs->point_b.row(i));
+      if (pair_rows_.row(i).norm() > pairs->still) {
+        kept[i] = 1;
+        ++keep;
+      }
+    }
+  }
+  G.resize(12 * active + keep, n);
+  h.resize(12 * active + keep);
   int row = 0;
   for (std::size_t k = 0; k < speed_frames_.size() && k < face_speeds.size(); ++k) {
     if (!std::isfinite(face_speeds[k])) continue;  // inactive: no rows this step
@@ -107,6 +149,12 @@ void StepKernel::rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
     G.middleRows(row, 12).noalias() = normals_ * J_.topRows<3>();
     h.segment(row, 12).setConstant(face_speeds[k] * dt);
     row += 12;
+  }
+  for (int i = 0; i < m; ++i) {
+    if (!kept[i]) continue;
+    G.row(row) = pair_rows_.row(i);
+    h[row++] = std::max(pairs->gain * (pairs->distance[i] - pairs->minimum_distance),
+                        -pairs->recovery_speed * dt);
   }
 }
 

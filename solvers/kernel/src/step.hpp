@@ -90,6 +90,16 @@ struct LevelOutcome {
   double solve_time_us = 0.0;
 };
 
+// The pairs a CollisionLimit measured this step (its per-geometry distances) and
+// its settings: what its damper rows are made of (collision_limit.py damper_rows).
+struct CollisionPairs {
+  std::vector<int> frame_a, frame_b;  // the links' frames; frame_b -1 for an obstacle
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> point_a, point_b, normal;
+  Eigen::VectorXd distance;
+  double gain = 1.0, minimum_distance = 0.0, recovery_speed = 0.0;
+  double still = 0.0;  // a row this short constrains nothing and is left out
+};
+
 class StepKernel {
  public:
   // frame_ids: per task, a frame id, kPosture or kJointLimit; speed_frames: per
@@ -100,9 +110,13 @@ class StepKernel {
   // The row limits' rows G dq <= h at (q, dt): FrameVelocityLimit's
   // a_i^T J_v dq <= rho v dt for the dodecahedron's 12 face normals a_i
   // (frame_velocity_limit.py), per limit whose face speed rho v is finite.
+  // With `pairs`, the collision limit's rows follow, one per pair kept:
+  // g = [n; (p_a - o_a) x n]^T J_a - [n; (p_b - o_b) x n]^T J_b (no second term for an
+  // obstacle), h = max(gain (d - d_min), -recovery_speed dt); `kept` says which.
   void rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
-            const std::vector<double>& face_speeds);
-  Eigen::MatrixXd G;  // (12 per active limit, n); no rows: the QP is the box QP
+            const std::vector<double>& face_speeds, const CollisionPairs* pairs,
+            std::vector<char>& kept);
+  Eigen::MatrixXd G;  // (12 per active limit, n), then the pairs'; none: the box QP
   Eigen::VectorXd h;
 
   std::vector<StepTask>& tasks() { return tasks_; }
@@ -140,6 +154,7 @@ class StepKernel {
   bool damping(const DampingRule& rule, const std::vector<int>& top, double given, double& out);
 
   const StepBoxes& boxes() const { return boxes_; }
+  int frames() const { return arm_.frames(); }
   Eigen::VectorXd lower, upper, configuration_lower, configuration_upper;
 
   // The unconstrained minimiser of the last solve's objective, -H^-1 c: with one priority
@@ -190,6 +205,13 @@ class StepKernel {
   void stack(const std::vector<int>& members, Eigen::MatrixXd& A, Eigen::VectorXd& b) const;
 
   std::vector<int> speed_frames_;
+  // rows(): each distinct link's pose and Jacobian at this q, by frame id.
+  std::vector<int> link_frames_;
+  std::vector<pinocchio::SE3> link_poses_;
+  std::vector<Matrix6x> link_jacobians_;
+  Eigen::MatrixXd pair_rows_;
+  // The index of the frame's entry in link_frames_, computing it on first use.
+  int link(int frame_id);
   Eigen::Matrix<double, 12, 3> normals_;  // the dodecahedron's unit face normals
 
   // The strict cascade's buffers (sized when the levels' sizes change).
