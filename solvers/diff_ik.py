@@ -575,8 +575,9 @@ class DiffIK:
 
         Covered: every task a :class:`FrameTask`, a :class:`PostureTask` or a
         :class:`JointLimitTask`, every row limit a :class:`FrameVelocityLimit`
-        (the classes themselves, not subclasses, whose numbers the kernel would
-        not know). With at most one :class:`ConfigurationLimit` and one
+        but for a :class:`CollisionLimit` as the last (the classes themselves, not
+        subclasses, whose numbers the kernel would not know). With at most one
+        :class:`ConfigurationLimit` and one
         :class:`VelocityLimit` as the box limits the kernel computes the bounds
         itself; with any other box limit among them the step computes (and
         relaxes) them as the Python step does and hands them over. Made once per
@@ -947,19 +948,19 @@ class _Input(NamedTuple):
 
 
 class _KernelPlan:
-    """The compiled kernel's step for one list of tasks and box limits."""
+    """The compiled kernel's step for one list of tasks and limits."""
 
     __slots__ = (
         "_levels",
+        "_links",
         "_priorities",
+        "collision",
         "configuration",
         "frames",
         "kernel",
         "limits",
         "members",
         "names",
-        "_links",
-        "collision",
         "own_bounds",
         "robot",
         "row_limits",
