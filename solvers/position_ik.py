@@ -63,7 +63,7 @@ from qpik.robots.errors import InvalidInput
 from qpik.robots.robot import check_obstacles
 
 from . import kernel as kernels
-from .backends import DEFAULT_SOLVER, Backend, make_backend
+from .backends import DEFAULT_SOLVER, Backend, make_backend, solver_name
 from .checks import as_scalar
 from .damping import ErrorAdaptiveDamping
 from .ik_solution import IKSolution, Status
@@ -179,11 +179,13 @@ def solve_ik(
     position_tolerance, orientation_tolerance = as_tolerance(tolerance, "tolerance")
     budget = as_scalar(timeout_ms, "timeout_ms", minimum=0.0, strict_minimum=True) * 1e-3
     step = as_scalar(max_step, "max_step", minimum=0.0, strict_minimum=True)
-    q = robot.middle() if seed is None else robot.check_configuration(seed, "seed")
-    q = np.clip(q, robot.lower, robot.upper)
+    # The middle of the ranges lies within them; a seed is clipped into them.
+    if seed is None:
+        q = robot.middle()
+    else:
+        q = np.clip(robot.check_configuration(seed, "seed"), robot.lower, robot.upper)
     _check_rng(rng)
-    backend = make_backend(solver)
-    chosen = kernels.choose(kernel, robot, backend.name)
+    chosen = kernels.choose(kernel, robot, solver_name(solver))
     clearance = _clearance(robot, obstacles, self_collision, minimum_distance)
     restarts = _Restarts(robot, rng)
     squared_tolerances = (position_tolerance**2, orientation_tolerance**2)
@@ -209,7 +211,7 @@ def solve_ik(
             transform_base_target,
             position_only,
             step,
-            backend,
+            make_backend(solver),  # the compiled search needs none
             restarts,
             clearance,
         )

@@ -5,7 +5,7 @@ from .daqp_backend import DaqpBackend
 from .osqp_backend import OsqpBackend
 from .proxqp_backend import ProxqpBackend
 from .qpsolvers_backend import QpsolversBackend
-from .registry import DEFAULT_SOLVER, available_solvers, make_backend
+from .registry import DEFAULT_SOLVER, available_solvers, make_backend, solver_name
 
 __all__ = [
     "Backend",
@@ -17,4 +17,5 @@ __all__ = [
     "QpsolversBackend",
     "available_solvers",
     "make_backend",
+    "solver_name",
 ]

@@ -43,6 +43,23 @@ def available_solvers() -> tuple[str, ...]:
     return tuple(sorted(names))
 
 
+def solver_name(name: Any) -> str:
+    """Return the name of the backend :func:`make_backend` makes for ``name``, without making it.
+
+    Raises:
+        UnknownSolver: The name is unknown or the solver is not installed.
+    """
+    if not isinstance(name, str):
+        raise UnknownSolver(repr(name), available_solvers())
+    key = ALIASES.get(name, name)
+    if key in DIRECT:
+        return key
+    solver = key[len(_PREFIX) :] if key.startswith(_PREFIX) else key
+    if solver in qpsolvers.available_solvers:
+        return _PREFIX + solver  # QpsolversBackend's name
+    raise UnknownSolver(name, available_solvers())
+
+
 def make_backend(name: Any, **options: Any) -> Backend:
     """Return a new backend for solver ``name`` (see :func:`available_solvers`).
 
