@@ -1,8 +1,9 @@
-// The plain weighted step of DiffIK (qpik/solvers/diff_ik.py) for frame and
-// posture tasks within box bounds, in C++: the tasks' errors and Jacobians,
+// The step of DiffIK (qpik/solvers/diff_ik.py) for frame, posture and joint-limit
+// tasks in C++: the tasks' errors and Jacobians,
 //   H = sum_k (W_k J_k)^T (W_k J_k) + lambda I,   c = -sum_k (W_k J_k)^T (alpha_k W_k e_k),
-// and the box QP. docs/formulation.md states the problem; the Python step is
-// the reference that the tests hold this one equal to.
+// the bounds and rows, and the QP, weighted or as a strict cascade; and the numbers of
+// the comparison and the reports. docs/formulation.md states the problem; the Python
+// step is the reference that the tests hold this one equal to.
 #pragma once
 
 #include <Eigen/Cholesky>
@@ -54,14 +55,15 @@ struct RobotLimits {
   double tolerance = 0.0;  // violations up to this are not reported
 };
 
-// The numbers of a compared one-level step's reports, for the answers 0, dq and the
+// The numbers of a compared step's reports, for the answers 0, dq and the
 // pseudo-inverse's dq (the columns of qpik/solvers/levels.py AnswerErrors).
 struct StepReport {
   Eigen::VectorXd free, free_velocity, free_q_next;  // the pseudo-inverse answer
   double velocity_difference = 0.0;                   // ||dq / dt - free / dt||
   // Per task and answer: ||e - J dq|| over the rows with a cost, ||W (J dq - alpha e)||^2.
   Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> errors, residuals;
-  // The stacked tasks' Jacobian's singular values over the rows with a cost (descending).
+  // The primary tasks' stacked Jacobian's singular values over the rows with a cost
+  // (descending).
   Eigen::VectorXd singular_values;
   // Whether q + dq and dq / dt stay within the robot's limits, to their tolerance.
   bool within_limits = true, free_within_limits = true;
