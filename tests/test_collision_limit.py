@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 import pytest
-from qpik.robots import Box, Capsule, HalfSpace, InvalidInput, Robot, Sphere, load
+from collision_scene import SCENE, STARTS, pose
+from qpik.robots import Capsule, InvalidInput, Robot, Sphere, load
 from qpik.solvers import (
     CollisionLimit,
     ConfigurationLimit,
@@ -41,26 +42,6 @@ BACKENDS = tuple(
     for s in available_solvers()
     if s in ("daqp", "proxqp", "osqp", "qpsolvers:quadprog", "qpsolvers:clarabel")
 )
-
-
-def pose(position: list[float]) -> np.ndarray:
-    transform = np.eye(4)
-    transform[:3, 3] = position
-    return transform
-
-
-#: A tabletop scene in front of both arms: floor under the base, a table, a ball.
-SCENE = (
-    HalfSpace([0.0, 0.0, 1.0], -0.1, name="floor"),
-    Sphere([0.45, 0.0, 0.45], 0.08, name="ball"),
-    Box(pose([0.5, 0.0, 0.1]), [0.3, 0.6, 0.05], name="table"),
-)
-
-#: Collision-free starts of the sweep, arm above the table.
-STARTS = {
-    "panda": [0.0, 0.0, 0.0, -1.5708, 0.0, 1.8675, 0.0],
-    "ur5": [2.673, -1.744, -1.335, -1.633, 1.571, -2.039],
-}
 
 
 def sweep_target(start: np.ndarray, s: float) -> np.ndarray:

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from qpik.robots import Box, HalfSpace, PinocchioRobot, Sphere, load
+from collision_scene import SCENE, STARTS
+from qpik.robots import Box, PinocchioRobot, Sphere, load
 from qpik.robots.errors import InvalidInput, UnknownFrame
 from qpik.robots.spatial import inverse_transform
 from qpik.solvers import (
@@ -460,19 +461,6 @@ def _translation(offset: np.ndarray) -> np.ndarray:
     return transform
 
 
-#: A table, a ball above it and the floor, and each arm's start above the table
-#: (tests/test_collision_limit.py's scene).
-COLLISION_SCENE = (
-    HalfSpace([0.0, 0.0, 1.0], -0.1, name="floor"),
-    Sphere([0.45, 0.0, 0.45], 0.08, name="ball"),
-    Box(_translation(np.array([0.5, 0.0, 0.1])), [0.3, 0.6, 0.05], name="table"),
-)
-COLLISION_STARTS = {
-    "panda": [0.0, 0.0, 0.0, -1.5708, 0.0, 1.8675, 0.0],
-    "ur5": [2.673, -1.744, -1.335, -1.633, 1.571, -2.039],
-}
-
-
 class _CountingKernel:
     """A step kernel that counts the steps it answered (not declined)."""
 
@@ -500,11 +488,11 @@ def test_collision_rows_equal_the_python_step(name: str, mode: str) -> None:
     minimum distance, or that the true distances shorten, goes to the Python step.
     """
     robot = load(name)
-    limit = CollisionLimit(robot, COLLISION_SCENE)
+    limit = CollisionLimit(robot, SCENE)
     speed = FrameVelocityLimit(robot, max_linear_speed=1.0)
     limits = [ConfigurationLimit(robot), VelocityLimit(robot), speed, limit]
     fast, reference = _pair(robot, limits=limits, mode=mode, compare=True)
-    q = np.array(COLLISION_STARTS[name])
+    q = np.array(STARTS[name])
     start = robot.fk(q)
     frame = FrameTask(robot.tip_frame, start)
     posture = PostureTask(q.copy(), cost=1e-2, priority=1)

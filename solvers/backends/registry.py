@@ -72,12 +72,7 @@ def make_backend(name: Any, **options: Any) -> Backend:
     Raises:
         UnknownSolver: The name is unknown or the solver is not installed.
     """
-    if not isinstance(name, str):
-        raise UnknownSolver(repr(name), available_solvers())
-    key = ALIASES.get(name, name)
-    if key in DIRECT:
-        return DIRECT[key](**options)
-    solver = key[len(_PREFIX) :] if key.startswith(_PREFIX) else key
-    if solver in qpsolvers.available_solvers:
-        return QpsolversBackend(solver, **options)
-    raise UnknownSolver(name, available_solvers())
+    resolved = solver_name(name)
+    if resolved in DIRECT:
+        return DIRECT[resolved](**options)
+    return QpsolversBackend(resolved[len(_PREFIX) :], **options)
