@@ -42,8 +42,10 @@ from .errors import NoSolution
 from .kinematics import Kinematics
 from .levels import AnswerErrors, EvaluatedTask, Level, LevelSolve
 from .limits import (
+    AccelerationLimit,
     Bounds,
     BoxLimit,
+    BrakingLimit,
     CollisionLimit,
     ConfigurationLimit,
     FrameVelocityLimit,
@@ -412,7 +414,7 @@ class DiffIK:
         levels = None if one_level else plan.levels(priorities)
         strict = chosen_mode == "strict" and not one_level
         code, motion, errors, jacobians, bounds, report, cascade, damping, rows = plan.kernel.step(
-            q, dt, damping, tasks, *given, comparing, levels, strict, rule, speeds, measured
+            q, dt, damping, tasks, *given, v_prev, comparing, levels, strict, rule, speeds, measured
         )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
@@ -449,14 +451,7 @@ class DiffIK:
         if box is None:
             # Each limit's own box for the report: the configuration limit's as the kernel
             # computed it, the velocity limit's (kept per dt) from the limit.
-            boxes = tuple(
-                [
-                    Bounds(bounds[2], bounds[3])
-                    if limit is plan.configuration
-                    else limit.compute_bounds(q, dt, v_prev)
-                    for limit in box_limits
-                ]
-            )
+            boxes = tuple([Bounds(bounds[row], bounds[row + 1]) for row in plan.box_rows])
             box = BoxBounds(bounds[0], bounds[1], robot.joint_names, plan.names, boxes, ())
         relaxed = box.relaxed
         eye = identity(n)  # a posture's Jacobian, shared and read-only as the task's own
@@ -605,21 +600,28 @@ class DiffIK:
                 speed_limits.append(row_limit)
             else:
                 return None
-        configuration: ConfigurationLimit | None = None
-        velocity: VelocityLimit | None = None
-        own_bounds = True
+        # The box limits the kernel computes, at most one of each kind (the classes
+        # themselves), in the order of its rows of own boxes (StepKernel::bounds).
+        own: dict[type, BoxLimit] = {}
         for limit in box_limits:
             kind = type(limit)
-            if kind is ConfigurationLimit and configuration is None:
-                assert isinstance(limit, ConfigurationLimit)
-                configuration = limit
-            elif kind is VelocityLimit and velocity is None:
-                assert isinstance(limit, VelocityLimit)
-                velocity = limit
-            else:
-                own_bounds = False
-        if not own_bounds:
-            configuration = velocity = None
+            if kind not in _KERNEL_BOX_KINDS or kind in own:
+                own = {}
+                break
+            own[kind] = limit
+        own_bounds = bool(own) or not box_limits
+        present: list[type] = [kind for kind in _KERNEL_BOX_KINDS if kind in own]
+        box_rows = (
+            tuple([2 + 2 * present.index(type(limit)) for limit in box_limits]) if own else ()
+        )
+        configuration = own.get(ConfigurationLimit)
+        velocity = own.get(VelocityLimit)
+        acceleration = own.get(AccelerationLimit)
+        braking = own.get(BrakingLimit)
+        assert configuration is None or isinstance(configuration, ConfigurationLimit)
+        assert velocity is None or isinstance(velocity, VelocityLimit)
+        assert acceleration is None or isinstance(acceleration, AccelerationLimit)
+        assert braking is None or isinstance(braking, BrakingLimit)
         frame_ids = []
         for index, task in enumerate(tasks):
             task_kind = type(task)
@@ -655,6 +657,8 @@ class DiffIK:
                 configuration.gain * configuration.upper,
             ),
             None if velocity is None else velocity.velocity_limit,
+            None if acceleration is None else acceleration.acceleration_limit,
+            None if braking is None else (braking.lower, braking.upper, braking.acceleration_limit),
             [robot.frame_id(limit.frame, field="frame") for limit in speed_limits],
         )
         names = tuple([limit.name for limit in box_limits])
@@ -665,7 +669,7 @@ class DiffIK:
             tuple(speed_limits),
             collision,
             names,
-            configuration,
+            box_rows,
             kernel,
             own_bounds,
         )
@@ -954,8 +958,8 @@ class _KernelPlan:
         "_levels",
         "_links",
         "_priorities",
+        "box_rows",
         "collision",
-        "configuration",
         "frames",
         "kernel",
         "limits",
@@ -976,7 +980,7 @@ class _KernelPlan:
         speed_limits: tuple[FrameVelocityLimit, ...],
         collision: CollisionLimit | None,
         names: tuple[str, ...],
-        configuration: ConfigurationLimit | None,
+        box_rows: tuple[int, ...],
         kernel: Any,
         own_bounds: bool,
     ) -> None:
@@ -992,7 +996,9 @@ class _KernelPlan:
         self.members = tuple(range(len(tasks)))
         self.limits = limits
         self.names = names
-        self.configuration = configuration
+        # Per box limit (order given), the row of its own lower bounds in the kernel's
+        # bounds array (the upper ones the next), when the kernel computes them.
+        self.box_rows = box_rows
         self.kernel = kernel
         self.frames = tuple([getattr(task, "frame", None) for task in tasks])
         self._priorities: tuple[int, ...] = ()
@@ -1080,6 +1086,9 @@ def _kernel_damping_rule(damping: Damping) -> tuple[int, float, float, float] | 
 #: limits that contradict each other on a joint (the Python step relaxes them), and
 #: rows that the start clipped into the bounds breaks (no feasible start for its QP).
 _KERNEL_DECLINES = (-3, -4, -7)
+
+#: The box limits the kernel computes, in the order of its rows of own boxes.
+_KERNEL_BOX_KINDS = (ConfigurationLimit, VelocityLimit, AccelerationLimit, BrakingLimit)
 
 #: The kernel's task kinds besides a frame id (solvers/kernel/src/step.hpp).
 _KERNEL_POSTURE = -1

@@ -25,6 +25,7 @@ from qpik.robots.errors import InvalidInput, UnknownFrame
 from qpik.robots.spatial import inverse_transform
 from qpik.solvers import (
     AccelerationLimit,
+    BrakingLimit,
     CollisionLimit,
     ConfigurationLimit,
     DiffIK,
@@ -312,6 +313,53 @@ def test_step_with_several_frames_and_an_acceleration_limit(panda: PinocchioRobo
         assert_same_results(a, b)
         assert a.relaxed_limits == b.relaxed_limits and (tick % 4 != 0 or a.relaxed_limits)
         v_prev = a.velocity
+
+
+@needs_kernel
+def test_servo_like_limits_equal_the_python_step(pin_robot: PinocchioRobot) -> None:
+    """Position, velocity, braking and acceleration limits against the previous velocity.
+
+    A posture beyond each joint's upper limit pulls it there from near it, at speed: it
+    accelerates, then brakes to a stop at the limit. The steps chain their velocities;
+    now and then one starts from rest. Every bound is named as the Python step names it.
+    """
+    limits = [
+        ConfigurationLimit(pin_robot),
+        VelocityLimit(pin_robot),
+        BrakingLimit(pin_robot, 5.0),
+        AccelerationLimit(pin_robot, 5.0),
+    ]
+    fast, reference = _pair(pin_robot, limits=limits)
+    counter = None
+    posture = PostureTask(pin_robot.middle(), cost=1.0)
+    frame = FrameTask(pin_robot.tip_frame, np.eye(4), position_cost=0.01, orientation_cost=0.0)
+    frame.set_target(pin_robot.fk(pin_robot.middle()))
+    q = pin_robot.middle()
+    v_prev = np.zeros(pin_robot.dof)
+    named: set[str] = set()
+    for tick in range(30 * min(pin_robot.dof, 3)):
+        joint = tick // 30
+        if tick % 30 == 0 and np.isfinite(pin_robot.upper[joint]):
+            beyond = q.copy()
+            beyond[joint] = pin_robot.upper[joint] + 1.0
+            posture.set_target(beyond)
+            q = q.copy()
+            q[joint] = pin_robot.upper[joint] - 0.15
+            v_prev = v_prev.copy()
+            v_prev[joint] = 0.5
+        previous = None if tick % 13 == 12 else v_prev  # now and then from rest
+        a = fast.step(q, [frame, posture], 0.01, velocity_previous=previous)
+        b = reference.step(q, [frame, posture], 0.01, velocity_previous=previous)
+        if counter is None:
+            assert fast._plan is not None and fast._plan.own_bounds
+            counter = _CountingKernel(fast._plan.kernel)
+            fast._plan.kernel = counter
+        assert_same_results(a, b, dt=0.01)
+        assert a.relaxed_limits == b.relaxed_limits
+        named.update(active.limit for active in a.active_limits)
+        q, v_prev = b.q_next, b.velocity
+    assert {"acceleration", "braking"} <= named  # both held some bound
+    assert counter is not None and counter.answered > 20  # most steps on the kernel
 
 
 class PoseTaskSubclass(FrameTask):

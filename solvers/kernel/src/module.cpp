@@ -145,9 +145,9 @@ nb::object report_tuple(qpik::StepReport& report) {
 }
 
 // One step for the tasks (the Python objects, in the kernel's order). Returns
-// (code, [dq; velocity; q_next] (3 x n), errors, jacobians, [lower; upper;
-// configuration_lower; configuration_upper] (4 x n, or 2 x n without the kernel's
-// configuration box), report or None, cascade or None, damping, rows or None): code the
+// (code, [dq; velocity; q_next] (3 x n), errors, jacobians, [lower; upper; each box
+// limit's own lower and upper, the kernel's order] (2 x n with bounds given), report or
+// None, cascade or None, damping, rows or None): code the
 // QP's iterations, or negative when the Python step must decide (then the rest is None);
 // a posture's Jacobian None (J = I); the report (report_tuple) when asked for and H is
 // positive definite. `levels`: with several priority levels, each level's tasks'
@@ -166,7 +166,8 @@ nb::object report_tuple(qpik::StepReport& report) {
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
                double damping, nb::sequence tasks,
                std::optional<nb::DRef<const Eigen::VectorXd>> lower,
-               std::optional<nb::DRef<const Eigen::VectorXd>> upper, bool report,
+               std::optional<nb::DRef<const Eigen::VectorXd>> upper,
+               std::optional<nb::DRef<const Eigen::VectorXd>> velocity_previous, bool report,
                std::optional<std::vector<std::vector<int>>> levels, bool strict,
                std::optional<std::tuple<int, double, double, double>> rule,
                std::optional<std::vector<double>> face_speeds,
@@ -191,8 +192,13 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     if (lower->size() != n || upper->size() != n) return decline(kTaskMismatch);
     kernel.lower = *lower;
     kernel.upper = *upper;
-  } else if (!kernel.bounds(q, dt)) {
-    return decline(kContradictingBounds);
+  } else {
+    if (velocity_previous && velocity_previous->size() != n) return decline(kTaskMismatch);
+    const Eigen::VectorXd previous = velocity_previous ? Eigen::VectorXd(*velocity_previous)
+                                                       : Eigen::VectorXd();
+    if (!kernel.bounds(q, dt, velocity_previous ? &previous : nullptr)) {
+      return decline(kContradictingBounds);
+    }
   }
   qpik::DampingRule damping_rule;
   if (rule) {
@@ -291,7 +297,6 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
     qpik::StepReport numbers;
     if (kernel.report(q, dt, dq, grouped, damping, numbers)) reported = report_tuple(numbers);
   }
-  const bool configuration = kernel.boxes().configuration && !given;
   // One array per block of rows, which Python unpacks into views: an array handed
   // over costs about 0.4 us, a view of one 0.1. numpy's dq / dt and q + dq, the same
   // operations to the bit.
@@ -299,13 +304,10 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   motion.row(0) = dq;
   motion.row(1) = dq / dt;
   motion.row(2) = q + dq;
-  RowMatrix bounds(configuration ? 4 : 2, n);
+  RowMatrix bounds(2 + (given ? 0 : kernel.own_rows()), n);
   bounds.row(0) = kernel.lower;
   bounds.row(1) = kernel.upper;
-  if (configuration) {
-    bounds.row(2) = kernel.configuration_lower;
-    bounds.row(3) = kernel.configuration_upper;
-  }
+  if (!given) bounds.bottomRows(kernel.own_rows()) = kernel.own;
   return nb::make_tuple(
       iterations, to_numpy(std::move(motion)), errors, jacobians, to_numpy(std::move(bounds)),
       reported, cascade, damping,
@@ -319,10 +321,22 @@ using ConfigurationBox = std::optional<std::tuple<double, Eigen::VectorXd, Eigen
 // The robot's position limits, velocity limit and the tolerance of a reported violation.
 using RobotLimitArgs = std::tuple<Eigen::VectorXd, Eigen::VectorXd, Eigen::VectorXd, double>;
 
-// The kernel's box limits: configuration (gain, gain q_min, gain q_max), velocity v_max.
+// The kernel's box limits: configuration (gain, gain q_min, gain q_max), velocity v_max,
+// acceleration a_max, braking (q_min + margin, q_max - margin, a_max).
+using BrakingBox = std::optional<std::tuple<Eigen::VectorXd, Eigen::VectorXd, Eigen::VectorXd>>;
 qpik::StepBoxes make_boxes(const ConfigurationBox& configuration,
-                           const std::optional<Eigen::VectorXd>& velocity_limit) {
+                           const std::optional<Eigen::VectorXd>& velocity_limit,
+                           const std::optional<Eigen::VectorXd>& acceleration_limit,
+                           const BrakingBox& braking) {
   qpik::StepBoxes boxes;
+  if (acceleration_limit) {
+    boxes.acceleration = true;
+    boxes.acceleration_limit = *acceleration_limit;
+  }
+  if (braking) {
+    boxes.braking = true;
+    std::tie(boxes.braking_lower, boxes.braking_upper, boxes.braking_acceleration) = *braking;
+  }
   if (configuration) {
     boxes.configuration = true;
     boxes.gain = std::get<0>(*configuration);
@@ -419,17 +433,20 @@ NB_MODULE(qpik_kernel, m) {
            [](qpik::StepKernel* self, qpik::Arm& arm, const std::vector<int>& frame_ids,
               const RobotLimitArgs& robot_limits, const ConfigurationBox& configuration,
               const std::optional<Eigen::VectorXd>& velocity_limit,
+              const std::optional<Eigen::VectorXd>& acceleration_limit, const BrakingBox& braking,
               const std::vector<int>& speed_frames) {
              qpik::RobotLimits limits;
              std::tie(limits.lower, limits.upper, limits.velocity, limits.tolerance) = robot_limits;
-             new (self) qpik::StepKernel(arm, frame_ids, make_boxes(configuration, velocity_limit),
-                                         std::move(limits), speed_frames);
+             new (self) qpik::StepKernel(
+                 arm, frame_ids, make_boxes(configuration, velocity_limit, acceleration_limit, braking),
+                 std::move(limits), speed_frames);
            },
            "arm"_a, "frame_ids"_a, "robot_limits"_a, "configuration"_a = nb::none(),
-           "velocity_limit"_a = nb::none(), "speed_frames"_a = std::vector<int>(),
+           "velocity_limit"_a = nb::none(), "acceleration_limit"_a = nb::none(),
+           "braking"_a = nb::none(), "speed_frames"_a = std::vector<int>(),
            nb::keep_alive<1, 2>())
       .def("step", &step, "q"_a, "dt"_a, "damping"_a, "tasks"_a, "lower"_a = nb::none(),
-           "upper"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
+           "upper"_a = nb::none(), "velocity_previous"_a = nb::none(), "report"_a = false, "levels"_a = nb::none(),
            "strict"_a = false, "rule"_a = nb::none(), "face_speeds"_a = nb::none(),
            "collision"_a = nb::none())
       .def("reset", &qpik::StepKernel::reset);

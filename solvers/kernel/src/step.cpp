@@ -28,8 +28,6 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
                        RobotLimits limits, std::vector<int> speed_frames)
     : lower(arm.dof()),
       upper(arm.dof()),
-      configuration_lower(arm.dof()),
-      configuration_upper(arm.dof()),
       arm_(arm),
       boxes_(std::move(boxes)),
       limits_(std::move(limits)),
@@ -66,29 +64,65 @@ StepKernel::StepKernel(Arm& arm, const std::vector<int>& frame_ids, StepBoxes bo
   }
 }
 
-bool StepKernel::bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt) {
+int StepKernel::own_rows() const {
+  return 2 * ((boxes_.configuration ? 1 : 0) + (boxes_.velocity ? 1 : 0) +
+              (boxes_.acceleration ? 1 : 0) + (boxes_.braking ? 1 : 0));
+}
+
+bool StepKernel::bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+                        const Eigen::VectorXd* velocity_previous) {
   const double inf = std::numeric_limits<double>::infinity();
-  lower.setConstant(-inf);
-  upper.setConstant(inf);
-  // The same operations as the limits' compute_bounds and DiffIK._bounds, in the
-  // same order, so the bounds are the Python step's to the bit.
+  const int n = static_cast<int>(q.size());
+  own.resize(own_rows(), n);
+  int row = 0;
+  // The same operations as the limits' compute_bounds, in the same order, so each box
+  // is the Python limit's to the bit.
   if (boxes_.configuration) {
-    for (int i = 0; i < q.size(); ++i) {
+    for (int i = 0; i < n; ++i) {
       const double gain_q = boxes_.gain * q[i];
-      configuration_lower[i] = boxes_.gain_lower[i] - gain_q;
-      configuration_upper[i] = boxes_.gain_upper[i] - gain_q;
+      own(row, i) = boxes_.gain_lower[i] - gain_q;
+      own(row + 1, i) = boxes_.gain_upper[i] - gain_q;
     }
-    lower = configuration_lower;
-    upper = configuration_upper;
+    row += 2;
   }
   if (boxes_.velocity) {
-    for (int i = 0; i < q.size(); ++i) {
+    for (int i = 0; i < n; ++i) {
       const double reach = boxes_.velocity_limit[i] * dt;
-      lower[i] = std::max(lower[i], -reach);
-      upper[i] = std::min(upper[i], reach);
+      own(row, i) = -reach;
+      own(row + 1, i) = reach;
     }
+    row += 2;
   }
-  for (int i = 0; i < q.size(); ++i) {
+  if (boxes_.acceleration) {
+    for (int i = 0; i < n; ++i) {
+      const double reach = boxes_.acceleration_limit[i] * (dt * dt);
+      const double centre = velocity_previous == nullptr ? 0.0 : (*velocity_previous)[i] * dt;
+      own(row, i) = velocity_previous == nullptr ? -reach : centre - reach;
+      own(row + 1, i) = velocity_previous == nullptr ? reach : centre + reach;
+    }
+    row += 2;
+  }
+  if (boxes_.braking) {
+    // 2 D / (sqrt(1 + k D) + 1): infinite room (an unlimited joint) reaches infinitely.
+    const auto reach = [](double room, double k) {
+      return std::isinf(room) ? room : 2.0 * room / (std::sqrt(1.0 + k * room) + 1.0);
+    };
+    for (int i = 0; i < n; ++i) {
+      const double k = 2.0 / (boxes_.braking_acceleration[i] * (dt * dt));
+      const double room_up = std::max(boxes_.braking_upper[i] - q[i], 0.0);
+      const double room_down = std::max(q[i] - boxes_.braking_lower[i], 0.0);
+      own(row, i) = -reach(room_down, k);
+      own(row + 1, i) = reach(room_up, k);
+    }
+    row += 2;
+  }
+  lower.setConstant(n, -inf);
+  upper.setConstant(n, inf);
+  for (int r = 0; r < row; r += 2) {
+    lower = lower.cwiseMax(own.row(r).transpose());
+    upper = upper.cwiseMin(own.row(r + 1).transpose());
+  }
+  for (int i = 0; i < n; ++i) {
     if (lower[i] > upper[i]) return false;
   }
   return true;

@@ -37,15 +37,21 @@ struct StepTask {
   Eigen::MatrixXd jacobian;
 };
 
-// The box limits the kernel computes itself: ConfigurationLimit's
-// gain (q_min - q) <= dq <= gain (q_max - q) and VelocityLimit's |dq| <= v_max dt
-// (qpik/solvers/limits), each optional, intersected.
+// The box limits the kernel computes itself (qpik/solvers/limits), each optional,
+// intersected: ConfigurationLimit's gain (q_min - q) <= dq <= gain (q_max - q),
+// VelocityLimit's |dq| <= v_max dt, AccelerationLimit's
+// |dq - v_prev dt| <= a_max dt^2 and BrakingLimit's room to stop before either limit,
+// dq <= 2 D / (sqrt(1 + k D) + 1) with D the room left and k = 2 / (a_max dt^2).
 struct StepBoxes {
   bool configuration = false;
   double gain = 1.0;
   Eigen::VectorXd gain_lower, gain_upper;  // gain q_min, gain q_max
   bool velocity = false;
   Eigen::VectorXd velocity_limit;
+  bool acceleration = false;
+  Eigen::VectorXd acceleration_limit;
+  bool braking = false;
+  Eigen::VectorXd braking_lower, braking_upper, braking_acceleration;  // q_min + m, q_max - m, a
 };
 
 // The robot's own limits: the joint-limit task's bands and what the comparison
@@ -145,10 +151,14 @@ class StepKernel {
                    Eigen::Ref<Eigen::VectorXd> dq,
                    std::vector<LevelOutcome>& outcomes, Eigen::VectorXd& top_singular_values);
 
-  // The boxes at (q, dt): configuration_lower/upper the configuration limit's own
-  // box (when it is one of them), lower/upper the intersection. Returns false
-  // when they contradict each other on a joint (the Python step relaxes them).
-  bool bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt);
+  // The boxes at (q, dt) and the previous velocity (null: at rest): `own` each box
+  // limit's own box, as rows (lower, upper) in the order configuration, velocity,
+  // acceleration, braking (those present), lower/upper the intersection. Returns
+  // false when they contradict each other on a joint (the Python step relaxes them).
+  bool bounds(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
+              const Eigen::VectorXd* velocity_previous);
+  int own_rows() const;  // the rows of `own`
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> own;
 
   // The damping of the step whose tasks were last evaluated: `given` for a constant
   // rule, else the rule on the primary residual of the tasks `top` (at least its floor).
@@ -157,7 +167,7 @@ class StepKernel {
 
   const StepBoxes& boxes() const { return boxes_; }
   int frames() const { return arm_.frames(); }
-  Eigen::VectorXd lower, upper, configuration_lower, configuration_upper;
+  Eigen::VectorXd lower, upper;
 
   // The unconstrained minimiser of the last solve's objective, -H^-1 c: with one priority
   // level, the damped pseudo-inverse answer the step is compared with. False when H
