@@ -190,8 +190,12 @@ def suite_section(suite: str, document: Mapping[str, Any]) -> str:
 
 
 def write_report(out: Path | str) -> Path:
-    """Rewrite ``out/report.md`` from every ``SUITE.json`` in ``out``; return its path."""
+    """Rewrite ``out/report.md`` from every ``SUITE.json`` in ``out``; return its path.
+
+    ``out`` is made if missing: a run whose every suite failed still says so there.
+    """
     directory = Path(out)
+    directory.mkdir(parents=True, exist_ok=True)
     found = {p.stem: p for p in directory.glob("*.json")}
     names = [s for s in SUITES if s in found] + sorted(set(found) - set(SUITES))
     documents = {name: load(found[name]) for name in names}

@@ -97,6 +97,20 @@ def test_report_gathers_every_suite(quick_run: tuple[Path, subprocess.CompletedP
     assert text.count("| robot | metric | unit |") >= len(SUITES)
 
 
+def test_a_report_goes_where_asked_even_with_no_results(tmp_path: Path) -> None:
+    """A run whose every suite failed still writes its report, into a folder it makes."""
+    out = tmp_path / "not" / "made"
+    done = subprocess.run(
+        [sys.executable, "-c", f"from bench import report; report.write_report({str(out)!r})"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "No suite has written results" in (out / "report.md").read_text()
+
+
 def summary(folder: Path | None = None) -> str:
     """What ``python -m bench.summary [folder]`` prints: the README's headline tables."""
     command = [sys.executable, "-m", "bench.summary", *([str(folder)] if folder else [])]
