@@ -2,7 +2,8 @@
 
 ``pose_from_json`` (keys compared as views, the array made flat), the
 ``StepRequest`` made without its ``__init__``, the numeric fields of a task
-checked only when they are not plain numbers, and ``step_to_json`` unpacking
+checked only when they are not plain numbers, tasks and ``tasks`` lists from
+the cache not checked again, and ``step_to_json`` unpacking
 the library's reports (named tuples) in their fields' order.
 """
 
@@ -132,13 +133,29 @@ def test_pose_from_json_accepts_and_refuses_as_the_plain_computation(value):
 
 
 def test_finite_floats_is_what_the_full_check_accepts():
-    for value in ([0, 1.5, -2], [1e308, 1e308, 1e308], [True, 0, 0], [0, "1", 0], [0, None, 0]):
+    for value in (
+        [0, 1.5, -2],
+        [0.5, 1.5, -2.0],
+        [-0.0, 5e-324, 1.7976931348623157e308],
+        [1e308, 1e308, 1e308],
+        [1.0, math.inf, -math.inf],
+        [0.0, math.nan, 0.0],
+        [True, 0, 0],
+        [True, 0.0, 0.0],
+        [0, "1", 0],
+        [0, None, 0],
+        [0.0, 1.0],
+        [0.0, 1.0, 2.0, 3.0],
+    ):
         fast = finite_floats(value, 3)
         try:
             full = as_vector(check_numbers(value, "v"), 3, "v").tolist()
         except InvalidInput:
             full = None
         assert fast == full
+        if fast is not None:
+            assert fast is not value and all(type(v) is float for v in fast)
+            assert [math.copysign(1.0, v) for v in fast] == [math.copysign(1.0, v) for v in full]
 
 
 # -- parse_step ------------------------------------------------------------------------------
@@ -210,6 +227,58 @@ def test_a_task_number_is_checked_as_check_numbers_does(robot, kind, bad):
                 parse_step(robot, body, TaskCache())
             except InvalidInput as exc:
                 assert exc.field.startswith(f"tasks[0].{name}") or exc.field == "tasks[0]"
+
+
+def _state(value):
+    """A task's attributes (at any depth), arrays as lists: what makes two tasks one task."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {key: _state(item) for key, item in value.items()}
+    if hasattr(value, "__dict__"):
+        return (type(value).__name__, _state(vars(value)))
+    return value
+
+
+def _parsed(robot, tasks, cache):
+    """What ``parse_step`` makes of a request with ``tasks``: the tasks' states, or the error."""
+    body = json.loads(json.dumps({"q": robot.middle().tolist(), "dt": 0.01, "tasks": tasks}))
+    try:
+        request = parse_step(robot, body, cache)
+    except InvalidInput as exc:
+        return (type(exc).__name__, exc.field, str(exc))
+    return [_state(task) for task in request.tasks]
+
+
+def test_tasks_and_lists_from_the_cache_parse_as_without_it(robot):
+    """A cached task or ``tasks`` list skips the checks it passed: each request parses as anew."""
+    q = robot.middle()
+    moved = robot.fk(q)
+    moved[:3, 3] += [0.01, 0.0, -0.02]
+    frame = {"type": "frame", "target": pose_to_json(robot.fk(q))}
+    posture = {"type": "posture", "target": q.tolist(), "cost": 0.01, "priority": 1}
+    short = {"position": [0.0, 0.0], "orientation": frame["target"]["orientation"]}
+    lists = [
+        [frame, posture],
+        [{**frame, "target": pose_to_json(moved)}, posture],
+        [posture, frame],
+        [frame],
+        [posture, {**frame, "target": short}],
+        [frame, {"type": "frame"}],
+        [frame, posture, posture],
+        [frame, {**posture, "target": [1] * robot.dof}],
+        [frame, {**posture, "target": [True] * robot.dof}],
+        [frame, {**posture, "priority": 1.0}],
+        [{**frame, "name": "a"}, {**posture, "name": "a"}],
+        [frame, "posture"],
+        [{**frame, "target": pose_to_json(moved)}, {**posture, "target": [0] * robot.dof}],
+    ]
+    cache = TaskCache()
+    for tasks in lists:  # each list, or its tasks, seen once
+        _parsed(robot, tasks, cache)
+    outcomes = [_parsed(robot, tasks, cache) for tasks in [*lists, *reversed(lists)]]
+    assert outcomes == [_parsed(robot, tasks, None) for tasks in [*lists, *reversed(lists)]]
+    assert sum(isinstance(outcome, tuple) for outcome in outcomes) == 2 * 7  # the refusals
 
 
 # -- step_to_json ----------------------------------------------------------------------------

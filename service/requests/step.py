@@ -337,50 +337,129 @@ class TaskCache:
     constructors (costs, gain, priority, name: 15 to 20 us a task); a cached task
     skips them and, for a frame or relative frame task, gets the request's target
     (parsed and checked as always) through ``set_target``. The key is the task's
-    fields, each value with its type (``1`` and ``1.0`` are one key only where
-    every solver check reads them alike: inside the lists of numbers), without
-    that target. Only tasks that were built without an error are kept, so a key
-    found stands for fields that passed every check. A task holds no state of
-    its own besides its options and target, so reusing one changes no answer.
+    fields, each value with its type and a list's entries with theirs (``true``
+    equals ``1`` in Python, and only one of them is a number), without that
+    target. Only tasks that were built without an error are kept, so a key found
+    stands for fields that passed every check, the parser's too: a task found is
+    not checked again. A whole ``tasks`` list is kept too, by its tasks' keys: a
+    list found skips :func:`parse_tasks`' checks (each task's, and no two alike),
+    and has only its targets read. A task holds no state of its own besides its
+    options and target, so reusing one changes no answer.
 
     Not thread-safe: a robot's cache is used under its lock, like its solvers.
 
     Args:
-        capacity: Most tasks kept; the oldest goes when a new one comes.
+        capacity: Most tasks kept, and most lists; the oldest goes when a new one comes.
     """
 
     def __init__(self, capacity: int = TASK_CACHE_SIZE) -> None:
         self.capacity = capacity
         self._tasks: dict[tuple[Any, ...], Task] = {}
+        self._lists: dict[tuple[tuple[Any, ...], ...], tuple[Task, ...]] = {}
 
     def __len__(self) -> int:
         return len(self._tasks)
 
+    def get(self, task: Any, at: str) -> Task | None:
+        """Return the task kept for ``task``'s fields, its target set from ``task``; else None.
+
+        None also for a frame or relative frame task without a target, which a
+        build refuses (naming the field).
+
+        Raises:
+            InvalidInput: The target of a task found is not a pose (``<at>.target...``).
+        """
+        key = _reuse_key(task)
+        cached = None if key is None else self._tasks.get(key)
+        if cached is not None:
+            _retarget(cached, task, at)
+        return cached
+
     def build(self, robot: Robot, task: dict[str, Any], at: str) -> Task:
         """Return the task of ``task`` (its ``type`` checked), cached or built and kept."""
+        cached = self.get(task, at)
+        return self.add(robot, task, at) if cached is None else cached
+
+    def add(self, robot: Robot, task: dict[str, Any], at: str) -> Task:
+        """Build the task of ``task`` (its ``type`` checked) and keep it, the oldest going."""
         kind = task["type"]
-        retarget = kind in _RETARGETED
-        key = _cache_key(task, "target" if retarget else None)
-        cached = None if key is None else self._tasks.get(key)
-        if cached is None or (retarget and "target" not in task):
-            built = _renamed(at, TASK_TYPES[kind], robot, task, at)
-            if key is not None:
-                if len(self._tasks) >= self.capacity:
-                    del self._tasks[next(iter(self._tasks))]
-                self._tasks[key] = built
-            return built
-        if retarget:
-            target = pose_from_json(task["target"], f"{at}.target")
-            assert isinstance(cached, (FrameTask, RelativeFrameTask))  # _RETARGETED's classes
-            _renamed(at, cached.set_target, target)
-        return cached
+        built = _renamed(at, TASK_TYPES[kind], robot, task, at)
+        key = _cache_key(task, "target" if kind in _RETARGETED else None)
+        if key is not None:
+            _keep(self._tasks, key, built, self.capacity)
+        return built
+
+    def get_list(self, value: Any) -> tuple[Task, ...] | None:
+        """Return the tasks kept for a whole ``tasks`` list, targets set from it; else None.
+
+        A list kept passed all of :func:`parse_tasks`' checks (no two tasks alike
+        included), so a list found has only its targets read.
+
+        Raises:
+            InvalidInput: A target is not a pose (``tasks[i].target...``).
+        """
+        if type(value) is not list:
+            return None
+        keys = []
+        for task in value:
+            key = _reuse_key(task)
+            if key is None:
+                return None
+            keys.append(key)
+        tasks = self._lists.get(tuple(keys))
+        if tasks is not None:
+            for index, (task, built) in enumerate(zip(value, tasks, strict=True)):
+                _retarget(built, task, f"tasks[{index}]")
+        return tasks
+
+    def add_list(self, value: list[Any], tasks: tuple[Task, ...]) -> None:
+        """Keep ``tasks``, parsed from ``value`` without an error, for :meth:`get_list`."""
+        keys = [_reuse_key(task) for task in value]
+        if None not in keys:
+            _keep(self._lists, tuple(keys), tasks, self.capacity)
+
+
+def _keep(kept: dict[Any, Any], key: Any, value: Any, capacity: int) -> None:
+    """``kept[key] = value``, the oldest entry going first if ``kept`` holds ``capacity``."""
+    if len(kept) >= capacity:
+        del kept[next(iter(kept))]
+    kept[key] = value
+
+
+def _reuse_key(task: Any) -> tuple[Any, ...] | None:
+    """The key of a task object in a :class:`TaskCache`; None where none may stand for it.
+
+    None for what is not an object, has fields that do not hash, or is a frame or
+    relative frame task without its target (which a build refuses, naming the field).
+    """
+    if type(task) is not dict:
+        return None
+    retarget = task.get("type") in _RETARGETED
+    if retarget and "target" not in task:
+        return None
+    return _cache_key(task, "target" if retarget else None)
+
+
+def _retarget(cached: Task, task: dict[str, Any], at: str) -> None:
+    """Set the target of a kept frame or relative frame task from ``task`` (at ``at``)."""
+    if task["type"] in _RETARGETED:
+        target = pose_from_json(task["target"], f"{at}.target")
+        assert isinstance(cached, (FrameTask, RelativeFrameTask))  # _RETARGETED's classes
+        _renamed(at, cached.set_target, target)
 
 
 def _cache_key(task: dict[str, Any], skip: str | None) -> tuple[Any, ...] | None:
-    """Return ``task``'s fields (but ``skip``) with their types, or None if they do not hash."""
+    """Return ``task``'s fields (but ``skip``) with their types, or None if they do not hash.
+
+    A list's entries come with their types too: ``[true]`` and ``[1]`` are equal tuples.
+    """
     key = tuple(
         [
-            (name, type(value), tuple(value) if type(value) is list else value)
+            (
+                name,
+                type(value),
+                (tuple(value), tuple(map(type, value))) if type(value) is list else value,
+            )
             for name, value in task.items()
             if name != skip
         ]
@@ -407,6 +486,10 @@ def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tup
             are one task with a blended target, or contradict each other), or two
             tasks with the same explicit ``name``.
     """
+    if cache is not None:
+        reused = cache.get_list(value)  # a list that passed every check below once: not again
+        if reused is not None:
+            return reused
     if not isinstance(value, list) or not 1 <= len(value) <= MAX_TASKS:
         raise InvalidInput(
             "tasks",
@@ -436,7 +519,10 @@ def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tup
                     f"{at}.name", f"a name that tasks[{names[name]}] does not have", repr(name)
                 )
             names[name] = index
-    return tuple(tasks)
+    parsed = tuple(tasks)
+    if cache is not None:
+        cache.add_list(value, parsed)
+    return parsed
 
 
 def parse_task(robot: Robot, task: Any, at: str = "task", cache: TaskCache | None = None) -> Task:
@@ -446,6 +532,10 @@ def parse_task(robot: Robot, task: Any, at: str = "task", cache: TaskCache | Non
         InvalidInput: Not a task object, an unknown ``type``, or a bad field, named
             ``<at>.<field>``.
     """
+    if cache is not None:
+        cached = cache.get(task, at)  # fields that passed every check below once: not again
+        if cached is not None:
+            return cached
     build = of_type(TASK_TYPES, task, at, "a task")
     for key in _NUMERIC_FIELDS[task["type"]]:
         value = task.get(key)  # absent or null: check_numbers passes None on
@@ -454,7 +544,7 @@ def parse_task(robot: Robot, task: Any, at: str = "task", cache: TaskCache | Non
             check_numbers(value, f"{at}.{key}")
     if cache is None:
         return _renamed(at, build, robot, task, at)
-    return cache.build(robot, task, at)
+    return cache.add(robot, task, at)
 
 
 def _signature(robot: Robot, task: dict[str, Any]) -> tuple[Any, ...]:
