@@ -271,6 +271,8 @@ def test_tasks_and_lists_from_the_cache_parse_as_without_it(robot):
         [frame, {**posture, "priority": 1.0}],
         [{**frame, "name": "a"}, {**posture, "name": "a"}],
         [frame, "posture"],
+        [frame, {**posture, "cost": {"all": 1.0}}],  # fields that do not hash: built anew
+        [frame, {**posture, "target": [[0.0]] * robot.dof}],
         [{**frame, "target": pose_to_json(moved)}, {**posture, "target": [0] * robot.dof}],
     ]
     cache = TaskCache()
@@ -278,7 +280,7 @@ def test_tasks_and_lists_from_the_cache_parse_as_without_it(robot):
         _parsed(robot, tasks, cache)
     outcomes = [_parsed(robot, tasks, cache) for tasks in [*lists, *reversed(lists)]]
     assert outcomes == [_parsed(robot, tasks, None) for tasks in [*lists, *reversed(lists)]]
-    assert sum(isinstance(outcome, tuple) for outcome in outcomes) == 2 * 7  # the refusals
+    assert sum(isinstance(outcome, tuple) for outcome in outcomes) == 2 * 9  # the refusals
 
 
 # -- step_to_json ----------------------------------------------------------------------------

@@ -63,6 +63,7 @@ from .fields import (
 from .obstacles import ObstacleCache, request_obstacles
 
 _Built = TypeVar("_Built")
+_Kept = TypeVar("_Kept")
 
 #: Priority modes, the protocol's ``priorities``.
 PRIORITIES = ("weighted", "strict")
@@ -369,8 +370,7 @@ class TaskCache:
         Raises:
             InvalidInput: The target of a task found is not a pose (``<at>.target...``).
         """
-        key = _reuse_key(task)
-        cached = None if key is None else self._tasks.get(key)
+        cached = _find(self._tasks, _reuse_key(task))
         if cached is not None:
             _retarget(cached, task, at)
         return cached
@@ -384,9 +384,12 @@ class TaskCache:
         """Build the task of ``task`` (its ``type`` checked) and keep it, the oldest going."""
         kind = task["type"]
         built = _renamed(at, TASK_TYPES[kind], robot, task, at)
-        key = _cache_key(task, "target" if kind in _RETARGETED else None)
-        if key is not None:
-            _keep(self._tasks, key, built, self.capacity)
+        _keep(
+            self._tasks,
+            _cache_key(task, "target" if kind in _RETARGETED else None),
+            built,
+            self.capacity,
+        )
         return built
 
     def get_list(self, value: Any) -> tuple[Task, ...] | None:
@@ -406,7 +409,7 @@ class TaskCache:
             if key is None:
                 return None
             keys.append(key)
-        tasks = self._lists.get(tuple(keys))
+        tasks = _find(self._lists, tuple(keys))
         if tasks is not None:
             for index, (task, built) in enumerate(zip(value, tasks, strict=True)):
                 _retarget(built, task, f"tasks[{index}]")
@@ -419,8 +422,27 @@ class TaskCache:
             _keep(self._lists, tuple(keys), tasks, self.capacity)
 
 
-def _keep(kept: dict[Any, Any], key: Any, value: Any, capacity: int) -> None:
-    """``kept[key] = value``, the oldest entry going first if ``kept`` holds ``capacity``."""
+def _find(kept: dict[Any, _Kept], key: Any) -> _Kept | None:
+    """``kept.get(key)``; None too for a key that does not hash.
+
+    A key holds a task's fields as they came: an object or nested lists in one
+    (a malformed field, which a build refuses) do not hash. Looked up without a
+    hash check first, which would hash the key twice.
+    """
+    if key is None:
+        return None
+    try:
+        return kept.get(key)
+    except TypeError:
+        return None
+
+
+def _keep(kept: dict[Any, _Kept], key: Any, value: _Kept, capacity: int) -> None:
+    """``kept[key] = value``, the oldest going first if full; nothing for a key without a hash."""
+    try:
+        hash(key)
+    except TypeError:
+        return
     if len(kept) >= capacity:
         del kept[next(iter(kept))]
     kept[key] = value
@@ -429,8 +451,8 @@ def _keep(kept: dict[Any, Any], key: Any, value: Any, capacity: int) -> None:
 def _reuse_key(task: Any) -> tuple[Any, ...] | None:
     """The key of a task object in a :class:`TaskCache`; None where none may stand for it.
 
-    None for what is not an object, has fields that do not hash, or is a frame or
-    relative frame task without its target (which a build refuses, naming the field).
+    None for what is not an object, or is a frame or relative frame task without
+    its target (which a build refuses, naming the field).
     """
     if type(task) is not dict:
         return None
@@ -448,12 +470,13 @@ def _retarget(cached: Task, task: dict[str, Any], at: str) -> None:
         _renamed(at, cached.set_target, target)
 
 
-def _cache_key(task: dict[str, Any], skip: str | None) -> tuple[Any, ...] | None:
-    """Return ``task``'s fields (but ``skip``) with their types, or None if they do not hash.
+def _cache_key(task: dict[str, Any], skip: str | None) -> tuple[Any, ...]:
+    """Return ``task``'s fields (but ``skip``) with their types, a list's entries with theirs.
 
-    A list's entries come with their types too: ``[true]`` and ``[1]`` are equal tuples.
+    ``[true]`` and ``[1]`` are equal tuples, their types are not. The key may not
+    hash (:func:`_find`).
     """
-    key = tuple(
+    return tuple(
         [
             (
                 name,
@@ -464,11 +487,6 @@ def _cache_key(task: dict[str, Any], skip: str | None) -> tuple[Any, ...] | None
             if name != skip
         ]
     )
-    try:
-        hash(key)
-    except TypeError:  # an object or nested lists (a malformed field: the build refuses it)
-        return None
-    return key
 
 
 def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tuple[Task, ...]:
