@@ -505,7 +505,9 @@ def parse_tasks(robot: Robot, value: Any, cache: TaskCache | None = None) -> tup
             tasks with the same explicit ``name``.
     """
     if cache is not None:
-        reused = cache.get_list(value)  # a list that passed every check below once: not again
+        # A list that passed every check below once is not checked again: 4 us of a frame and
+        # posture request's 19.
+        reused = cache.get_list(value)
         if reused is not None:
             return reused
     if not isinstance(value, list) or not 1 <= len(value) <= MAX_TASKS:
