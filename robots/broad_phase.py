@@ -227,6 +227,23 @@ class ObstacleBounds:
         self._limit = np.empty((0, geometry_radius.size))
         self._local = np.empty((0, 3, geometry_radius.size))
 
+    def boxes(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]:
+        """Per obstacle ``(R, o, outer, inner, swell)``: a point ``c`` is ``|R c - o|`` in its box.
+
+        ``R`` (3, 3) and ``o`` (3,) take a point into the box's frame, folded into its
+        positive octant; ``outer`` and ``inner`` (3,) are the boxes' half extents [m].
+        """
+        return [
+            (
+                self._rotation[k],
+                self._offset[k, :, 0],
+                self._outer[k, :, 0],
+                self._inner[k],
+                float(self._swell[k]),
+            )
+            for k in range(self.count)
+        ]
+
     def passing(self, centres: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
         """Return the (obstacle, geometry) index arrays of the pairs within reach, by obstacle.
 

@@ -134,6 +134,14 @@ class PinocchioRobot(Robot):
         """Return how many link pairs are checked, adjacent and disabled."""
         return self._workspace().model.pair_counts
 
+    def collision_workspace(self) -> PinocchioCollision:
+        """Return this robot's collision workspace (its coal geometry), built on first use.
+
+        Raises:
+            ModelError: The robot has no collision geometry, or it cannot be built.
+        """
+        return self._workspace()
+
     def _workspace(self) -> PinocchioCollision:
         """Return this robot's collision workspace, building the shared model the first time.
 

@@ -133,6 +133,8 @@ class UrdfCollisionModel:
         bounds: The geometries' balls and pairs, for the broad phase.
         shapes: Each geometry's link, kind and size.
         pair_counts: How the link pairs divide: checked, adjacent, disabled.
+        hull_sources: Per geometry, the ``(V, 3)`` mesh vertices its convex hull
+            was built from [m], or None for a primitive: what rebuilds the same hull.
     """
 
     def __init__(
@@ -146,11 +148,12 @@ class UrdfCollisionModel:
         # geometries in the order MuJoCo gives a URDF's bodies, so both backends list alike
         rank = tree_order(source.urdf)
         self.geometry_model = pin.GeometryModel()
+        self.hull_sources: list[np.ndarray | None] = []
         for geometry in sorted(
             reduced.geometryObjects,
             key=lambda g: rank.get(model.frames[g.parentFrame].name, len(rank)),
         ):
-            _to_convex(geometry)
+            self.hull_sources.append(_to_convex(geometry))
             self.geometry_model.addGeometryObject(geometry)
         self.geometry_links = tuple(
             model.frames[g.parentFrame].name for g in self.geometry_model.geometryObjects
@@ -401,8 +404,11 @@ def _balls(geometry: pin.GeometryObject) -> tuple[np.ndarray, float, float]:
     return np.asarray(shape.aabb_center), float(shape.aabb_radius), -math.inf
 
 
-def _to_convex(geometry: pin.GeometryObject) -> None:
+def _to_convex(geometry: pin.GeometryObject) -> np.ndarray | None:
     """Replace a mesh by its convex hull (qhull, through coal); primitives are kept.
+
+    Returns the ``(V, 3)`` vertices the hull was built from (None for a primitive):
+    :data:`HULL_COMMAND` on the same vertices in the same order builds the same hull.
 
     The hull is built from the mesh's vertices, so it holds its corners only.
     ``BVHModel.buildConvexRepresentation`` keeps every vertex of the mesh, the
@@ -410,11 +416,42 @@ def _to_convex(geometry: pin.GeometryObject) -> None:
     maximum: distances came out centimetres too long on the UR5's links.
     """
     shape = geometry.geometry
-    if isinstance(shape, coal.BVHModelBase):
-        vertices = coal.StdVec_Vec3s()
-        for vertex in shape.vertices():
-            vertices.append(np.array(vertex))
-        geometry.geometry = coal.Convex.convexHull(vertices, False, "Qt")
+    if not isinstance(shape, coal.BVHModelBase):
+        return None
+    source = np.array([np.array(vertex) for vertex in shape.vertices()], dtype=float)
+    vertices = coal.StdVec_Vec3s()
+    for vertex in source:
+        vertices.append(vertex)
+    geometry.geometry = coal.Convex.convexHull(vertices, False, HULL_COMMAND)
+    return source
+
+
+#: qhull's options for a mesh's hull: ``Qt``, triangulated output.
+HULL_COMMAND = "Qt"
+
+
+def shape_numbers(
+    shape: coal.CollisionGeometry, hull_source: np.ndarray | None = None
+) -> tuple[str, np.ndarray] | None:
+    """Return a coal shape as ``(kind, numbers)``, what builds the same shape again [m].
+
+    ``sphere`` (radius), ``box`` (half sides), ``capsule`` and ``cylinder`` (radius,
+    half length), ``halfspace`` (normal, offset) and ``hull`` (the vertices its hull
+    was built from, ``hull_source``); None for any other shape.
+    """
+    if isinstance(shape, coal.Sphere):
+        return "sphere", np.array([shape.radius])
+    if isinstance(shape, coal.Box):
+        return "box", np.array(shape.halfSide, dtype=float)
+    if isinstance(shape, coal.Capsule):
+        return "capsule", np.array([shape.radius, shape.halfLength])
+    if isinstance(shape, coal.Cylinder):
+        return "cylinder", np.array([shape.radius, shape.halfLength])
+    if isinstance(shape, coal.Halfspace):
+        return "halfspace", np.array([*np.asarray(shape.n, dtype=float), shape.d])
+    if isinstance(shape, coal.ConvexBase) and hull_source is not None:
+        return "hull", hull_source
+    return None
 
 
 class PinocchioCollision:
@@ -430,6 +467,11 @@ class PinocchioCollision:
     Attributes:
         model: The shared collision model.
         data: This robot's ``pinocchio.GeometryData`` (placements).
+        obstacles: The obstacles as coal shapes in Pinocchio's world.
+        base_is_world: Whether the base frame is Pinocchio's world (to 1e-12): the
+            results' points are then its own.
+        transform_world_base: 4x4 pose of the base frame in Pinocchio's world [m].
+        transform_base_world: Its inverse [m].
     """
 
     def __init__(
@@ -440,9 +482,12 @@ class PinocchioCollision:
         self.obstacles = CoalObstacles(transform_world_base)
         transform_base_world = pin.SE3(transform_world_base).inverse()
         self._transform_world_base = np.array(transform_world_base, dtype=float)
+        self.transform_world_base = self._transform_world_base
         self._rotation_base_world = transform_base_world.rotation.copy()
         self._position_base_world = transform_base_world.translation.copy()
+        self.transform_base_world = transform_base_world.homogeneous.copy()
         self._base_is_world = transform_base_world.isIdentity()
+        self.base_is_world = self._base_is_world
         self._request = coal.DistanceRequest()
         self._shapes = [g.geometry for g in model.geometry_model.geometryObjects]
         # tolist() hands out views of the placements, which each kinematics pass

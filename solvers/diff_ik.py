@@ -24,8 +24,9 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-from qpik.robots import PairDistance, PinocchioRobot, Robot
+from qpik.robots import Obstacle, PairDistance, PinocchioRobot, Robot
 from qpik.robots.errors import InvalidInput, UnknownFrame
+from qpik.robots.obstacles import obstacle_label
 
 from . import kernel as kernels
 from .backends import DEFAULT_SOLVER, make_backend
@@ -53,7 +54,7 @@ from .limits import (
     RowLimit,
     VelocityLimit,
 )
-from .limits.collision_limit import STILL_ROW, CollisionRows
+from .limits.collision_limit import STILL_ROW, VERIFY_MARGIN, VERIFY_SLACK, CollisionRows
 from .limits.frame_velocity_limit import FACES
 from .limits.limit import Constraint
 from .priorities import Outcome, solve_strict, solve_weighted
@@ -399,11 +400,14 @@ class DiffIK:
             self._bounds(problem, q, dt, v_prev, box_limits)
             box = problem.box
             given = (problem.lower, problem.upper)
-        # The collision limit's pairs near q (its distance query, through the robot's
-        # geometry); the kernel makes their rows.
+        # The collision limit's scene: the kernel measures its pairs near q, makes their
+        # rows and checks the answer against the true distances.
         collision = plan.collision
-        pairs = () if collision is None else collision.pairs_near(q)
-        measured = plan.collision_pairs(pairs) if pairs else None
+        settings = None
+        if collision is not None:
+            settings = plan.collision_settings()
+            if settings is None:
+                return None
         # solve_time_us times the whole kernel call: its kinematics and tasks come with the QP.
         solve_start = time.perf_counter_ns()
         comparing = self.compare if compare is None else compare
@@ -414,7 +418,7 @@ class DiffIK:
         levels = None if one_level else plan.levels(priorities)
         strict = chosen_mode == "strict" and not one_level
         code, motion, errors, jacobians, bounds, report, cascade, damping, rows = plan.kernel.step(
-            q, dt, damping, tasks, *given, v_prev, comparing, levels, strict, rule, speeds, measured
+            q, dt, damping, tasks, *given, v_prev, comparing, levels, strict, rule, speeds, settings
         )
         solve_time_us = (time.perf_counter_ns() - solve_start) * 1e-3
         if code < 0:  # the Python step decides: bad input, contradicting limits, a failed QP
@@ -428,12 +432,8 @@ class DiffIK:
         inequalities = None
         collision_rows = None
         if rows is not None:
-            G, h, kept = rows
-            kept_pairs = (
-                ()
-                if kept is None
-                else tuple([pair for pair, keep in zip(pairs, kept, strict=True) if keep])
-            )
+            G, h, kept, measured = rows
+            kept_pairs = () if kept is None else plan.kept_pairs(kept, measured)
             inequalities = plan.inequalities(G, h, speeds, len(kept_pairs))
             if collision is not None:
                 constraint = (
@@ -444,10 +444,6 @@ class DiffIK:
                 collision_rows = CollisionRows(collision, kept_pairs, constraint)
         elif collision is not None:
             collision_rows = CollisionRows(collision, (), Constraint())
-        if collision is not None and collision_rows is not None and collision_rows.pairs:
-            if collision.verify(collision_rows, q, dq) != 1.0:
-                # The true distances shorten the step: the Python step takes it, and scales it.
-                return None
         if box is None:
             # Each limit's own box for the report: the configuration limit's as the kernel
             # computed it, the velocity limit's (kept per dt) from the limit.
@@ -507,13 +503,17 @@ class DiffIK:
         elif comparing:
             answer_errors = AnswerErrors(evaluated, n)
             answer_errors.add(dq)
+        # A start in collision is reported as the Python step reports it.
+        colliding = collision_rows is not None and any(
+            [pair.distance < 0.0 for pair in collision_rows.pairs]
+        )
         result = StepResult(
             velocity=velocity,
             dq=dq,
             q=q,
             q_next=q_next,
             dt=dt,
-            status="recovered" if relaxed or outside else "ok",
+            status="recovered" if relaxed or outside or colliding else "ok",
             mode=chosen_mode,
             solver=self.solver,
             solver_status="solved",
@@ -955,8 +955,10 @@ class _KernelPlan:
     """The compiled kernel's step for one list of tasks and limits."""
 
     __slots__ = (
+        "_labels",
         "_levels",
-        "_links",
+        "_names",
+        "_obstacles",
         "_priorities",
         "box_rows",
         "collision",
@@ -991,7 +993,9 @@ class _KernelPlan:
         self.speed_limits = speed_limits
         self.collision = collision
         self.robot = collision.robot if collision is not None else None
-        self._links: dict[str, int] = {}
+        self._names: tuple[str, ...] = ()  # each robot geometry's link
+        self._labels: list[str] = []  # each obstacle's label
+        self._obstacles: tuple[Obstacle, ...] | None = None  # the labels' obstacles
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
         self.limits = limits
@@ -1032,31 +1036,49 @@ class _KernelPlan:
             stops.append((stops[-1] if stops else 0) + collision_rows)
         return InequalityRows(G, h, tuple(names), tuple(stops)) if names else None
 
-    def collision_pairs(self, pairs: tuple[PairDistance, ...]) -> tuple[Any, ...]:
-        """The pairs as the kernel takes them (src/step.hpp CollisionPairs) and the settings.
+    def collision_settings(self) -> tuple[Any, ...] | None:
+        """The collision limit as the kernel takes it (src/module.cpp step), or None.
 
-        The arrays ``CollisionLimit.damper_rows`` makes of them; each link by its frame id,
-        an obstacle by -1.
+        None when the robot's geometry has a shape the kernel does not build.
         """
-        limit = self.collision
-        assert limit is not None and self.robot is not None
-        labels = limit.obstacle_labels
-        links = self._links
-        for pair in pairs:
-            for name in (pair.a, pair.b):
-                if name not in links and name not in labels:
-                    links[name] = self.robot.frame_id(name, field="link")
+        limit, robot = self.collision, self.robot
+        assert limit is not None and isinstance(robot, PinocchioRobot)  # the kernel's robots
+        scene = kernels.collision_scene(robot, limit.obstacles)
+        if scene is None:
+            return None
+        if limit.obstacles is not self._obstacles:
+            self._names = robot.collision_workspace().model.geometry_links
+            self._labels = [obstacle_label(item, k) for k, item in enumerate(limit.obstacles)]
+            self._obstacles = limit.obstacles
         return (
-            [links[pair.a] for pair in pairs],
-            [-1 if pair.b in labels else links[pair.b] for pair in pairs],
-            np.array([pair.point_a for pair in pairs]),
-            np.array([pair.point_b for pair in pairs]),
-            np.array([pair.normal for pair in pairs]),
-            np.array([pair.distance for pair in pairs]),
+            scene,
             limit.gain,
             limit.minimum_distance,
             limit.recovery_speed,
             STILL_ROW,
+            limit.detection_distance,
+            limit.self_collision,
+            VERIFY_MARGIN,
+            VERIFY_SLACK,
+        )
+
+    def kept_pairs(self, kept: list[bool], measured: tuple[Any, ...]) -> tuple[PairDistance, ...]:
+        """The pairs the kernel measured and kept a row for, as the limit names them."""
+        geometry_a, other, distance, point_a, point_b, normal = measured
+        names, labels = self._names, self._labels
+        return tuple(
+            [
+                PairDistance(
+                    names[geometry_a[i]],
+                    names[other[i]] if other[i] >= 0 else labels[-1 - other[i]],
+                    float(distance[i]),
+                    point_a[i],
+                    point_b[i],
+                    normal[i],
+                )
+                for i, keep in enumerate(kept)
+                if keep
+            ]
         )
 
     def same_frames(self, tasks: Sequence[Task]) -> bool:
@@ -1083,9 +1105,10 @@ def _kernel_damping_rule(damping: Damping) -> tuple[int, float, float, float] | 
 
 #: The compiled kernel's answers that hand a step to the Python one without a
 #: failure: a task's data that does not fit (the Python step names the field), box
-#: limits that contradict each other on a joint (the Python step relaxes them), and
-#: rows that the start clipped into the bounds breaks (no feasible start for its QP).
-_KERNEL_DECLINES = (-3, -4, -7)
+#: limits that contradict each other on a joint (the Python step relaxes them),
+#: rows that no point within the bounds meets (the Python step holds the recovering pairs),
+#: and an answer the true distances shorten (the Python step scales it).
+_KERNEL_DECLINES = (-3, -4, -7, -8)
 
 #: The box limits the kernel computes, in the order of its rows of own boxes.
 _KERNEL_BOX_KINDS = (ConfigurationLimit, VelocityLimit, AccelerationLimit, BrakingLimit)

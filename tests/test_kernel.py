@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 import pytest
-from collision_scene import SCENE, STARTS
-from qpik.robots import Box, PinocchioRobot, Sphere, load
+from collision_scene import SCENE, STARTS, pose
+from qpik.robots import Box, Capsule, Cylinder, PinocchioRobot, Sphere, load
 from qpik.robots.errors import InvalidInput, UnknownFrame
+from qpik.robots.obstacles import obstacle_label
 from qpik.robots.spatial import inverse_transform
 from qpik.solvers import (
     AccelerationLimit,
@@ -201,6 +202,43 @@ def test_row_qp_matches_daqp_on_strict_levels() -> None:
         objective = 0.5 * x @ H @ x + c @ x
         reference = 0.5 * expected.x @ H @ expected.x + c @ expected.x
         assert objective <= reference + 1e-9 * (1.0 + abs(reference))
+
+
+@needs_kernel
+def test_row_qp_with_bounds_matches_daqp_from_any_start() -> None:
+    """Bounds and rows, a step's QP: rows that 0 clipped into the bounds meets, and rows it
+    breaks (a pair below the minimum distance), which the elastic form solves exactly."""
+    rng = np.random.default_rng(4)
+    daqp = make_backend("daqp")
+    qp = compiled.RowQP()
+    broken = infeasible = 0
+    for trial in range(1500):
+        n = int(rng.integers(2, 9))
+        P = rng.normal(size=(n + 2, n)) * rng.choice([1e-2, 1.0])
+        H = P.T @ P + rng.choice([1e-6, 1e-3]) * np.eye(n)
+        c = rng.normal(size=n) * rng.choice([1e-2, 1.0])
+        lower = -rng.uniform(0.0, 0.2, n)
+        upper = rng.uniform(0.0, 0.2, n)
+        if trial % 5 == 0:  # a joint held (equal bounds): two rows on one face
+            lower[0] = upper[0] = rng.uniform(-0.05, 0.05)
+        m = int(rng.integers(1, 6))
+        G = rng.normal(size=(m, n)) * rng.choice([0.1, 1.0], size=(m, 1))
+        h = rng.uniform(-0.02, 0.05, m) if trial % 2 else rng.uniform(0.0, 0.05, m)
+        start = np.clip(np.zeros(n), lower, upper)
+        broken += bool((G @ start > h).any())
+        x, iterations = qp.solve_bounded(H, c, lower, upper, G, h)
+        expected = daqp.solve(Problem(H, c, G, h, lower, upper))
+        if expected.x is None:  # DAQP found no point: neither does the kernel
+            infeasible += 1
+            assert iterations == -4, trial
+            continue
+        assert iterations > 0, trial
+        assert np.all(x >= lower) and np.all(x <= upper)
+        assert np.all(G @ x <= h + 1e-12), trial
+        eigenvalues = np.linalg.eigvalsh(H)
+        condition = eigenvalues[-1] / eigenvalues[0]
+        assert np.allclose(x, expected.x, rtol=0.0, atol=1e-8 + 1e-13 * condition), trial
+    assert broken > 300 and infeasible < broken / 4
 
 
 @needs_kernel
@@ -574,6 +612,108 @@ def test_collision_rows_equal_the_python_step(name: str, mode: str) -> None:
         q = b.q_next
     assert held > 0  # the collision rows held some steps
     assert counter.answered > 40  # most steps on the kernel
+
+
+#: The tests' tabletop scene, plus a capsule and an unnamed cylinder near both arms and a
+#: second obstacle named as the ball (pairs of one name share a floor in verify).
+_EVERY_KIND = (
+    *SCENE,
+    Capsule(pose([0.3, 0.3, 0.5]), 0.05, 0.2, name="bar"),
+    Cylinder(pose([0.3, -0.3, 0.5]), 0.05, 0.2),
+    Sphere([-0.3, 0.2, 0.6], 0.05, name="ball"),
+)
+
+
+@needs_kernel
+def test_collision_distances_equal_the_robots(pin_robot: PinocchioRobot) -> None:
+    """The kernel's distance query is ``robot.distances``: the same pairs, numbers to 1e-12.
+
+    On seeded configurations, with self-collision and without, every geometry pair
+    within reach and each link pair's closest, a reach wide enough to skip the
+    broad phase's refinement and one below zero (a minimum distance that allows overlap).
+    """
+    robot = pin_robot
+    scene = kernel.collision_scene(robot, _EVERY_KIND)
+    assert scene is not None  # every bundled robot's shapes are the kernel's
+    links = robot.collision_workspace().model.geometry_links
+    labels = [obstacle_label(obstacle, k) for k, obstacle in enumerate(_EVERY_KIND)]
+    rng = np.random.default_rng(5)
+    compared = 0
+    for _ in range(25):
+        q = rng.uniform(np.maximum(robot.lower, -3.0), np.minimum(robot.upper, 3.0))
+        for per_geometry, reach in (
+            (True, 0.1),
+            (False, 0.1),
+            (False, 0.005),
+            (True, 0.5),
+            (False, -0.01),
+        ):
+            for self_collision in (True, False):
+                expected = robot.unchecked_distances(
+                    q, _EVERY_KIND, self_collision, reach, per_geometry=per_geometry
+                )
+                geometry_a, other, distance, point_a, point_b, normal = scene.distances(
+                    q, reach, per_geometry, self_collision
+                )
+                names = [
+                    (links[a], links[b] if b >= 0 else labels[-1 - b])
+                    for a, b in zip(geometry_a, other, strict=True)
+                ]
+                assert names == [(pair.a, pair.b) for pair in expected]
+                for k, pair in enumerate(expected):
+                    assert abs(distance[k] - pair.distance) <= 1e-12
+                    np.testing.assert_allclose(point_a[k], pair.point_a, rtol=0, atol=1e-12)
+                    np.testing.assert_allclose(point_b[k], pair.point_b, rtol=0, atol=1e-12)
+                    np.testing.assert_allclose(normal[k], pair.normal, rtol=0, atol=1e-12)
+                compared += len(expected)
+    assert compared > 100
+
+
+@needs_kernel
+def test_a_step_the_true_distances_shorten_goes_to_python(panda: PinocchioRobot) -> None:
+    """A wrist tilting on the table breaks its first-order row: the Python step scales it.
+
+    The kernel checks its answer against the true distances as CollisionLimit.verify
+    does; where they break the floor it declines, and the step is the Python one's.
+    """
+    table = Box(pose([0.5, 0.0, 0.2]), [0.6, 0.8, 0.05], name="table")
+    limit = CollisionLimit(panda, [table], self_collision=False, gain=1.0)
+    limits = [ConfigurationLimit(panda), VelocityLimit(panda), limit]
+    fast, reference = _pair(panda, limits=limits, compare=False)
+    q = np.array(STARTS["panda"])
+    frame = FrameTask(panda.tip_frame, panda.fk(q))
+    fast.step(q, [frame], 0.01)
+    assert fast._plan is not None
+    codes: list[int] = []
+    recording = _RecordingKernel(fast._plan.kernel, codes)
+    fast._plan.kernel = recording
+    start = panda.fk(q)
+    for tick in range(120):  # down onto the table, then pressed on it while turning
+        target = start.copy()
+        target[:3, 3] = [0.5, 0.05 * math.sin(tick / 6), max(0.1, 0.45 - 0.01 * tick)]
+        target[:3, :3] = start[:3, :3] @ pin.rpy.rpyToMatrix(0.6 * math.sin(tick / 9), 0.0, 0.0)
+        frame.set_target(target)
+        a = fast.step(q, [frame], 0.01)
+        b = reference.step(q, [frame], 0.01)
+        assert_same_results(a, b, tolerance=1e-9, dt=0.01)
+        q = b.q_next
+    assert -8 in codes  # the kernel's check declined some step
+    assert codes.count(-8) < len(codes) / 2
+
+
+class _RecordingKernel:
+    """A StepKernel that records the code of each step."""
+
+    def __init__(self, kernel: Any, codes: list[int]) -> None:
+        self.kernel, self.codes = kernel, codes
+
+    def step(self, *args: Any) -> Any:
+        out = self.kernel.step(*args)
+        self.codes.append(out[0])
+        return out
+
+    def reset(self) -> None:
+        self.kernel.reset()
 
 
 @needs_kernel

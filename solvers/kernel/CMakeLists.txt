@@ -28,6 +28,7 @@ nanobind_add_module(qpik_kernel NB_STATIC
   src/module.cpp
   src/arm.cpp
   src/box_qp.cpp
+  src/collision.cpp
   src/ik_search.cpp
   src/lapack.cpp
   src/row_qp.cpp

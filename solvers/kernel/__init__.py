@@ -21,9 +21,13 @@ import weakref
 from collections.abc import Callable
 from typing import Any
 
-from qpik.robots import PinocchioRobot, Robot
+import numpy as np
+from qpik.robots import Obstacle, PinocchioRobot, Robot
+from qpik.robots.broad_phase import ObstacleBounds
 from qpik.robots.errors import InvalidInput
+from qpik.robots.obstacles import obstacle_label
 from qpik.robots.spatial import inverse_transform
+from qpik.robots.urdf_collision import shape_numbers
 from scipy.linalg import cython_lapack
 
 try:
@@ -115,6 +119,104 @@ def arm(robot: Robot) -> Any:
     )
 
 
+class _Scene:
+    """A robot's compiled collision scene and the obstacles last set on it."""
+
+    __slots__ = ("compiled", "obstacles")
+
+    def __init__(self, compiled_scene: Any) -> None:
+        self.compiled = compiled_scene
+        self.obstacles: tuple[Obstacle, ...] | None = None
+
+
+def collision_scene(robot: Robot, obstacles: tuple[Obstacle, ...]) -> Any:
+    """Return the kernel's copy of ``robot``'s coal geometry with ``obstacles``, or None.
+
+    The same shapes as the robot's collision workspace (each rebuilt from its
+    numbers, a hull from its mesh's vertices), the same pairs and broad-phase
+    balls: ``CollisionScene.distances`` is ``robot.distances``. Made once per robot
+    object; the obstacles are set again when they change. None when a shape is one
+    the kernel does not build.
+
+    Raises:
+        ModelError: The robot has no collision geometry.
+    """
+    assert compiled is not None and isinstance(robot, PinocchioRobot)  # choose() said so
+    scene = cached(robot, "collision", lambda: _make_scene(robot))
+    if scene is False:
+        return None
+    if obstacles is not scene.obstacles and obstacles != scene.obstacles:
+        numbers = _obstacle_numbers(robot, obstacles)
+        if numbers is None:
+            return None
+        scene.compiled.set_obstacles(numbers)
+        scene.obstacles = obstacles
+    return scene.compiled
+
+
+def _make_scene(robot: PinocchioRobot) -> _Scene | bool:
+    """The compiled scene of ``robot``'s geometry, or False if a shape is not the kernel's."""
+    workspace = robot.collision_workspace()
+    model = workspace.model
+    bounds = model.bounds
+    geometries = []
+    for g, geometry in enumerate(model.geometry_model.geometryObjects):
+        numbers = shape_numbers(geometry.geometry, model.hull_sources[g])
+        if numbers is None:
+            return False
+        geometries.append(
+            (
+                numbers[0],
+                np.atleast_2d(numbers[1]),  # one row of numbers, or a hull's vertices
+                int(geometry.parentJoint),
+                geometry.placement.homogeneous,
+                int(bounds.link_of[g]),
+                robot.frame_id(model.geometry_links[g], field="link"),
+                model.centres_in_joint[g],
+                float(bounds.radius[g]),
+                float(bounds.inner_radius[g]),
+            )
+        )
+    group = [k for k, members in enumerate(model.pair_groups) for _ in members]
+    return _Scene(
+        compiled.CollisionScene(
+            arm(robot),
+            geometries,
+            [i for i, _ in model.geometry_pairs],
+            [j for _, j in model.geometry_pairs],
+            group,
+            bounds.link_count,
+            workspace.base_is_world,
+            workspace.transform_base_world,
+        )
+    )
+
+
+def _obstacle_numbers(robot: PinocchioRobot, obstacles: tuple[Obstacle, ...]) -> list[Any] | None:
+    """The obstacles as ``CollisionScene.set_obstacles`` takes them, or None."""
+    workspace = robot.collision_workspace()
+    placed = workspace.obstacles.placed(obstacles)
+    boxes = ObstacleBounds(
+        obstacles, workspace.transform_world_base, workspace.model.bounds.radius
+    ).boxes()
+    labels = [obstacle_label(obstacle, index) for index, obstacle in enumerate(obstacles)]
+    made = []
+    for index, ((shape, pose), box) in enumerate(zip(placed, boxes, strict=True)):
+        numbers = shape_numbers(shape)
+        if numbers is None:
+            return None
+        made.append(
+            (
+                numbers[0],
+                np.atleast_2d(numbers[1]),
+                pose.homogeneous,
+                *box,
+                labels.index(labels[index]),
+            )
+        )
+    return made
+
+
 def cached(robot: Robot, key: Any, make: Callable[[], Any]) -> Any:
     """Return what ``make()`` made for ``robot`` and ``key``, made once per robot object.
 
@@ -138,6 +240,7 @@ __all__ = [
     "available",
     "cached",
     "choose",
+    "collision_scene",
     "compiled",
     "status",
 ]

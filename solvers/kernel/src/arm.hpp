@@ -20,6 +20,7 @@ class Arm {
 
   int dof() const { return model_.nv; }
   int frames() const { return static_cast<int>(model_.frames.size()); }
+  const pinocchio::Model& model() const { return model_; }
 
   // The frame's pose in the base frame and its Jacobian with the frame's origin
   // as reference point and the base's axes (Pinocchio's LOCAL_WORLD_ALIGNED,

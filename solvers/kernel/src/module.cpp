@@ -9,11 +9,14 @@
 
 #include <nanobind/ndarray.h>
 
+#include <coal/shape/geometric_shapes.h>
+
 #include <optional>
 #include <type_traits>
 
 #include "arm.hpp"
 #include "box_qp.hpp"
+#include "collision.hpp"
 #include "ik_search.hpp"
 #include "lapack.hpp"
 #include "row_qp.hpp"
@@ -72,6 +75,95 @@ nb::object to_numpy(Matrix&& value) {
 // contradicting limits, recovers from a failed QP).
 constexpr int kContradictingBounds = -3;
 constexpr int kTaskMismatch = -4;
+// The true distances after the step break the floor its rows promised: the Python
+// step shortens it (CollisionLimit.verify).
+constexpr int kShortened = -8;
+
+// A coal shape from (kind, numbers): "sphere" (radius), "box" (half sides), "capsule"
+// and "cylinder" (radius, half length), "halfspace" (normal, offset), "hull" (the
+// mesh's vertices, one a row: qhull's hull of them, as robots/urdf_collision.py builds it).
+std::shared_ptr<coal::CollisionGeometry> make_shape(const std::string& kind,
+                                                    const RowMatrix& numbers) {
+  const auto at = [&numbers](Eigen::Index i) { return numbers.data()[i]; };
+  const Eigen::Index size = numbers.size();
+  if (kind == "sphere" && size == 1) return std::make_shared<coal::Sphere>(at(0));
+  // the full lengths that coal halves again: twice a half is exact
+  if (kind == "box" && size == 3) {
+    return std::make_shared<coal::Box>(2 * at(0), 2 * at(1), 2 * at(2));
+  }
+  if (kind == "capsule" && size == 2) return std::make_shared<coal::Capsule>(at(0), 2 * at(1));
+  if (kind == "cylinder" && size == 2) return std::make_shared<coal::Cylinder>(at(0), 2 * at(1));
+  if (kind == "halfspace" && size == 4) {
+    return std::make_shared<coal::Halfspace>(coal::Vec3s(at(0), at(1), at(2)), at(3));
+  }
+  if (kind == "hull" && numbers.cols() == 3 && numbers.rows() >= 4) {
+    auto points = std::make_shared<std::vector<coal::Vec3s>>();
+    for (Eigen::Index i = 0; i < numbers.rows(); ++i) points->push_back(numbers.row(i).transpose());
+    return std::shared_ptr<coal::CollisionGeometry>(coal::ConvexBase::convexHull(
+        points, static_cast<unsigned int>(points->size()), false, "Qt"));
+  }
+  throw nb::value_error(("not a shape the kernel builds: " + kind).c_str());
+}
+
+pinocchio::SE3 to_se3(const Eigen::Matrix4d& pose) {
+  return pinocchio::SE3(pose.topLeftCorner<3, 3>(), pose.topRightCorner<3, 1>());
+}
+
+// (geometry a, other: b's geometry or -1 - obstacle, distance, point a, point b, normal) of
+// measured pairs, the points and normal (m, 3) in the base frame.
+nb::tuple pairs_tuple(const qpik::CollisionPairs& pairs) {
+  return nb::make_tuple(pairs.geometry_a, pairs.other, to_numpy(Eigen::VectorXd(pairs.distance)),
+                        to_numpy(qpik::Points3(pairs.point_a)), to_numpy(qpik::Points3(pairs.point_b)),
+                        to_numpy(qpik::Points3(pairs.normal)));
+}
+
+// The collision limit a step's rows come from: its scene and settings (CollisionLimit).
+struct CollisionSettings {
+  qpik::CollisionScene* scene = nullptr;
+  double detection_distance = 0.0;
+  bool self_collision = true;
+  double verify_margin = 0.0, verify_slack = 0.0;
+};
+
+// Whether the distances at q + dq keep every link pair at least at min(d, d_min) - slack,
+// d its rows' closest at q, or at d_min - slack (CollisionLimit.verify's first try): a
+// query cut off at d_min, made only when a kept row predicts its pair within the margin
+// of d_min.
+bool verified(const CollisionSettings& settings, const qpik::CollisionPairs& pairs,
+              const std::vector<char>& kept, const Eigen::MatrixXd& G, Eigen::Index first_row,
+              const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+              qpik::CollisionPairs& after) {
+  const double d_min = pairs.minimum_distance;
+  double predicted = std::numeric_limits<double>::infinity();
+  Eigen::Index row = first_row;
+  for (std::size_t i = 0; i < kept.size(); ++i) {
+    if (!kept[i]) continue;
+    predicted = std::min(predicted, pairs.distance[static_cast<Eigen::Index>(i)] - G.row(row++).dot(dq));
+  }
+  if (row == first_row || predicted >= d_min + settings.verify_margin) return true;
+  // the floors, per (link, link or obstacle) of the rows' pairs
+  std::vector<std::tuple<int, int, double>> floors;
+  const auto floor_of = [&floors, d_min](int a, int b) -> double& {
+    for (auto& [fa, fb, floor] : floors) {
+      if (fa == a && fb == b) return floor;
+    }
+    floors.emplace_back(a, b, d_min);
+    return std::get<2>(floors.back());
+  };
+  for (std::size_t i = 0; i < kept.size(); ++i) {
+    if (!kept[i]) continue;
+    double& floor = floor_of(pairs.frame_a[i], settings.scene->side_key(pairs, static_cast<int>(i)));
+    floor = std::min(floor, pairs.distance[static_cast<Eigen::Index>(i)]);
+  }
+  settings.scene->measure(q + dq, d_min, false, settings.self_collision, after);
+  for (Eigen::Index i = 0; i < after.distance.size(); ++i) {
+    const double d = after.distance[i];
+    const double floor = floor_of(after.frame_a[static_cast<std::size_t>(i)],
+                                  settings.scene->side_key(after, static_cast<int>(i)));
+    if (!(d >= floor - settings.verify_slack || d >= d_min - settings.verify_slack)) return false;
+  }
+  return true;
+}
 
 // A joint-space task's costs: one for every joint (0-d) or one each (n).
 bool read_costs(nb::handle cost, qpik::StepTask& task, int n) {
@@ -158,9 +250,13 @@ nb::object report_tuple(qpik::StepReport& report) {
 // damping is the rule's on the primary tasks and `damping` is ignored; the item after
 // `cascade` is the damping used. With `face_speeds` (per FrameVelocityLimit the kernel
 // was made with, rho v; inf: inactive) the QP has their rows too; with `collision`
-// (frame_a, frame_b, point_a, point_b, normal, distance, gain, minimum_distance,
-// recovery_speed, still: CollisionPairs) the collision limit's rows after them. `rows`
-// is (G, h, kept: per pair whether it has a row, or None), or None without rows.
+// (scene, gain, minimum_distance, recovery_speed, still, detection_distance,
+// self_collision, verify_margin, verify_slack: a CollisionLimit's) the kernel measures
+// the scene's pairs within the detection distance at q, the collision limit's rows
+// follow, and the answer is checked against the true distances (CollisionLimit.verify;
+// kShortened when they break it). `rows` is (G, h, kept: per pair whether it has a row,
+// pairs: pairs_tuple of the pairs measured) with `collision` (else the last two None),
+// or None without rows.
 // Task kinds: frame_ids holds a frame id, kPosture (-1) or kJointLimit (-2) per task.
 // With lower and upper given, the kernel computes no bounds (the configuration box is None).
 nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& q, double dt,
@@ -234,37 +330,26 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   nb::object rows = none;
   std::vector<char> kept;
   qpik::CollisionPairs pairs;
+  CollisionSettings settings;
   if (collision) {
     try {
-      const nb::tuple& given_pairs = *collision;
-      if (nb::len(given_pairs) != 10) return decline(kTaskMismatch);
-      pairs.frame_a = nb::cast<std::vector<int>>(given_pairs[0]);
-      pairs.frame_b = nb::cast<std::vector<int>>(given_pairs[1]);
-      using Points = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
-      pairs.point_a = nb::cast<Points>(given_pairs[2]);
-      pairs.point_b = nb::cast<Points>(given_pairs[3]);
-      pairs.normal = nb::cast<Points>(given_pairs[4]);
-      pairs.distance = nb::cast<Eigen::VectorXd>(given_pairs[5]);
-      pairs.gain = nb::cast<double>(given_pairs[6]);
-      pairs.minimum_distance = nb::cast<double>(given_pairs[7]);
-      pairs.recovery_speed = nb::cast<double>(given_pairs[8]);
-      pairs.still = nb::cast<double>(given_pairs[9]);
+      const nb::tuple& limit = *collision;
+      if (nb::len(limit) != 9) return decline(kTaskMismatch);
+      settings.scene = nb::cast<qpik::CollisionScene*>(limit[0]);
+      pairs.gain = nb::cast<double>(limit[1]);
+      pairs.minimum_distance = nb::cast<double>(limit[2]);
+      pairs.recovery_speed = nb::cast<double>(limit[3]);
+      pairs.still = nb::cast<double>(limit[4]);
+      settings.detection_distance = nb::cast<double>(limit[5]);
+      settings.self_collision = nb::cast<bool>(limit[6]);
+      settings.verify_margin = nb::cast<double>(limit[7]);
+      settings.verify_slack = nb::cast<double>(limit[8]);
     } catch (const nb::cast_error&) {
       return decline(kTaskMismatch);
     }
-    const std::size_t m = pairs.frame_a.size();
-    if (pairs.frame_b.size() != m || static_cast<std::size_t>(pairs.point_a.rows()) != m ||
-        static_cast<std::size_t>(pairs.point_b.rows()) != m ||
-        static_cast<std::size_t>(pairs.normal.rows()) != m ||
-        static_cast<std::size_t>(pairs.distance.size()) != m) {
-      return decline(kTaskMismatch);
-    }
-    for (std::size_t i = 0; i < m; ++i) {
-      if (pairs.frame_a[i] < 0 || pairs.frame_a[i] >= kernel.frames() ||
-          pairs.frame_b[i] >= kernel.frames()) {
-        return decline(kTaskMismatch);
-      }
-    }
+    if (settings.scene == nullptr) return decline(kTaskMismatch);
+    // The pairs within the detection distance at q, every geometry pair: the rows' pairs.
+    settings.scene->measure(q, settings.detection_distance, true, settings.self_collision, pairs);
   }
   kernel.rows(q, dt, face_speeds ? *face_speeds : std::vector<double>(),
               collision ? &pairs : nullptr, kept);
@@ -286,6 +371,13 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
   } else {
     iterations = kernel.solve(q, kernel.lower, kernel.upper, damping_rule, primary, damping, dq);
     if (iterations < 0) return decline(iterations);
+  }
+  if (collision) {
+    qpik::CollisionPairs after;
+    const Eigen::Index first_row = kernel.G.rows() - std::count(kept.begin(), kept.end(), 1);
+    if (!verified(settings, pairs, kept, kernel.G, first_row, q, dq, after)) {
+      return decline(kShortened);
+    }
   }
   nb::list errors, jacobians;
   for (const qpik::StepTask& task : own) {
@@ -313,7 +405,8 @@ nb::tuple step(qpik::StepKernel& kernel, const nb::DRef<const Eigen::VectorXd>& 
       reported, cascade, damping,
       kernel.G.rows() > 0 || collision
           ? nb::make_tuple(to_numpy(RowMatrix(kernel.G)), to_numpy(Eigen::VectorXd(kernel.h)),
-                           collision ? nb::object(kept_list(kept)) : none)
+                           collision ? nb::object(kept_list(kept)) : none,
+                           collision ? nb::object(pairs_tuple(pairs)) : none)
           : rows);
 }
 
@@ -393,7 +486,17 @@ NB_MODULE(qpik_kernel, m) {
             const int iterations = qp.solve(H, c, G, h, x);
             return nb::make_tuple(x, iterations);
           },
-          "H"_a, "c"_a, "G"_a, "h"_a);
+          "H"_a, "c"_a, "G"_a, "h"_a)
+      .def(
+          "solve_bounded",
+          [](qpik::RowQP& qp, const Eigen::MatrixXd& H, const Eigen::VectorXd& c,
+             const Eigen::VectorXd& lower, const Eigen::VectorXd& upper, const Eigen::MatrixXd& G,
+             const Eigen::VectorXd& h) {
+            Eigen::VectorXd x(H.rows());
+            const int iterations = qp.solve(H, c, lower, upper, G, h, x);
+            return nb::make_tuple(x, iterations);
+          },
+          "H"_a, "c"_a, "lower"_a, "upper"_a, "G"_a, "h"_a);
 
   nb::class_<qpik::IKSettings>(m, "IKSettings")
       .def(nb::init<>())
@@ -427,6 +530,91 @@ NB_MODULE(qpik_kernel, m) {
       .def("run", &run_search, "q"_a, "squared_position_tolerance"_a,
            "squared_orientation_tolerance"_a, "deadline"_a, "restart"_a,
            "is_clear"_a = nb::none());
+
+  // geometries: per geometry (kind, numbers: make_shape), joint, placement in the joint
+  // (4x4), link (GeometryBounds.link_of), the link's frame id, ball centre in the joint,
+  // bounding and inscribed radius; first, second, group: the self-collision geometry
+  // pairs and each one's link pair.
+  nb::class_<qpik::CollisionScene>(m, "CollisionScene")
+      .def("__init__",
+           [](qpik::CollisionScene* self, const qpik::Arm& arm, nb::sequence geometries,
+              std::vector<int> first, std::vector<int> second, std::vector<int> group,
+              int link_count, bool base_is_world, const Eigen::Matrix4d& transform_base_world) {
+             std::vector<qpik::RobotGeometry> made;
+             const int joints = static_cast<int>(arm.model().njoints);
+             for (nb::handle item : geometries) {
+               nb::tuple given = nb::cast<nb::tuple>(item);
+               if (nb::len(given) != 9) throw nb::value_error("a geometry is 9 items");
+               qpik::RobotGeometry geometry;
+               geometry.shape =
+                   make_shape(nb::cast<std::string>(given[0]), nb::cast<RowMatrix>(given[1]));
+               geometry.joint = nb::cast<int>(given[2]);
+               geometry.placement = to_se3(nb::cast<Eigen::Matrix4d>(given[3]));
+               geometry.link = nb::cast<int>(given[4]);
+               geometry.frame = nb::cast<int>(given[5]);
+               geometry.centre = nb::cast<Eigen::Vector3d>(given[6]);
+               geometry.radius = nb::cast<double>(given[7]);
+               geometry.inner = nb::cast<double>(given[8]);
+               if (geometry.joint < 0 || geometry.joint >= joints || geometry.link < 0 ||
+                   geometry.link >= link_count || geometry.frame < 0 ||
+                   geometry.frame >= arm.frames()) {
+                 throw nb::value_error("a geometry's joint, link or frame is out of range");
+               }
+               made.push_back(std::move(geometry));
+             }
+             const int count = static_cast<int>(made.size());
+             if (second.size() != first.size() || group.size() != first.size()) {
+               throw nb::value_error("first, second and group differ in length");
+             }
+             for (std::size_t k = 0; k < first.size(); ++k) {
+               if (first[k] < 0 || first[k] >= count || second[k] < 0 || second[k] >= count ||
+                   group[k] < 0) {
+                 throw nb::value_error("a geometry pair is out of range");
+               }
+             }
+             new (self) qpik::CollisionScene(arm, std::move(made), std::move(first),
+                                             std::move(second), std::move(group), link_count,
+                                             base_is_world, transform_base_world);
+           },
+           "arm"_a, "geometries"_a, "first"_a, "second"_a, "group"_a, "link_count"_a,
+           "base_is_world"_a, "transform_base_world"_a, nb::keep_alive<1, 2>())
+      // obstacles: per obstacle (kind, numbers, placement in the world (4x4), the rotation,
+      // offset, outer and inner half extents and swell of its bounds (ObstacleBounds), key:
+      // the index of the first obstacle of its label).
+      .def(
+          "set_obstacles",
+          [](qpik::CollisionScene& scene, nb::sequence obstacles) {
+            std::vector<qpik::SceneObstacle> made;
+            for (nb::handle item : obstacles) {
+              nb::tuple given = nb::cast<nb::tuple>(item);
+              if (nb::len(given) != 9) throw nb::value_error("an obstacle is 9 items");
+              qpik::SceneObstacle obstacle;
+              obstacle.shape =
+                  make_shape(nb::cast<std::string>(given[0]), nb::cast<RowMatrix>(given[1]));
+              obstacle.placement = to_se3(nb::cast<Eigen::Matrix4d>(given[2]));
+              obstacle.rotation = nb::cast<Eigen::Matrix3d>(given[3]);
+              obstacle.offset = nb::cast<Eigen::Vector3d>(given[4]);
+              obstacle.outer = nb::cast<Eigen::Vector3d>(given[5]);
+              obstacle.inner = nb::cast<Eigen::Vector3d>(given[6]);
+              obstacle.swell = nb::cast<double>(given[7]);
+              obstacle.key = nb::cast<int>(given[8]);
+              made.push_back(std::move(obstacle));
+            }
+            scene.set_obstacles(std::move(made));
+          },
+          "obstacles"_a)
+      .def_prop_ro("obstacle_count", &qpik::CollisionScene::obstacle_count)
+      .def_prop_ro("geometry_count", &qpik::CollisionScene::geometry_count)
+      .def(
+          "distances",
+          [](qpik::CollisionScene& scene, const Eigen::VectorXd& q, double max_distance,
+             bool per_geometry, bool self_collision) {
+            if (q.size() != scene.dof()) throw nb::value_error("q has the wrong size");
+            qpik::CollisionPairs pairs;
+            scene.measure(q, max_distance, per_geometry, self_collision, pairs);
+            return pairs_tuple(pairs);
+          },
+          "q"_a, "max_distance"_a, "per_geometry"_a, "self_collision"_a);
 
   nb::class_<qpik::StepKernel>(m, "StepKernel")
       .def("__init__",

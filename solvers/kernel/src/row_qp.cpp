@@ -15,18 +15,25 @@ constexpr double kFeasibilityTolerance = 1e-13;
 // A working row whose QR pivot falls below this (relative to the largest) depends on
 // the others.
 constexpr double kDependentRows = 1e-12;
+// A row that the step runs along to rounding (its rate below this, relative to the row's
+// and the step's lengths) does not block it: a row in the working rows' span, such as
+// the second of two equal bounds, whose rate is 0 but for rounding. Crossing it costs at
+// most this relative amount, which the feasibility tolerance covers.
+constexpr double kParallelRate = 1e-12;
 }  // namespace
 
 int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
                  const Eigen::Ref<const Eigen::VectorXd>& c,
                  const Eigen::Ref<const Eigen::MatrixXd>& G,
-                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x) {
+                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x,
+                 double scale) {
   const int r = static_cast<int>(H.rows());
   const int m = static_cast<int>(G.rows());
   working_.clear();
   in_working_.assign(m, 0);
   x.setZero();
-  const double tolerance = kMultiplierTolerance * std::max(1.0, c.cwiseAbs().maxCoeff());
+  const double tolerance =
+      kMultiplierTolerance * (scale > 0.0 ? scale : std::max(1.0, c.cwiseAbs().maxCoeff()));
   const int max_iterations = 4 * (m + r) + 10;
   for (int iteration = 1; iteration <= max_iterations; ++iteration) {
     // The minimiser on the working rows' faces: x = Y R^-T h_W + N y with
@@ -72,13 +79,14 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
     }
     // Ratio test: the first row outside the working set that the way to it crosses.
     step_ = target_ - x;
+    const double length = step_.norm();
     double alpha = 1.0;
     int blocking = -1;
     for (int i = 0; i < m; ++i) {
       if (in_working_[i]) continue;
       if (G.row(i).dot(target_) - h[i] <= kFeasibilityTolerance * (1.0 + std::abs(h[i]))) continue;
       const double rate = G.row(i).dot(step_);
-      if (!(rate > 0.0)) continue;
+      if (!(rate > kParallelRate * G.row(i).norm() * length)) continue;
       const double t = std::max(0.0, h[i] - G.row(i).dot(x)) / rate;
       if (t < alpha) alpha = t, blocking = i;
     }
@@ -120,9 +128,8 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
   shifted_h_.resize(m + bounds);
   shifted_G_.topRows(m) = G;
   shifted_h_.head(m).noalias() = h - G * start_;
-  for (int i = 0; i < m; ++i) {
-    if (shifted_h_[i] < 0.0) return -4;
-  }
+  bool broken = false;
+  for (int i = 0; i < m; ++i) broken = broken || shifted_h_[i] < 0.0;
   int row = m;
   for (int i = 0; i < n; ++i) {
     if (std::isfinite(upper[i])) {
@@ -137,11 +144,54 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
   shifted_c_ = c;
   shifted_c_.noalias() += H * start_;
   shifted_x_.resize(n);
-  const int iterations = solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_);
+  const double scale = std::max(1.0, shifted_c_.cwiseAbs().maxCoeff());
+  const int iterations = broken ? elastic(H, m, scale)
+                                : solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_);
   if (iterations < 0) return iterations;
   // On a bound to the bit, as the bound's row holds y to rounding.
   x = (start_ + shifted_x_).cwiseMax(lower).cwiseMin(upper);
   return iterations;
+}
+
+int RowQP::elastic(const Eigen::Ref<const Eigen::MatrixXd>& H, int m, double scale) {
+  const int n = static_cast<int>(H.rows());
+  const int rows = static_cast<int>(shifted_G_.rows());
+  // Phase 1: a point that meets every row, y1 = argmin s + s^2 / 2 + delta |y|^2 / 2
+  // with G_i y - s <= h_i on the broken rows, s = breach + sigma from sigma = 0 (feasible).
+  // The penalty 1 exceeds the rows' multipliers, about delta |y| / |G_i|, so s ends at 0
+  // on its bound wherever a point exists; a smaller delta is tried before concluding none.
+  double breach = 0.0;
+  for (int i = 0; i < m; ++i) breach = std::max(breach, -shifted_h_[i]);
+  elastic_G_.setZero(rows + 1, n + 1);
+  elastic_G_.topLeftCorner(rows, n) = shifted_G_;
+  elastic_h_.resize(rows + 1);
+  elastic_h_.head(rows) = shifted_h_;
+  for (int i = 0; i < m; ++i) {
+    if (shifted_h_[i] < 0.0) {
+      elastic_G_(i, n) = -1.0;
+      elastic_h_[i] += breach;
+    }
+  }
+  elastic_G_(rows, n) = -1.0;  // s >= 0
+  elastic_h_[rows] = breach;
+  elastic_c_.setZero(n + 1);
+  elastic_c_[n] = 1.0 + breach;
+  elastic_x_.resize(n + 1);
+  bool found = false;
+  for (double delta = 1e-6; delta >= 1e-12 && !found; delta *= 1e-3) {
+    elastic_H_ = delta * Eigen::MatrixXd::Identity(n + 1, n + 1);
+    elastic_H_(n, n) = 1.0;
+    const int iterations = solve(elastic_H_, elastic_c_, elastic_G_, elastic_h_, elastic_x_, 1.0);
+    if (iterations < 0) return iterations;
+    found = in_working_[rows] != 0;  // on s = 0
+  }
+  if (!found) return -4;
+  // Phase 2: the problem itself from y1, its rows shifted there (met to rounding).
+  start_ += elastic_x_.head(n);
+  shifted_h_.noalias() -= shifted_G_ * elastic_x_.head(n);
+  shifted_h_ = shifted_h_.cwiseMax(0.0);
+  shifted_c_.noalias() += H * elastic_x_.head(n);
+  return solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_, scale);
 }
 
 }  // namespace qpik

@@ -26,14 +26,17 @@ class RowQP {
  public:
   // Writes the minimiser to x (r) and returns the iterations taken, or a
   // negative value: -1 when H is not positive definite, -2 when the iteration
-  // cap was reached, -3 when the working rows are linearly dependent.
+  // cap was reached, -3 when the working rows are linearly dependent. `scale`: the
+  // size of the problem's gradients that a multiplier's sign is judged against
+  // (0: max(1, |c|)).
   int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
             const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
-            Eigen::Ref<Eigen::VectorXd> x);
+            Eigen::Ref<Eigen::VectorXd> x, double scale = 0.0);
 
   // The same with bounds, lower <= x <= upper, from the start x0 = 0 clipped into
-  // them: the rows in y = x - x0 with every finite bound as one more row. Returns
-  // -4 when x0 breaks a row (no feasible start known: the caller solves otherwise).
+  // them: the rows in y = x - x0 with every finite bound as one more row. Where x0
+  // breaks a row the problem is solved in elastic form (below). Returns -4 when no
+  // point meets every row and bound (the caller solves otherwise).
   int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
             const Eigen::Ref<const Eigen::VectorXd>& lower,
             const Eigen::Ref<const Eigen::VectorXd>& upper,
@@ -45,8 +48,17 @@ class RowQP {
   Eigen::LLT<Eigen::MatrixXd> reduced_;       // of N^T H N
   Eigen::MatrixXd rows_, Q_, NHN_;
   Eigen::VectorXd particular_, gradient_, multipliers_, target_, step_, y_;
+  // Where x0 breaks rows: first a point that meets them all (phase 1, in elastic form:
+  // one more variable s >= 0 relaxing each broken row, minimised from s = the largest
+  // breach), then the problem from there. Moves start_ to that point and writes the
+  // answer from it to shifted_x_; returns the iterations, -4 when no point meets every
+  // row and bound.
+  int elastic(const Eigen::Ref<const Eigen::MatrixXd>& H, int m, double scale);
+
   Eigen::MatrixXd shifted_G_;  // for the bounded solve
   Eigen::VectorXd start_, shifted_c_, shifted_h_, shifted_x_;
+  Eigen::MatrixXd elastic_H_, elastic_G_;
+  Eigen::VectorXd elastic_c_, elastic_h_, elastic_x_;
   std::vector<int> working_;
   std::vector<char> in_working_;
 };

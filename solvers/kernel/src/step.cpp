@@ -19,7 +19,7 @@ int stacked_rows(const std::vector<int>& frame_ids, int n) {
 }
 
 // RowQP's failures as the step reports them, apart from the binding's own -3 and -4:
-// -6 dependent working rows, -7 no feasible start (RowQP's -3 and -4).
+// -6 dependent working rows, -7 no point meets every row and bound (RowQP's -3 and -4).
 int row_failure(int code) { return code == -3 ? -6 : code == -4 ? -7 : code; }
 
 }  // namespace

@@ -12,6 +12,7 @@
 
 #include "arm.hpp"
 #include "box_qp.hpp"
+#include "collision.hpp"
 #include "lapack.hpp"
 #include "row_qp.hpp"
 
@@ -98,16 +99,6 @@ struct LevelOutcome {
   double solve_time_us = 0.0;
 };
 
-// The pairs a CollisionLimit measured this step (its per-geometry distances) and
-// its settings: what its damper rows are made of (collision_limit.py damper_rows).
-struct CollisionPairs {
-  std::vector<int> frame_a, frame_b;  // the links' frames; frame_b -1 for an obstacle
-  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> point_a, point_b, normal;
-  Eigen::VectorXd distance;
-  double gain = 1.0, minimum_distance = 0.0, recovery_speed = 0.0;
-  double still = 0.0;  // a row this short constrains nothing and is left out
-};
-
 class StepKernel {
  public:
   // frame_ids: per task, a frame id, kPosture or kJointLimit; speed_frames: per
@@ -134,7 +125,7 @@ class StepKernel {
   // see BoxQP::solve) and writes dq.
   // With a damping rule, the damping is the rule's on the primary tasks (top) and is
   // written to `damping`. Failures: BoxQP's -1 and -2, -5 an SVD failed, -6 the row
-  // QP's working rows were dependent, -7 the start clipped into the bounds breaks a row.
+  // QP's working rows were dependent, -7 no point meets every row and bound.
   int solve(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::Ref<const Eigen::VectorXd>& lower,
             const Eigen::Ref<const Eigen::VectorXd>& upper, const DampingRule& rule,
             const std::vector<int>& top, double& damping, Eigen::Ref<Eigen::VectorXd> dq);
