@@ -21,6 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
+from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -431,17 +432,18 @@ class DiffIK:
         dq, velocity, q_next = motion[0], motion[1], motion[2]
         inequalities = None
         collision_rows = None
+        colliding = False
         if rows is not None:
             G, h, kept, measured = rows
-            kept_pairs = () if kept is None else plan.kept_pairs(kept, measured)
-            inequalities = plan.inequalities(G, h, speeds, len(kept_pairs))
+            count = 0 if kept is None else kept.count(True)
+            inequalities = plan.inequalities(G, h, speeds, count)
             if collision is not None:
-                constraint = (
-                    Constraint(G[-len(kept_pairs) :], h[-len(kept_pairs) :])
-                    if kept_pairs
-                    else Constraint()
+                constraint = Constraint(G[-count:], h[-count:]) if count else Constraint()
+                collision_rows = CollisionRows.made_later(
+                    collision, partial(plan.kept_pairs, kept, measured), constraint
                 )
-                collision_rows = CollisionRows(collision, kept_pairs, constraint)
+                # A start in collision is reported as the Python step reports it.
+                colliding = count > 0 and bool((measured[2][kept] < 0.0).any())
         elif collision is not None:
             collision_rows = CollisionRows(collision, (), Constraint())
         if box is None:
@@ -503,10 +505,6 @@ class DiffIK:
         elif comparing:
             answer_errors = AnswerErrors(evaluated, n)
             answer_errors.add(dq)
-        # A start in collision is reported as the Python step reports it.
-        colliding = collision_rows is not None and any(
-            [pair.distance < 0.0 for pair in collision_rows.pairs]
-        )
         result = StepResult(
             velocity=velocity,
             dq=dq,

@@ -238,6 +238,11 @@ def test_row_qp_with_bounds_matches_daqp_from_any_start() -> None:
         eigenvalues = np.linalg.eigvalsh(H)
         condition = eigenvalues[-1] / eigenvalues[0]
         assert np.allclose(x, expected.x, rtol=0.0, atol=1e-8 + 1e-13 * condition), trial
+        # The same problem again: the last working rows hold its minimiser, checked in one
+        # solve on their faces (every problem before started from another's rows).
+        again, iterations = qp.solve_bounded(H, c, lower, upper, G, h)
+        assert iterations == 1
+        np.testing.assert_allclose(again, x, rtol=0.0, atol=1e-13)
     assert broken > 300 and infeasible < broken / 4
 
 
@@ -598,6 +603,13 @@ def test_collision_rows_equal_the_python_step(name: str, mode: str) -> None:
         assert [(p.a, p.b) for p in a.collision_rows.pairs] == [
             (p.a, p.b) for p in b.collision_rows.pairs
         ]
+        # the kernel's pairs, built when first read, are the limit's own
+        for made, measured in zip(a.collision_rows.pairs, b.collision_rows.pairs, strict=True):
+            assert abs(made.distance - measured.distance) <= 1e-12
+            for side in ("point_a", "point_b", "normal"):
+                np.testing.assert_allclose(
+                    getattr(made, side), getattr(measured, side), rtol=0.0, atol=1e-12
+                )
         assert a.active_rows == b.active_rows
         assert a.collision is not None and b.collision is not None
         assert a.collision.binding == b.collision.binding

@@ -36,9 +36,9 @@ make a step infeasible on their own once held. See docs/formulation.md, Collisio
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from qpik.robots import PairDistance, Robot
@@ -77,7 +77,7 @@ VERIFY_HALVINGS = 3
 VERIFY_MARGIN = 0.005
 
 
-class CollisionRows(NamedTuple):
+class CollisionRows:
     """The damper rows of one step and the pair each row stands for.
 
     Attributes:
@@ -86,9 +86,42 @@ class CollisionRows(NamedTuple):
         constraint: The rows ``G dq <= h`` (``Constraint()`` when no pair is near).
     """
 
-    limit: CollisionLimit
-    pairs: tuple[PairDistance, ...]
-    constraint: Constraint
+    __slots__ = ("_make", "_pairs", "constraint", "limit")
+
+    def __init__(
+        self, limit: CollisionLimit, pairs: tuple[PairDistance, ...], constraint: Constraint
+    ) -> None:
+        self.limit = limit
+        self._pairs: tuple[PairDistance, ...] | None = pairs
+        self._make: Callable[[], tuple[PairDistance, ...]] | None = None
+        self.constraint = constraint
+
+    @classmethod
+    def made_later(
+        cls,
+        limit: CollisionLimit,
+        make: Callable[[], tuple[PairDistance, ...]],
+        constraint: Constraint,
+    ) -> CollisionRows:
+        """The rows whose pairs ``make()`` builds when first read.
+
+        The compiled step's pairs come as arrays: a control loop that reads no
+        report saves building a :class:`PairDistance` per row (about 5 us each).
+        """
+        rows = cls(limit, (), constraint)
+        rows._pairs, rows._make = None, make
+        return rows
+
+    @property
+    def pairs(self) -> tuple[PairDistance, ...]:
+        """One per row, the geometry pair at the step's ``q`` (base frame)."""
+        if self._pairs is None:
+            assert self._make is not None
+            self._pairs, self._make = self._make(), None
+        return self._pairs
+
+    def __repr__(self) -> str:
+        return f"CollisionRows(limit={self.limit!r}, pairs={self.pairs!r})"
 
 
 @dataclass(frozen=True)
@@ -278,7 +311,9 @@ class CollisionLimit(RowLimit):
         h = rows.constraint.h
         if h is None or not (h < 0.0).any():
             return None
-        return rows._replace(constraint=Constraint(rows.constraint.G, np.maximum(h, 0.0)))
+        return CollisionRows(
+            rows.limit, rows.pairs, Constraint(rows.constraint.G, np.maximum(h, 0.0))
+        )
 
     def check(self, q: np.ndarray) -> CollisionCheck:
         """Return the per-link-pair distances at ``q`` within the detection distance."""

@@ -22,61 +22,108 @@ constexpr double kDependentRows = 1e-12;
 constexpr double kParallelRate = 1e-12;
 }  // namespace
 
+int RowQP::faces(const Eigen::Ref<const Eigen::MatrixXd>& H,
+                 const Eigen::Ref<const Eigen::VectorXd>& c,
+                 const Eigen::Ref<const Eigen::MatrixXd>& G,
+                 const Eigen::Ref<const Eigen::VectorXd>& h) {
+  // The minimiser on the working rows' faces: x = Y R^-T h_W + N y with
+  // (N^T H N) y = -N^T (c + H Y R^-T h_W), and its multipliers
+  // lambda = -R^-1 Y^T (H x + c) (so that H x + c + G_W^T lambda = 0).
+  const int r = static_cast<int>(H.rows());
+  const int k = static_cast<int>(working_.size());
+  if (k > r) return -3;
+  if (k >= 1) {
+    rows_.resize(r, k);
+    for (int a = 0; a < k; ++a) rows_.col(a) = G.row(working_[a]).transpose();
+    qr_.compute(rows_);
+    Q_ = qr_.householderQ();
+    const auto R = qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>();
+    const double largest = qr_.matrixQR().diagonal().head(k).cwiseAbs().maxCoeff();
+    for (int a = 0; a < k; ++a) {
+      if (!(std::abs(qr_.matrixQR()(a, a)) > kDependentRows * largest)) return -3;
+    }
+    multipliers_.resize(k);
+    for (int a = 0; a < k; ++a) multipliers_[a] = h[working_[a]];
+    R.transpose().solveInPlace(multipliers_);  // R^-T h_W
+    particular_.noalias() = Q_.leftCols(k) * multipliers_;
+  } else {
+    Q_.setIdentity(r, r);
+    particular_.setZero(r);
+  }
+  const int free = r - k;
+  target_ = particular_;
+  if (free > 0) {
+    const auto N = Q_.rightCols(free);
+    NHN_.noalias() = N.transpose() * H * N;
+    reduced_.compute(NHN_);
+    if (reduced_.info() != Eigen::Success) return -1;
+    gradient_.noalias() = H * particular_;
+    gradient_ += c;
+    y_.noalias() = -(N.transpose() * gradient_);
+    reduced_.solveInPlace(y_);
+    target_.noalias() += N * y_;
+  }
+  if (k >= 1) {
+    gradient_.noalias() = H * target_;
+    gradient_ += c;
+    multipliers_.noalias() = -(Q_.leftCols(k).transpose() * gradient_);
+    qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>().solveInPlace(multipliers_);
+  }
+  return 0;
+}
+
+bool RowQP::guessed(const Eigen::Ref<const Eigen::MatrixXd>& H,
+                    const Eigen::Ref<const Eigen::VectorXd>& c,
+                    const Eigen::Ref<const Eigen::MatrixXd>& G,
+                    const Eigen::Ref<const Eigen::VectorXd>& h, double tolerance) {
+  const int m = static_cast<int>(G.rows());
+  working_.clear();
+  in_working_.assign(m, 0);
+  for (int i : guess_) {
+    if (i < 0 || i >= m || in_working_[i]) return false;
+    working_.push_back(i);
+    in_working_[i] = 1;
+  }
+  if (faces(H, c, G, h) != 0) return false;
+  for (Eigen::Index a = 0; a < multipliers_.size(); ++a) {
+    if (multipliers_[a] < -tolerance) return false;
+  }
+  for (int i = 0; i < m; ++i) {
+    if (in_working_[i]) continue;
+    if (G.row(i).dot(target_) - h[i] > kFeasibilityTolerance * (1.0 + std::abs(h[i]))) {
+      return false;
+    }
+  }
+  return true;
+}
+
 int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
                  const Eigen::Ref<const Eigen::VectorXd>& c,
                  const Eigen::Ref<const Eigen::MatrixXd>& G,
                  const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x,
-                 double scale) {
+                 double scale, bool warm) {
   const int r = static_cast<int>(H.rows());
   const int m = static_cast<int>(G.rows());
   working_.clear();
   in_working_.assign(m, 0);
-  x.setZero();
   const double tolerance =
       kMultiplierTolerance * (scale > 0.0 ? scale : std::max(1.0, c.cwiseAbs().maxCoeff()));
+  // The last answer's working rows, where they are this problem's too: its KKT conditions
+  // checked, the minimiser in one solve on the faces instead of one per row entering.
+  if (warm && !guess_.empty()) {
+    if (guessed(H, c, G, h, tolerance)) {
+      x = target_;
+      return 1;
+    }
+    working_.clear();
+    in_working_.assign(m, 0);
+  }
+  x.setZero();
   const int max_iterations = 4 * (m + r) + 10;
   for (int iteration = 1; iteration <= max_iterations; ++iteration) {
-    // The minimiser on the working rows' faces: x = Y R^-T h_W + N y with
-    // (N^T H N) y = -N^T (c + H Y R^-T h_W), and its multipliers
-    // lambda = -R^-1 Y^T (H x + c) (so that H x + c + G_W^T lambda = 0).
     const int k = static_cast<int>(working_.size());
-    if (k >= 1) {
-      rows_.resize(r, k);
-      for (int a = 0; a < k; ++a) rows_.col(a) = G.row(working_[a]).transpose();
-      qr_.compute(rows_);
-      Q_ = qr_.householderQ();
-      const auto R = qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>();
-      const double largest = qr_.matrixQR().diagonal().head(k).cwiseAbs().maxCoeff();
-      for (int a = 0; a < k; ++a) {
-        if (!(std::abs(qr_.matrixQR()(a, a)) > kDependentRows * largest)) return -3;
-      }
-      multipliers_.resize(k);
-      for (int a = 0; a < k; ++a) multipliers_[a] = h[working_[a]];
-      R.transpose().solveInPlace(multipliers_);  // R^-T h_W
-      particular_.noalias() = Q_.leftCols(k) * multipliers_;
-    } else {
-      Q_.setIdentity(r, r);
-      particular_.setZero(r);
-    }
-    const int free = r - k;
-    target_ = particular_;
-    if (free > 0) {
-      const auto N = Q_.rightCols(free);
-      NHN_.noalias() = N.transpose() * H * N;
-      reduced_.compute(NHN_);
-      if (reduced_.info() != Eigen::Success) return -1;
-      gradient_.noalias() = H * particular_;
-      gradient_ += c;
-      y_.noalias() = -(N.transpose() * gradient_);
-      reduced_.solveInPlace(y_);
-      target_.noalias() += N * y_;
-    }
-    if (k >= 1) {
-      gradient_.noalias() = H * target_;
-      gradient_ += c;
-      multipliers_.noalias() = -(Q_.leftCols(k).transpose() * gradient_);
-      qr_.matrixQR().topLeftCorner(k, k).triangularView<Eigen::Upper>().solveInPlace(multipliers_);
-    }
+    const int code = faces(H, c, G, h);
+    if (code != 0) return code;
     // Ratio test: the first row outside the working set that the way to it crosses.
     step_ = target_ - x;
     const double length = step_.norm();
@@ -103,7 +150,10 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
     for (int a = 0; a < k; ++a) {
       if (multipliers_[a] < worst) worst = multipliers_[a], release = a;
     }
-    if (release < 0) return iteration;
+    if (release < 0) {
+      if (warm) guess_ = working_;
+      return iteration;
+    }
     in_working_[working_[release]] = 0;
     working_.erase(working_.begin() + release);
   }
@@ -145,8 +195,18 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
   shifted_c_.noalias() += H * start_;
   shifted_x_.resize(n);
   const double scale = std::max(1.0, shifted_c_.cwiseAbs().maxCoeff());
-  const int iterations = broken ? elastic(H, m, scale)
-                                : solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_);
+  int iterations = 0;
+  if (!broken) {
+    iterations = solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_, scale, true);
+  } else if (!guess_.empty() && guessed(H, shifted_c_, shifted_G_, shifted_h_,
+                                         kMultiplierTolerance * scale)) {
+    // The last working rows checked from here: a point that meets every row is not
+    // needed to check a minimiser, only to search for one.
+    shifted_x_ = target_;
+    iterations = 1;
+  } else {
+    iterations = elastic(H, m, scale);
+  }
   if (iterations < 0) return iterations;
   // On a bound to the bit, as the bound's row holds y to rounding.
   x = (start_ + shifted_x_).cwiseMax(lower).cwiseMin(upper);
@@ -191,7 +251,7 @@ int RowQP::elastic(const Eigen::Ref<const Eigen::MatrixXd>& H, int m, double sca
   shifted_h_.noalias() -= shifted_G_ * elastic_x_.head(n);
   shifted_h_ = shifted_h_.cwiseMax(0.0);
   shifted_c_.noalias() += H * elastic_x_.head(n);
-  return solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_, scale);
+  return solve(H, shifted_c_, shifted_G_, shifted_h_, shifted_x_, scale, true);
 }
 
 }  // namespace qpik

@@ -28,10 +28,15 @@ class RowQP {
   // negative value: -1 when H is not positive definite, -2 when the iteration
   // cap was reached, -3 when the working rows are linearly dependent. `scale`: the
   // size of the problem's gradients that a multiplier's sign is judged against
-  // (0: max(1, |c|)).
+  // (0: max(1, |c|)). `warm`: try the working rows of the last warm solve first, kept
+  // when the minimiser on their faces meets every row with multipliers >= 0 (the
+  // problem's KKT conditions, so its unique minimiser), else start cold.
   int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
             const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
-            Eigen::Ref<Eigen::VectorXd> x, double scale = 0.0);
+            Eigen::Ref<Eigen::VectorXd> x, double scale = 0.0, bool warm = false);
+
+  // Forgets the last working rows.
+  void reset() { guess_.clear(); }
 
   // The same with bounds, lower <= x <= upper, from the start x0 = 0 clipped into
   // them: the rows in y = x - x0 with every finite bound as one more row. Where x0
@@ -54,6 +59,16 @@ class RowQP {
   // answer from it to shifted_x_; returns the iterations, -4 when no point meets every
   // row and bound.
   int elastic(const Eigen::Ref<const Eigen::MatrixXd>& H, int m, double scale);
+
+  // The minimiser on the faces of the working rows (target_) and their multipliers;
+  // -1 when H is not positive definite on them, -3 when they are dependent.
+  int faces(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
+            const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h);
+  // Whether guess_'s rows hold the minimiser (working_ set to them).
+  bool guessed(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
+               const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
+               double tolerance);
+  std::vector<int> guess_;  // the last warm solve's working rows
 
   Eigen::MatrixXd shifted_G_;  // for the bounded solve
   Eigen::VectorXd start_, shifted_c_, shifted_h_, shifted_x_;

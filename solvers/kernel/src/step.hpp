@@ -179,7 +179,10 @@ class StepKernel {
               const Eigen::Ref<const Eigen::VectorXd>& dq,
               const std::vector<std::vector<int>>& levels, double damping, StepReport& out);
 
-  void reset() { qp_.reset(); }
+  void reset() {
+    qp_.reset();
+    row_qp_.reset();
+  }
 
  private:
   Arm& arm_;
