@@ -90,7 +90,7 @@ from qpik.solvers import (
     StepResult,
     VelocityLimit,
 )
-from qpik.solvers.kinematics import Kinematics
+from qpik.solvers import kernel as kernels
 
 from . import common, report, step
 from .common import Row
@@ -479,38 +479,46 @@ def split_qpik(
     results: Sequence[StepResult | None],
     step_seconds: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """Replay qpik's steps: time the collision limit's parts at each step's ``q`` [s].
+    """Replay qpik's steps: time the collision step's parts at each step's ``q`` [s].
 
-    ``distances`` is the limit's own query (per geometry pair, within the
-    detection distance), ``collision_limit`` the whole ``compute_constraint``
-    (that query and the damper rows), ``damper_rows`` the difference, tick by
-    tick; ``qp_solve`` is the backend's time as the step recorded it, and
-    ``rest`` what the step (``step_seconds``: timed alone, as the replay is, on
-    the same ticks) took beyond the limit's rows and the solve: the tasks, the
-    box limits, building the QP, checking the step against the true distances.
+    ``distances`` is the query the step makes (per geometry pair, within the
+    detection distance): the compiled kernel's own where it runs, else the
+    robot's. ``kernel`` is the kernel call as the step recorded it (its
+    ``solve_time_us``: on the compiled kernel the whole call, that query, the
+    rows, the QP and the check against the true distances; on the Python kernel
+    the QP alone), ``rows_and_qp`` that call less the query, tick by tick, and
+    ``python`` what the step (``step_seconds``: timed alone, as the replay is, on
+    the same ticks) took beyond the kernel call: checking the input, reading the
+    tasks' targets, building the result.
     """
-    distances, constraint, solve, rest = [], [], [], []
-    frame_ids: dict[str, int] = {}  # looked up once, as DiffIK does
+    scene = (
+        kernels.collision_scene(robot, limit.obstacles)
+        if kernels.choose(None, robot, QPIK_SOLVER) == "compiled"
+        else None
+    )
+    distances, kernel, python = [], [], []
     for result, seconds in zip(results, step_seconds, strict=True):
         if result is None:
             continue
         start = time.perf_counter_ns()
-        robot.unchecked_distances(
-            result.q, limit.obstacles, limit.self_collision, DETECTION_DISTANCE, per_geometry=True
-        )
+        if scene is not None:
+            scene.distances(result.q, DETECTION_DISTANCE, True, limit.self_collision)
+        else:
+            robot.unchecked_distances(
+                result.q,
+                limit.obstacles,
+                limit.self_collision,
+                DETECTION_DISTANCE,
+                per_geometry=True,
+            )
         distances.append((time.perf_counter_ns() - start) * 1e-9)
-        kinematics = Kinematics(robot, result.q, frame_ids)
-        start = time.perf_counter_ns()
-        limit.compute_constraint(kinematics, DT, None)
-        constraint.append((time.perf_counter_ns() - start) * 1e-9)
-        solve.append(sum(level.solve_time_us for level in result.levels) * 1e-6)
-        rest.append(seconds - constraint[-1] - solve[-1])
+        kernel.append(sum(level.solve_time_us for level in result.levels) * 1e-6)
+        python.append(seconds - kernel[-1])
     return {
         "distances": np.array(distances),
-        "collision_limit": np.array(constraint),
-        "damper_rows": np.array(constraint) - np.array(distances),
-        "qp_solve": np.array(solve),
-        "rest": np.array(rest),
+        "kernel": np.array(kernel),
+        "rows_and_qp": np.array(kernel) - np.array(distances),
+        "python": np.array(python),
     }
 
 
@@ -717,13 +725,13 @@ def run(robots: Sequence[str], quick: bool, out: Path, seed: int = 8) -> list[Ro
             "min_distance: the smallest signed distance over every pair (self-collision and "
             "obstacles) after each step, measured for every system by qpik's Robot.distances; "
             "the first link stays 10 mm above the floor throughout, which caps it.",
-            "qpik's split, replayed at its own configurations: distances (the limit's own "
-            "query, per geometry pair within the detection distance), collision_limit "
-            "(compute_constraint: that query and the damper rows), damper_rows (the "
-            "difference, tick by tick), qp_solve (the backend's time as the step recorded "
-            "it), rest (the step timed alone less those two, tick by tick: the tasks, the "
-            "QP's assembly, and the check of the step against the true distances). mink's "
-            "collision_limit_time: compute_qp_inequalities, timed the same way.",
+            "qpik's split, replayed at its own configurations: distances (the query the "
+            "step makes, per geometry pair within the detection distance: the compiled "
+            "kernel's own), kernel (the kernel call as the step recorded it: that query, "
+            "the damper rows, the QP and the check against the true distances), "
+            "rows_and_qp (the difference, tick by tick), python (the step timed alone less "
+            "the kernel call, tick by tick: input checks, the tasks' targets, the result). "
+            "mink's collision_limit_time: compute_qp_inequalities, timed the same way.",
         ],
     )
     report.write_suite(out, SUITE, rows, meta, series=series, plot=plot)

@@ -181,12 +181,12 @@ def clock(system: str) -> Cell:
 
 
 def split_cell(system: str) -> Cell:
-    """The medians of a collision step's parts: distances / damper rows / QP solve / rest."""
+    """The medians of a collision step's parts: distances / rows and QP / Python."""
 
     def cell(results: Results, robot: str) -> str:
         parts = [
             results.value(system, robot, f"{part}_time_median")
-            for part in ("distances", "damper_rows", "qp_solve", "rest")
+            for part in ("distances", "rows_and_qp", "python")
         ]
         return "" if parts[0] is None else " / ".join(number(part) for part in parts)
 
@@ -406,7 +406,7 @@ def lines() -> list[Line]:
         ),
         Line(
             "collision",
-            "qpik's step, median [us]: distance query / damper rows / QP solve / rest",
+            "qpik's step, median [us]: distance query / rows, QP and check / Python",
             collision.QPIK,
             split_cell(collision.QPIK),
         ),

@@ -70,7 +70,7 @@ def test_the_ratio_and_the_time_split_come_from_the_same_run(document: dict) -> 
     assert found[(QPIK, headline)] == pytest.approx(
         found[(QPIK, "step_time_alone_median")] / fastest
     )
-    for part in ("distances", "collision_limit", "qp_solve"):  # not damper_rows, a difference
+    for part in ("distances", "kernel", "python"):  # not rows_and_qp, a difference
         assert found[(QPIK, f"{part}_time_median")] > 0.0, part
     for system in MINK:
         assert found[(system, "collision_limit_time_median")] > 0.0
