@@ -13,6 +13,7 @@ exceeds the velocity limit, and by how much.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from typing import NamedTuple, Protocol
 
@@ -23,7 +24,7 @@ from . import closed_form
 from .lazy_property import lazy_property
 from .levels import AnswerErrors, EvaluatedTask
 from .limits.collision_limit import CollisionCheck, CollisionLimit
-from .problem import ActiveLimit
+from .problem import ActiveLimit, BoxBounds
 
 #: Violations smaller than this are not reported [rad, rad/s].
 VIOLATION_TOLERANCE = 1e-6
@@ -49,32 +50,28 @@ class LimitViolation(NamedTuple):
     amount: float
 
 
-class _TaskAfter(Protocol):
-    @property
-    def error_after(self) -> float:
-        """The task's error predicted after the step."""
-        ...
-
-
 class QPAnswer(Protocol):
     """What the comparison reads of the QP's step (a :class:`~qpik.solvers.StepResult`)."""
 
     q: np.ndarray
+    dq: np.ndarray
     dt: float
     damping: float
     velocity: np.ndarray
     q_next: np.ndarray
     evaluated: tuple[EvaluatedTask, ...]
-
-    @property
-    def tasks(self) -> Sequence[_TaskAfter]:
-        """Per task (order given), its report."""
-        ...
+    box: BoxBounds
+    tolerance: float
 
     @property
     def active_limits(self) -> tuple[ActiveLimit, ...]:
         """The bounds the answer touches."""
         ...
+
+
+#: The column of the QP's answer in a step's :class:`~qpik.solvers.levels.AnswerErrors`
+#: (``StepResult.ANSWER``; 0 is ``dq = 0``).
+QP_ANSWER = 1
 
 
 class PseudoInverseAnswer:
@@ -180,14 +177,25 @@ class Comparison:
         velocity_difference: float,
         result: QPAnswer,
         robot: Robot,
+        answer_errors: AnswerErrors,
         qp_within_limits: bool = False,
     ) -> None:
-        """Hold both answers; ``qp_within_limits``: as the pinv answer's ``within_limits``."""
+        """Hold both answers; ``qp_within_limits``: as the pinv answer's ``within_limits``.
+
+        ``answer_errors``: the step's, with the QP's answer in column :data:`QP_ANSWER`.
+        """
         if qp_within_limits:
             self.qp_limit_violations = ()
         self.pinv = pinv
         self.velocity_difference = velocity_difference
-        self._result = result
+        # The step's result holds this comparison: a strong reference back would make a
+        # cycle, which only the garbage collector frees (its pauses came every few dozen
+        # compared steps). The QP's numbers are kept instead, and the result, while it
+        # lives, lends its active limits so they are found once.
+        self._result = weakref.ref(result)
+        self._answer_errors = answer_errors
+        self._q_next, self._velocity = result.q_next, result.velocity
+        self._box, self._dq, self._tolerance = result.box, result.dq, result.tolerance
         self._robot = robot
 
     def __repr__(self) -> str:
@@ -196,18 +204,20 @@ class Comparison:
     @lazy_property
     def qp_task_errors(self) -> tuple[float, ...]:
         """Per task, the QP's predicted error (the step's ``TaskReport.error_after``)."""
-        return tuple([report.error_after for report in self._result.tasks])
+        return self._answer_errors.predicted_errors(QP_ANSWER)
 
     @lazy_property
     def qp_limit_violations(self) -> tuple[LimitViolation, ...]:
         """Where the QP's answer breaks a robot limit (empty, to solver tolerance)."""
-        result = self._result
-        return limit_violations(self._robot, result.q_next, result.velocity)
+        return limit_violations(self._robot, self._q_next, self._velocity)
 
     @lazy_property
     def active_constraints(self) -> tuple[ActiveLimit, ...]:
         """The QP bounds that are active (the step's ``active_limits``)."""
-        return self._result.active_limits
+        result = self._result()
+        if result is not None:
+            return result.active_limits
+        return self._box.active(self._dq, self._tolerance)
 
 
 def limit_violations(
@@ -278,6 +288,9 @@ def compare_with_pseudo_inverse(
         answer_errors: The step's :class:`~qpik.solvers.levels.AnswerErrors`, to
             which the pseudo-inverse's answer is added (None: its own).
     """
+    if answer_errors is None:
+        answer_errors = AnswerErrors(result.evaluated, result.dq.shape[0])
+        answer_errors.add(result.dq)  # column QP_ANSWER
     dq, _ = closed_form.prioritized_dq(chain, targets, math.sqrt(result.damping))
     spectrum = chain.svd(0).s if chain.has_svd(0) else None
     velocity = dq / result.dt
@@ -293,4 +306,6 @@ def compare_with_pseudo_inverse(
         answer_errors,
     )
     difference = result.velocity - velocity
-    return Comparison(pinv, math.sqrt(float(difference @ difference)), result, robot)
+    return Comparison(
+        pinv, math.sqrt(float(difference @ difference)), result, robot, answer_errors
+    )

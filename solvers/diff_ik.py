@@ -535,6 +535,7 @@ class DiffIK:
         if relaxed or outside:
             _log_recovered(outside, relaxed)
         if report is not None:
+            assert answer_errors is not None  # made with the report's numbers above
             pinv = PseudoInverseAnswer(
                 robot,
                 evaluated,
@@ -547,7 +548,9 @@ class DiffIK:
                 answer_errors=answer_errors,
                 within_limits=free_within_limits,
             )
-            result.comparison = Comparison(pinv, difference, result, robot, within_limits)
+            result.comparison = Comparison(
+                pinv, difference, result, robot, answer_errors, within_limits
+            )
         elif comparing:
             sizes = tuple([item.error.shape[0] for item in evaluated])
             layout = self._workspace.stack(evaluated, sizes, priorities)

@@ -10,6 +10,7 @@ equations are well conditioned, so 1e-12 measures the code, not the rounding.
 
 from __future__ import annotations
 
+import gc
 import math
 from typing import Any
 
@@ -17,6 +18,7 @@ import numpy as np
 import pytest
 from qpik.robots import Robot
 from qpik.solvers import DiffIK, FrameTask, PostureTask, StepResult, Task
+from qpik.solvers import kernel as kernels
 from qpik.solvers.comparison import VIOLATION_TOLERANCE
 from qpik.solvers.kinematics import Kinematics
 
@@ -205,3 +207,42 @@ def test_the_singularity_report_is_the_same_with_and_without_the_comparison(robo
     assert shared.sigma_min == pytest.approx(alone.sigma_min, rel=TOL)
     assert shared.manipulability == pytest.approx(alone.manipulability, rel=TOL)
     assert shared.condition_number == pytest.approx(alone.condition_number, rel=TOL)
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "python"])
+def test_a_compared_step_leaves_no_cycle_and_its_comparison_outlives_it(
+    panda: Robot, kernel: str
+) -> None:
+    """A compared step is freed by reference counting alone, no garbage collector pass.
+
+    The comparison keeps the QP's numbers rather than the result (which holds it): a
+    comparison kept after its result is gone reports what it did while both lived.
+    """
+    if kernel == "compiled" and not kernels.available():
+        pytest.skip(kernels.status())
+    ik = DiffIK(panda, compare=True, kernel=kernel)
+    rng = np.random.default_rng(7)
+    frame = FrameTask(panda.tip_frame, np.eye(4))
+    # A far target: the answer meets its velocity bounds, so there are active limits.
+    q = panda.middle()
+    frame.set_target(panda.fk(panda.random(rng)))
+    read = ik.step(q, [frame], 0.01).comparison
+    assert read is not None
+    seen = (read.qp_task_errors, read.qp_limit_violations, read.active_constraints)
+    assert seen[2]  # the far target drives some joint onto a bound
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(20):
+            result = ik.step(q, [frame], 0.01)
+            comparison = result.comparison
+            assert comparison is not None
+            _ = (result.tasks, result.active_limits, comparison.pinv.task_errors)
+        del result
+        kept = comparison  # the last step's comparison, its result gone
+        assert gc.collect() == 0
+    finally:
+        gc.enable()
+    assert kept.active_constraints == seen[2]
+    assert kept.qp_task_errors == seen[0]
+    assert kept.qp_limit_violations == seen[1]
