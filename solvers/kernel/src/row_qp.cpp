@@ -165,7 +165,8 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
                  const Eigen::Ref<const Eigen::VectorXd>& lower,
                  const Eigen::Ref<const Eigen::VectorXd>& upper,
                  const Eigen::Ref<const Eigen::MatrixXd>& G,
-                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x) {
+                 const Eigen::Ref<const Eigen::VectorXd>& h, Eigen::Ref<Eigen::VectorXd> x,
+                 const std::vector<long long>* keys) {
   const int n = static_cast<int>(H.rows());
   const int m = static_cast<int>(G.rows());
   start_.resize(n);
@@ -180,16 +181,29 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
   shifted_h_.head(m).noalias() = h - G * start_;
   bool broken = false;
   for (int i = 0; i < m; ++i) broken = broken || shifted_h_[i] < 0.0;
+  row_keys_.resize(static_cast<std::size_t>(m + bounds));
+  for (int i = 0; i < m; ++i) {
+    row_keys_[static_cast<std::size_t>(i)] =
+        keys != nullptr && static_cast<int>(keys->size()) == m ? (*keys)[i] : i;
+  }
   int row = m;
   for (int i = 0; i < n; ++i) {
     if (std::isfinite(upper[i])) {
       shifted_G_(row, i) = 1.0;
+      row_keys_[static_cast<std::size_t>(row)] = -1 - 2LL * i;
       shifted_h_[row++] = upper[i] - start_[i];
     }
     if (std::isfinite(lower[i])) {
       shifted_G_(row, i) = -1.0;
+      row_keys_[static_cast<std::size_t>(row)] = -2 - 2LL * i;
       shifted_h_[row++] = start_[i] - lower[i];
     }
+  }
+  // The last working rows, found again by what they stand for.
+  guess_.clear();
+  for (long long key : guess_keys_) {
+    const auto found = std::find(row_keys_.begin(), row_keys_.end(), key);
+    if (found != row_keys_.end()) guess_.push_back(static_cast<int>(found - row_keys_.begin()));
   }
   shifted_c_ = c;
   shifted_c_.noalias() += H * start_;
@@ -208,6 +222,8 @@ int RowQP::solve(const Eigen::Ref<const Eigen::MatrixXd>& H,
     iterations = elastic(H, m, scale);
   }
   if (iterations < 0) return iterations;
+  guess_keys_.clear();
+  for (int i : working_) guess_keys_.push_back(row_keys_[static_cast<std::size_t>(i)]);
   // On a bound to the bit, as the bound's row holds y to rounding.
   x = (start_ + shifted_x_).cwiseMax(lower).cwiseMin(upper);
   return iterations;

@@ -36,17 +36,22 @@ class RowQP {
             Eigen::Ref<Eigen::VectorXd> x, double scale = 0.0, bool warm = false);
 
   // Forgets the last working rows.
-  void reset() { guess_.clear(); }
+  void reset() {
+    guess_.clear();
+    guess_keys_.clear();
+  }
 
   // The same with bounds, lower <= x <= upper, from the start x0 = 0 clipped into
   // them: the rows in y = x - x0 with every finite bound as one more row. Where x0
   // breaks a row the problem is solved in elastic form (below). Returns -4 when no
-  // point meets every row and bound (the caller solves otherwise).
+  // point meets every row and bound (the caller solves otherwise). `keys`: one per row
+  // of G, what the row stands for (a pair, a face), so that the last answer's working
+  // rows are found again when rows come and go between solves (none: the row's index).
   int solve(const Eigen::Ref<const Eigen::MatrixXd>& H, const Eigen::Ref<const Eigen::VectorXd>& c,
             const Eigen::Ref<const Eigen::VectorXd>& lower,
             const Eigen::Ref<const Eigen::VectorXd>& upper,
             const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
-            Eigen::Ref<Eigen::VectorXd> x);
+            Eigen::Ref<Eigen::VectorXd> x, const std::vector<long long>* keys = nullptr);
 
  private:
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;  // of G_W^T
@@ -69,6 +74,9 @@ class RowQP {
                const Eigen::Ref<const Eigen::MatrixXd>& G, const Eigen::Ref<const Eigen::VectorXd>& h,
                double tolerance);
   std::vector<int> guess_;  // the last warm solve's working rows
+  // The bounded solve's rows by what they stand for: G's keys, then -1 - (2 joint + side)
+  // for a bound; its last working rows by key.
+  std::vector<long long> row_keys_, guess_keys_;
 
   Eigen::MatrixXd shifted_G_;  // for the bounded solve
   Eigen::VectorXd start_, shifted_c_, shifted_h_, shifted_x_;

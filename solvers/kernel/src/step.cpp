@@ -176,16 +176,21 @@ void StepKernel::rows(const Eigen::Ref<const Eigen::VectorXd>& q, double dt,
   }
   G.resize(12 * active + keep, n);
   h.resize(12 * active + keep);
+  row_keys_.resize(static_cast<std::size_t>(12 * active + keep));
   int row = 0;
   for (std::size_t k = 0; k < speed_frames_.size() && k < face_speeds.size(); ++k) {
     if (!std::isfinite(face_speeds[k])) continue;  // inactive: no rows this step
     arm_.pose_and_jacobian(q, speed_frames_[k], pose_, J_);
     G.middleRows(row, 12).noalias() = normals_ * J_.topRows<3>();
     h.segment(row, 12).setConstant(face_speeds[k] * dt);
+    for (int face = 0; face < 12; ++face) row_keys_[row + face] = 12LL * static_cast<long long>(k) + face;
     row += 12;
   }
   for (int i = 0; i < m; ++i) {
     if (!kept[i]) continue;
+    // a pair's row by its two geometries (an obstacle's index is negative)
+    row_keys_[row] = (1LL << 40) + (static_cast<long long>(pairs->geometry_a[i]) << 20) +
+                     (static_cast<long long>(pairs->other[i]) + (1LL << 19));
     G.row(row) = pair_rows_.row(i);
     h[row++] = std::max(pairs->gain * (pairs->distance[i] - pairs->minimum_distance),
                         -pairs->recovery_speed * dt);
@@ -283,7 +288,7 @@ int StepKernel::solve(const Eigen::Ref<const Eigen::VectorXd>& q,
   everyone_.resize(tasks_.size());
   for (std::size_t k = 0; k < tasks_.size(); ++k) everyone_[k] = static_cast<int>(k);
   objective(everyone_, damping);
-  if (G.rows() > 0) return row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq));
+  if (G.rows() > 0) return row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq, &row_keys_));
   return qp_.solve(H_, c_, lower, upper, dq);
 }
 
@@ -326,8 +331,9 @@ int StepKernel::solve_strict(const Eigen::Ref<const Eigen::VectorXd>& q,
   // The top level: the weighted QP of its tasks within the bounds (solve_weighted).
   objective(levels[0], damping);
   Clock::time_point start = Clock::now();
-  const int top = G.rows() > 0 ? row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq))
-                               : qp_.solve(H_, c_, lower, upper, dq);
+  const int top = G.rows() > 0
+                      ? row_failure(row_qp_.solve(H_, c_, lower, upper, G, h, dq, &row_keys_))
+                      : qp_.solve(H_, c_, lower, upper, dq);
   if (top < 0) return top;
   outcomes.push_back({n, top, std::chrono::duration<double, std::micro>(Clock::now() - start).count()});
   int iterations = top;

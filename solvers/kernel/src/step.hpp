@@ -216,6 +216,9 @@ class StepKernel {
   std::vector<pinocchio::SE3> link_poses_;
   std::vector<Matrix6x> link_jacobians_;
   Eigen::MatrixXd pair_rows_;
+  // What each row of G stands for (a speed limit's face, a pair's two geometries): the
+  // row QP finds its last working rows by these when pairs come and go.
+  std::vector<long long> row_keys_;
   // The index of the frame's entry in link_frames_, computing it on first use.
   int link(int frame_id);
   Eigen::Matrix<double, 12, 3> normals_;  // the dodecahedron's unit face normals
