@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -439,8 +439,8 @@ class DiffIK:
             inequalities = plan.inequalities(G, h, speeds, count)
             if collision is not None:
                 constraint = Constraint(G[-count:], h[-count:]) if count else Constraint()
-                collision_rows = CollisionRows.made_later(
-                    collision, partial(plan.kept_pairs, kept, measured), constraint
+                collision_rows = CollisionRows._made_later(
+                    collision, plan.pairs_maker(kept, measured), constraint
                 )
                 # A start in collision is reported as the Python step reports it.
                 colliding = count > 0 and bool((measured[2][kept] < 0.0).any())
@@ -995,7 +995,7 @@ class _KernelPlan:
         self.collision = collision
         self.robot = collision.robot if collision is not None else None
         self._names: tuple[str, ...] = ()  # each robot geometry's link
-        self._labels: list[str] = []  # each obstacle's label
+        self._labels: tuple[str, ...] = ()  # each obstacle's label
         self._obstacles: tuple[Obstacle, ...] | None = None  # the labels' obstacles
         self.tasks = tasks
         self.members = tuple(range(len(tasks)))
@@ -1049,7 +1049,9 @@ class _KernelPlan:
             return None
         if limit.obstacles is not self._obstacles:
             self._names = robot.collision_workspace().model.geometry_links
-            self._labels = [obstacle_label(item, k) for k, item in enumerate(limit.obstacles)]
+            self._labels = tuple(
+                [obstacle_label(item, k) for k, item in enumerate(limit.obstacles)]
+            )
             self._obstacles = limit.obstacles
         return (
             scene,
@@ -1063,29 +1065,46 @@ class _KernelPlan:
             VERIFY_SLACK,
         )
 
-    def kept_pairs(self, kept: list[bool], measured: tuple[Any, ...]) -> tuple[PairDistance, ...]:
-        """The pairs the kernel measured and kept a row for, as the limit names them."""
-        geometry_a, other, distance, point_a, point_b, normal = measured
-        names, labels = self._names, self._labels
-        return tuple(
-            [
-                PairDistance(
-                    names[geometry_a[i]],
-                    names[other[i]] if other[i] >= 0 else labels[-1 - other[i]],
-                    float(distance[i]),
-                    point_a[i],
-                    point_b[i],
-                    normal[i],
-                )
-                for i, keep in enumerate(kept)
-                if keep
-            ]
-        )
+    def pairs_maker(
+        self, kept: list[bool], measured: tuple[Any, ...]
+    ) -> Callable[[], tuple[PairDistance, ...]]:
+        """What makes the pairs the kernel measured and kept a row for, when first read.
+
+        They are named as the limit names them now: they may be made after later steps.
+        """
+        return partial(_kept_pairs, self._names, self._labels, kept, measured)
 
     def same_frames(self, tasks: Sequence[Task]) -> bool:
         """Whether each frame task still names the frame the kernel was set up for."""
         frames = [getattr(task, "frame", None) for task in tasks]
         return frames == list(self.frames)
+
+
+def _kept_pairs(
+    names: tuple[str, ...],
+    labels: tuple[str, ...],
+    kept: list[bool],
+    measured: tuple[Any, ...],
+) -> tuple[PairDistance, ...]:
+    """The pairs of ``measured`` (src/module.cpp pairs_tuple) that ``kept`` keeps.
+
+    ``names``: each robot geometry's link; ``labels``: each obstacle's label.
+    """
+    geometry_a, other, distance, point_a, point_b, normal = measured
+    return tuple(
+        [
+            PairDistance(
+                names[geometry_a[i]],
+                names[other[i]] if other[i] >= 0 else labels[-1 - other[i]],
+                float(distance[i]),
+                point_a[i],
+                point_b[i],
+                normal[i],
+            )
+            for i, keep in enumerate(kept)
+            if keep
+        ]
+    )
 
 
 def _kernel_damping_rule(damping: Damping) -> tuple[int, float, float, float] | None:

@@ -97,7 +97,7 @@ class CollisionRows:
         self.constraint = constraint
 
     @classmethod
-    def made_later(
+    def _made_later(
         cls,
         limit: CollisionLimit,
         make: Callable[[], tuple[PairDistance, ...]],
