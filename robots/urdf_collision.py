@@ -481,13 +481,11 @@ class PinocchioCollision:
         self.data = pin.GeometryData(model.geometry_model)
         self.obstacles = CoalObstacles(transform_world_base)
         transform_base_world = pin.SE3(transform_world_base).inverse()
-        self._transform_world_base = np.array(transform_world_base, dtype=float)
-        self.transform_world_base = self._transform_world_base
+        self.transform_world_base = np.array(transform_world_base, dtype=float)
         self._rotation_base_world = transform_base_world.rotation.copy()
         self._position_base_world = transform_base_world.translation.copy()
         self.transform_base_world = transform_base_world.homogeneous.copy()
-        self._base_is_world = transform_base_world.isIdentity()
-        self.base_is_world = self._base_is_world
+        self.base_is_world = transform_base_world.isIdentity()
         self._request = coal.DistanceRequest()
         self._shapes = [g.geometry for g in model.geometry_model.geometryObjects]
         # tolist() hands out views of the placements, which each kinematics pass
@@ -503,7 +501,7 @@ class PinocchioCollision:
         self._pair_results = [coal.DistanceResult() for _ in model.geometry_pairs]
         self._results = [coal.DistanceResult() for _ in self._shapes]
         self._bounds_key: tuple[Obstacle, ...] | None = None
-        self._bounds = ObstacleBounds((), self._transform_world_base, model.bounds.radius)
+        self._bounds = ObstacleBounds((), self.transform_world_base, model.bounds.radius)
         self._placed: list[tuple[coal.CollisionGeometry, pin.SE3]] = []
 
     def _centres(self) -> np.ndarray:
@@ -548,7 +546,7 @@ class PinocchioCollision:
         self._placed = self.obstacles.placed(obstacles)
         if obstacles != self._bounds_key:
             self._bounds = ObstacleBounds(
-                obstacles, self._transform_world_base, model.bounds.radius
+                obstacles, self.transform_world_base, model.bounds.radius
             )
             self._bounds_key = obstacles
         candidates = model.bounds.obstacle_candidates(
@@ -594,7 +592,7 @@ class PinocchioCollision:
         # coal hands out views of its result, which the next call overwrites: copies
         point_a, point_b = result.getNearestPoint1(), result.getNearestPoint2()
         normal = result.normal
-        if self._base_is_world:  # the points are in the base frame already: copying saves 2 us
+        if self.base_is_world:  # the points are in the base frame already: copying saves 2 us
             return PairDistance(
                 a, b, float(result.min_distance), point_a.copy(), point_b.copy(), normal.copy()
             )

@@ -70,7 +70,7 @@ class QPAnswer(Protocol):
 
 
 #: The column of the QP's answer in a step's :class:`~qpik.solvers.levels.AnswerErrors`
-#: (``StepResult.ANSWER``; 0 is ``dq = 0``).
+#: (0 is ``dq = 0``); ``StepResult.ANSWER``.
 QP_ANSWER = 1
 
 

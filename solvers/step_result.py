@@ -9,7 +9,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from . import linalg
-from .comparison import Comparison
+from .comparison import QP_ANSWER, Comparison
 from .lazy_property import lazy_property
 from .levels import AnswerErrors, EvaluatedTask, LevelSolve
 from .limits.collision_limit import CollisionReport, CollisionRows
@@ -208,7 +208,7 @@ class StepResult:
     answer_errors: AnswerErrors | None = field(default=None, repr=False)
 
     #: The column of the step's own answer in ``answer_errors`` (0 is ``dq = 0``).
-    ANSWER = 1
+    ANSWER = QP_ANSWER
 
     def _errors(self) -> AnswerErrors:
         errors = self.answer_errors
