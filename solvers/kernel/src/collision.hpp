@@ -62,8 +62,6 @@ class CollisionScene {
                  bool base_is_world, const Eigen::Matrix4d& transform_base_world);
 
   void set_obstacles(std::vector<SceneObstacle> obstacles);
-  int obstacle_count() const { return static_cast<int>(obstacles_.size()); }
-  int geometry_count() const { return static_cast<int>(geometries_.size()); }
   int dof() const { return model_.nv; }
 
   // The pairs within max_distance [m] at q, links first (self_collision), then each

@@ -603,8 +603,6 @@ NB_MODULE(qpik_kernel, m) {
             scene.set_obstacles(std::move(made));
           },
           "obstacles"_a)
-      .def_prop_ro("obstacle_count", &qpik::CollisionScene::obstacle_count)
-      .def_prop_ro("geometry_count", &qpik::CollisionScene::geometry_count)
       .def(
           "distances",
           [](qpik::CollisionScene& scene, const Eigen::VectorXd& q, double max_distance,
