@@ -605,10 +605,10 @@ def test_collision_rows_equal_the_python_step(name: str, mode: str) -> None:
         ]
         # the kernel's pairs, built when first read, are the limit's own
         for made, measured in zip(a.collision_rows.pairs, b.collision_rows.pairs, strict=True):
-            assert abs(made.distance - measured.distance) <= 1e-12
+            assert abs(made.distance - measured.distance) <= 1e-10
             for side in ("point_a", "point_b", "normal"):
                 np.testing.assert_allclose(
-                    getattr(made, side), getattr(measured, side), rtol=0.0, atol=1e-12
+                    getattr(made, side), getattr(measured, side), rtol=0.0, atol=1e-10
                 )
         assert a.active_rows == b.active_rows
         assert a.collision is not None and b.collision is not None
@@ -638,11 +638,14 @@ _EVERY_KIND = (
 
 @needs_kernel
 def test_collision_distances_equal_the_robots(pin_robot: PinocchioRobot) -> None:
-    """The kernel's distance query is ``robot.distances``: the same pairs, numbers to 1e-12.
+    """The kernel's distance query is ``robot.distances``: the same pairs, numbers to 1e-10.
 
     On seeded configurations, with self-collision and without, every geometry pair
     within reach and each link pair's closest, a reach wide enough to skip the
     broad phase's refinement and one below zero (a minimum distance that allows overlap).
+    Both run coal's GJK on the same shapes; here they agree to the bit, and the margin is
+    for placements that another compiler rounds otherwise (GJK then ends elsewhere
+    within rounding).
     """
     robot = pin_robot
     scene = kernel.collision_scene(robot, _EVERY_KIND)
@@ -673,10 +676,10 @@ def test_collision_distances_equal_the_robots(pin_robot: PinocchioRobot) -> None
                 ]
                 assert names == [(pair.a, pair.b) for pair in expected]
                 for k, pair in enumerate(expected):
-                    assert abs(distance[k] - pair.distance) <= 1e-12
-                    np.testing.assert_allclose(point_a[k], pair.point_a, rtol=0, atol=1e-12)
-                    np.testing.assert_allclose(point_b[k], pair.point_b, rtol=0, atol=1e-12)
-                    np.testing.assert_allclose(normal[k], pair.normal, rtol=0, atol=1e-12)
+                    assert abs(distance[k] - pair.distance) <= 1e-10
+                    np.testing.assert_allclose(point_a[k], pair.point_a, rtol=0, atol=1e-10)
+                    np.testing.assert_allclose(point_b[k], pair.point_b, rtol=0, atol=1e-10)
+                    np.testing.assert_allclose(normal[k], pair.normal, rtol=0, atol=1e-10)
                 compared += len(expected)
     assert compared > 100
 
